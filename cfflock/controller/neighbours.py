@@ -1,0 +1,54 @@
+"""Neighbourhoods H_i = {j != i : ||p_j - p_i|| < r_H} on observed positions (spc-notes §2.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from .cost import _norm
+
+__all__ = ["neighbourhood", "dense_mask", "kdtree_edges"]
+
+
+def neighbourhood(views_i: ArrayLike, i: int, r: float) -> NDArray[np.intp]:
+    """Indices j != i with distance strictly < r from views_i[i]; r = inf -> every other (finite) drone."""
+    v = np.asarray(views_i, dtype=float).reshape(-1, 3)
+    d = _norm(v - v[i])
+    mask = d < r  # NaN estimates never qualify
+    mask[i] = False
+    return np.flatnonzero(mask)
+
+
+def dense_mask(diff: NDArray[np.float64], own: NDArray[np.intp], r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbour mask for observer rows: diff (c,n,3) = views - own position, own (c,) = own column.
+
+    Returns (mask (c,n) bool, distances (c,n)).
+    """
+    d = _norm(diff)
+    mask = d < r
+    mask[np.arange(len(own)), own] = False
+    return mask, d
+
+
+def kdtree_edges(P: NDArray[np.float64], r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Directed neighbour edges (src, dst), sorted by src, for shared views P (n,3) and finite r.
+
+    The tree only pre-selects (radius slightly inflated, since it counts <= r with its own rounding);
+    membership is then decided with the same strict `< r` distance formula as `neighbourhood`.
+    """
+    n = len(P)
+    if n < 2:
+        e = np.zeros(0, dtype=np.intp)
+        return e, e
+    pairs = cKDTree(P).query_pairs(r * (1.0 + 1e-9) + 1e-12, output_type="ndarray")
+    if len(pairs) == 0:
+        e = np.zeros(0, dtype=np.intp)
+        return e, e
+    a, b = pairs[:, 0], pairs[:, 1]
+    keep = _norm(P[b] - P[a]) < r
+    a, b = a[keep], b[keep]
+    src = np.concatenate([a, b])
+    dst = np.concatenate([b, a])
+    order = np.lexsort((dst, src))  # by src, then dst: same neighbour order as `neighbourhood`
+    return src[order].astype(np.intp), dst[order].astype(np.intp)
