@@ -1,0 +1,481 @@
+"""Simulated Crazyflie fleet: ground truth, the mock LLC and the firmware's commander/supervisor rules.
+
+Pure state + explicit rng + explicit time: nothing here reads a clock, sleeps or starts a thread. Time
+advances only through ``advance_to(t)``; commands act at the current ``t`` and take effect from the next
+integration substep (zero-order hold). Substeps lie on the fixed global grid k·dt, so results do not
+depend on how ``advance_to`` calls are chunked.
+
+The substep is vectorised: each drone's mode is folded into per-row coefficient arrays (stiffness,
+damping, bias acceleration, limits, noise), rebuilt only when a mode changes, so every mode integrates
+with the same few array operations. Timers (watchdogs, relax grace, HL trajectory ends) are checked only
+when the earliest pending deadline has passed.
+
+Firmware rules modelled (cflib-notes §7): CRTP set-points beat the HL planner; notify-setpoint-stop hands
+over to HL or drops the drone; the commander watchdog (0.5 s level-out, 2 s free fall then lock);
+stop set-point; latched emergency stop; the emergency-stop watchdog; crash on hard ground contact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from cfflock.mock.llc import LLC_MODELS, LLCModel
+from cfflock.mock.noise import LpsNoise
+
+G = 9.81
+WDT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
+WDT_SHUTDOWN_S = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
+ESTOP_WDT_S = 1.0  # DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
+RELAX_GRACE_S = 0.02  # after notify-setpoint-stop, the HL command must follow within ~one tick
+LEVEL_OUT_DRAG = 0.1  # 1/s: xy velocity decay with roll/pitch held at 0 (the drone drifts)
+AIRBORNE_Z = 0.02  # m above ground: "airborne"
+LANDED_Z = 0.05  # m above ground: an HL land that ends this low switches the motors off
+CRASH_SPEED = 0.5  # m/s vertical impact speed above which a fall is a crash
+
+class DroneMode(IntEnum):
+    """What drives the motors of one simulated drone."""
+
+    LANDED = 0  # motors off, on the ground
+    HL = 1  # high-level planner trajectory
+    STREAM = 2  # streamed position set-points (CRTP priority)
+    LEVEL_OUT = 3  # commander watchdog: set-point older than 0.5 s, xy uncontrolled, z held
+    FALLING = 4  # motors off in the air
+    LOCKED = 5  # supervisor locked: motors off, ignores everything until reboot
+
+
+# plain ints: comparing numpy scalars with IntEnum members costs microseconds
+_LANDED = int(DroneMode.LANDED)
+_HL = int(DroneMode.HL)
+_STREAM = int(DroneMode.STREAM)
+_LEVEL_OUT = int(DroneMode.LEVEL_OUT)
+_FALLING = int(DroneMode.FALLING)
+_LOCKED = int(DroneMode.LOCKED)
+_MOTORS_ON = (_HL, _STREAM, _LEVEL_OUT)
+
+
+@dataclass(frozen=True)
+class BatteryModel:
+    """Linear open-circuit discharge plus a load sag while the motors run.
+
+    Charge q ∈ [0, 1] falls by 1/capacity_s per second with motors on and ``idle_ratio`` of that with
+    motors off; vbat = v_empty + (v_full − v_empty)·q − sag_flying·[motors on] − offset.
+    """
+
+    v_full: float = 4.15
+    v_empty: float = 3.0
+    capacity_s: float = 420.0  # seconds of flight from full to empty
+    sag_flying: float = 0.25  # V under hover load
+    idle_ratio: float = 0.02  # drain with motors off, relative to flying
+    initial_charge: float = 1.0
+
+    def voltage(self, charge: np.ndarray, motors_on: np.ndarray, offset: np.ndarray) -> np.ndarray:
+        q = np.clip(charge, 0.0, 1.0)
+        return self.v_empty + (self.v_full - self.v_empty) * q - self.sag_flying * motors_on - offset
+
+
+class SimFleet:
+    """n simulated Crazyflies; see the module docstring and docs/mock.md."""
+
+    def __init__(
+        self,
+        starts: np.ndarray,
+        llc: LLCModel | str,
+        rng: np.random.Generator,
+        dt: float = 0.005,
+        battery: BatteryModel | None = None,
+        ground_z: float = 0.0,
+    ) -> None:
+        starts = np.array(starts, dtype=float)
+        if starts.ndim != 2 or starts.shape[1] != 3:
+            raise ValueError(f"starts must be (n, 3), got {starts.shape}")
+        self.llc = LLC_MODELS[llc] if isinstance(llc, str) else llc
+        self.rng = rng
+        self.dt = float(dt)
+        self.ground_z = float(ground_z)
+        self.battery = battery if battery is not None else BatteryModel()
+        self.sensor: LpsNoise | None = None
+        n = self.n = starts.shape[0]
+
+        self.t = 0.0
+        self._k = 0  # index of the grid point k·dt the state corresponds to
+        self.pos = starts.copy()
+        self.pos[:, 2] = np.maximum(self.pos[:, 2], self.ground_z)
+        self.vel = np.zeros((n, 3))
+        self.mode = np.zeros(n, dtype=np.int64)  # DroneMode values
+        self.crashes = np.zeros(n, dtype=np.int64)  # crash count (kept across reboots)
+        self.crashed = np.zeros(n, dtype=bool)  # supervisor "crashed" bit, cleared by reboot
+        self.last_setpoint_t = np.full(n, -math.inf)
+        self.charge = np.full(n, self.battery.initial_charge)
+        self.battery_offset = np.zeros(n)  # extra sag (V), for fault injection
+
+        self._ref = self.pos.copy()
+        self._crtp = np.zeros(n, dtype=bool)  # CRTP priority held (else HL/lowest)
+        self._relax_t = np.full(n, math.inf)  # notify-setpoint-stop time, pending an HL command
+        self._doomed = np.zeros(n, dtype=bool)  # free fall that ends LOCKED (watchdog, e-stop)
+        self._estop = np.zeros(n, dtype=bool)  # latched emergency stop
+        self._wd_armed = np.zeros(n, dtype=bool)
+        self._wd_last = np.full(n, -math.inf)
+        self._hl_p0 = self.pos.copy()
+        self._hl_dp = np.zeros((n, 3))
+        self._hl_t0 = np.zeros(n)
+        self._hl_T = np.ones(n)
+        self._hl_running = np.zeros(n, dtype=bool)
+        self._hl_land = np.zeros(n, dtype=bool)  # running/finished trajectory is a land to the ground
+        self._hl_idx = np.zeros(0, dtype=np.int64)
+        self._next_event = -math.inf
+
+        # per-row dynamics coefficients, already multiplied by dt (see _set_rows)
+        self._kp_dt = np.zeros((n, 3))
+        self._kd_dt = np.zeros((n, 3))
+        self._amax_dt = np.zeros((n, 3))
+        self._bias_dt = np.zeros((n, 3))
+        self._vmax = np.zeros((n, 3))
+        self._nstd_dt = np.zeros((n, 3))
+        self._drain_dt = np.zeros(n)
+        self._tmp = np.empty((n, 3))
+        self._tmp2 = np.empty((n, 3))
+        self._noise = np.empty((n, 3))
+        self._noise_on = self.llc.accel_noise > 0.0
+        self._set_mode(np.arange(n), _LANDED)
+
+    # ------------------------------------------------------------------ state views
+    @property
+    def locked(self) -> np.ndarray:
+        return self.mode == _LOCKED
+
+    def airborne(self) -> np.ndarray:
+        """(n,) bool: more than 2 cm above the ground."""
+        return self.pos[:, 2] > self.ground_z + AIRBORNE_Z
+
+    def motors_on(self) -> np.ndarray:
+        return np.isin(self.mode, _MOTORS_ON)
+
+    def hl_finished(self) -> np.ndarray:
+        """(n,) bool: the HL planner is idle or its trajectory has ended (supervisor bit 9)."""
+        return ~self._hl_running
+
+    def reference(self) -> np.ndarray:
+        """(n,3) current LLC reference (set-point or planner output)."""
+        return self._ref.copy()
+
+    def estimates(self) -> np.ndarray:
+        """(n,3) onboard estimates: truth + the sensor error at the current time."""
+        if self.sensor is None:
+            return self.pos.copy()
+        return self.pos + self.sensor.sample(self.t)
+
+    def estimate(self, i: int) -> np.ndarray:
+        return self.estimates()[i]
+
+    def yaw_deg(self, i: int) -> float:
+        """Yaw is not simulated; the drones always face +x."""
+        return 0.0
+
+    def vbat(self, i: int) -> float:
+        return float(
+            self.battery.voltage(self.charge[i], self.mode[i] in _MOTORS_ON, self.battery_offset[i])
+        )
+
+    def vbats(self) -> np.ndarray:
+        return self.battery.voltage(self.charge, self.motors_on(), self.battery_offset)
+
+    def supervisor_info(self, i: int) -> int:
+        """The drone's ``supervisor.info`` bit field (cflib-notes §4)."""
+        m = int(self.mode[i])
+        locked = m == _LOCKED
+        bits = 0
+        if not locked:
+            bits |= (1 << 0) | (1 << 1) | (1 << 3)  # can be armed, armed (CF2.1 auto-arms), can fly
+        if m in _MOTORS_ON and self.pos[i, 2] > self.ground_z + AIRBORNE_Z:
+            bits |= 1 << 4
+        if locked:
+            bits |= 1 << 6
+        if self.crashed[i]:
+            bits |= 1 << 7
+        if m == _HL:
+            bits |= 1 << 8
+        if not self._hl_running[i]:
+            bits |= 1 << 9
+        return bits
+
+    # ------------------------------------------------------------------ time
+    def advance_to(self, t: float) -> None:
+        """Integrate up to the last grid point k·dt ≤ t; ``self.t`` becomes ``t``."""
+        t = float(t)
+        if t < self.t - 1e-12:
+            raise ValueError(f"advance_to({t}) is before the current time {self.t}")
+        k_end = int(math.floor(t / self.dt + 1e-9))
+        while self._k < k_end:
+            self._substep()
+        self.t = max(self.t, t)
+
+    def _substep(self) -> None:
+        tk = self._k * self.dt
+        if tk >= self._next_event:
+            self._handle_events(tk)
+        if self._hl_idx.size:
+            self._update_hl_ref(tk, self._hl_idx)
+        pos, vel, a, tmp = self.pos, self.vel, self._tmp, self._tmp2
+        # dv = clip(kp(r − x) − kd v, ±amax)·dt + bias·dt + noise·dt
+        np.subtract(self._ref, pos, out=a)
+        a *= self._kp_dt
+        np.multiply(self._kd_dt, vel, out=tmp)
+        a -= tmp
+        np.minimum(a, self._amax_dt, out=a)
+        np.negative(self._amax_dt, out=tmp)
+        np.maximum(a, tmp, out=a)
+        a += self._bias_dt
+        if self._noise_on:
+            z = self._noise
+            self.rng.standard_normal(out=z)
+            z *= self._nstd_dt
+            a += z
+        vel += a
+        np.minimum(vel, self._vmax, out=vel)
+        np.negative(self._vmax, out=tmp)
+        np.maximum(vel, tmp, out=vel)
+        np.multiply(vel, self.dt, out=tmp)
+        pos += tmp
+        self.charge -= self._drain_dt
+        self._k += 1
+        below = pos[:, 2] < self.ground_z
+        if below.any():
+            self._ground_contact(np.flatnonzero(below))
+
+    def _ground_contact(self, idx: np.ndarray) -> None:
+        gz = self.ground_z
+        for i in idx[self.mode[idx] == _FALLING]:
+            impact = -self.vel[i, 2]
+            self.pos[i, 2] = gz
+            if impact > CRASH_SPEED:
+                self.crashes[i] += 1
+                self.crashed[i] = True
+            lock = impact > CRASH_SPEED or self._doomed[i]
+            self._set_mode(i, _LOCKED if lock else _LANDED)
+        self.pos[idx, 2] = gz
+        self.vel[idx, 2] = np.maximum(self.vel[idx, 2], 0.0)
+
+    def _handle_events(self, tk: float) -> None:
+        """Apply every timer whose deadline has passed at grid time tk, then find the next deadline."""
+        age = tk - self.last_setpoint_t
+        # estop watchdog first: it latches and overrides everything
+        for i in np.flatnonzero(self._wd_armed & ~self._estop & (tk - self._wd_last > ESTOP_WDT_S)):
+            self._do_emergency_stop(int(i))
+        stream_like = self._stream_like()
+        for i in np.flatnonzero(stream_like & ~self._crtp & (tk - self._relax_t >= RELAX_GRACE_S)):
+            # relaxed priority, no HL command followed: the stopped planner outputs motors-off
+            self._motors_off(int(i))
+        stream_like = self._stream_like()
+        for i in np.flatnonzero(stream_like & self._crtp & (age > WDT_SHUTDOWN_S)):
+            self._doomed[i] = True
+            self._motors_off(int(i), force_fall=True)
+        for i in np.flatnonzero((self.mode == _STREAM) & self._crtp & (age > WDT_LEVEL_OUT_S)):
+            self._set_mode(int(i), _LEVEL_OUT)
+        # HL trajectory ends
+        ended = self._hl_running & (tk >= self._hl_t0 + self._hl_T)
+        if ended.any():
+            idx = np.flatnonzero(ended)
+            self._update_hl_ref(tk, idx)
+            self._hl_running[idx] = False
+            self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
+        landing = (self.mode == _HL) & self._hl_land & ~self._hl_running
+        touched = landing & (self.pos[:, 2] < self.ground_z + LANDED_Z)
+        for i in np.flatnonzero(touched):
+            self.pos[i, 2] = self.ground_z
+            self._set_mode(int(i), _LANDED)
+        # next deadline (a lower bound is enough: an early check just finds nothing to do)
+        m = self.mode
+        flying_stream = self._stream_like()
+        inf = math.inf
+        cands = [
+            np.where((m == _STREAM) & self._crtp, self.last_setpoint_t + WDT_LEVEL_OUT_S, inf),
+            np.where(flying_stream & self._crtp, self.last_setpoint_t + WDT_SHUTDOWN_S, inf),
+            np.where(flying_stream & ~self._crtp, self._relax_t + RELAX_GRACE_S, inf),
+            np.where(self._wd_armed & ~self._estop, self._wd_last + ESTOP_WDT_S, inf),
+            np.where(self._hl_running, self._hl_t0 + self._hl_T, inf),
+        ]
+        nxt = min(float(c.min()) for c in cands)
+        if (landing & ~touched).any():
+            nxt = tk  # poll a landing every substep until it touches down
+        self._next_event = nxt if nxt > tk else tk + 0.5 * self.dt
+
+    # ------------------------------------------------------------------ mode bookkeeping
+    def _stream_like(self) -> np.ndarray:
+        return (self.mode == _STREAM) | (self.mode == _LEVEL_OUT)
+
+    def _set_mode(self, idx, mode: int) -> None:
+        """Set the mode of drones ``idx`` and their dynamics rows."""
+        dt, llc = self.dt, self.llc
+        self.mode[idx] = mode
+        if mode in (_HL, _STREAM, _LEVEL_OUT):
+            kp, kd = llc.kp, llc.kd
+            if mode == _LEVEL_OUT:
+                kp[:2] = 0.0
+                kd[:2] = LEVEL_OUT_DRAG
+            self._kp_dt[idx] = kp * dt
+            self._kd_dt[idx] = kd * dt
+            self._amax_dt[idx] = llc.amax * dt
+            self._bias_dt[idx] = 0.0
+            self._vmax[idx] = llc.vmax
+            self._nstd_dt[idx] = llc.noise_std(dt) * dt if llc.accel_noise > 0 else 0.0
+            self._drain_dt[idx] = dt / self.battery.capacity_s
+        else:
+            self._kp_dt[idx] = 0.0
+            self._kd_dt[idx] = 0.0
+            self._nstd_dt[idx] = 0.0
+            self._drain_dt[idx] = self.battery.idle_ratio * dt / self.battery.capacity_s
+            if mode == _FALLING:
+                self._amax_dt[idx] = math.inf
+                self._bias_dt[idx] = np.array([0.0, 0.0, -G * dt])
+                self._vmax[idx] = math.inf
+            else:  # LANDED, LOCKED: at rest
+                self._amax_dt[idx] = 0.0
+                self._bias_dt[idx] = 0.0
+                self._vmax[idx] = 0.0
+                self.vel[idx] = 0.0
+                self._ref[idx] = self.pos[idx]
+                self._hl_running[idx] = False
+                self._doomed[idx] = False
+        if mode != _HL:
+            self._hl_running[idx] = False
+        self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
+        self._next_event = -math.inf
+
+    def _motors_off(self, i: int, force_fall: bool = False) -> None:
+        self._hl_running[i] = False
+        self._relax_t[i] = math.inf
+        if force_fall or self.pos[i, 2] > self.ground_z + AIRBORNE_Z:
+            self._set_mode(i, _FALLING)
+            if self.pos[i, 2] <= self.ground_z and self._doomed[i]:
+                self._set_mode(i, _LOCKED)
+        else:
+            self._set_mode(i, _LANDED)
+
+    def _do_emergency_stop(self, i: int) -> None:
+        self._estop[i] = True
+        self._doomed[i] = True
+        self._crtp[i] = False
+        if self.mode[i] in (_LANDED, _LOCKED) or self.pos[i, 2] <= self.ground_z:
+            self._set_mode(i, _LOCKED)
+        else:
+            self._motors_off(i, force_fall=True)
+
+    def _accepts(self, i: int) -> bool:
+        """False while locked or in a latched free fall."""
+        return self.mode[i] != _LOCKED and not self._doomed[i]
+
+    # ------------------------------------------------------------------ high-level commander
+    def _planner_pos(self, i: int) -> np.ndarray:
+        """Where a new HL trajectory starts: the planner's output if HL flies, else the current state."""
+        if self.mode[i] == _HL:
+            return self._ref[i].copy()
+        return self.pos[i].copy()
+
+    def _hl_accepts(self, i: int) -> bool:
+        # a CRTP set-point holds priority until relaxed (or until it is older than the shutdown timeout)
+        return self._accepts(i) and (not self._crtp[i] or self.t - self.last_setpoint_t[i] > WDT_SHUTDOWN_S)
+
+    def _start_hl(self, i: int, goal, duration: float, land: bool) -> None:
+        p0 = self._planner_pos(i)
+        self._crtp[i] = False
+        self._relax_t[i] = math.inf
+        if self.mode[i] != _HL:
+            self._ref[i] = p0
+            self._set_mode(i, _HL)
+        self._hl_p0[i] = p0
+        self._hl_dp[i] = np.asarray(goal, dtype=float) - p0
+        self._hl_t0[i] = self.t
+        self._hl_T[i] = max(float(duration), 1e-3)
+        self._hl_running[i] = True
+        self._hl_land[i] = land
+        self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
+        self._next_event = -math.inf
+
+    def _update_hl_ref(self, tk: float, idx: np.ndarray) -> None:
+        # minimum-jerk (quintic) profile: zero velocity and acceleration at both ends
+        s = np.clip((tk - self._hl_t0[idx]) / self._hl_T[idx], 0.0, 1.0)
+        s = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+        self._ref[idx] = self._hl_p0[idx] + self._hl_dp[idx] * s[:, None]
+
+    def hl_takeoff(self, i: int, height: float, duration: float) -> None:
+        """Take off to absolute height ``height`` above the current xy (also a vertical go-to in HL)."""
+        if self._hl_accepts(i):
+            p = self._planner_pos(i)
+            self._start_hl(i, [p[0], p[1], height], duration, land=False)
+
+    def hl_land(self, i: int, height: float, duration: float) -> None:
+        """Descend to absolute ``height``; ending within 5 cm of the ground switches the motors off."""
+        if self._hl_accepts(i) and self.mode[i] != _LANDED:
+            p = self._planner_pos(i)
+            self._start_hl(i, [p[0], p[1], height], duration, land=height < self.ground_z + LANDED_Z)
+
+    def hl_goto(self, i: int, xyz, duration: float) -> None:
+        if self._hl_accepts(i) and self.mode[i] != _LANDED:
+            self._start_hl(i, xyz, duration, land=False)
+
+    def hl_stop(self, i: int) -> None:
+        """HL stop turns the motors off (it does not hover)."""
+        if self._hl_accepts(i) and self.mode[i] in (_HL, _STREAM, _LEVEL_OUT):
+            self._crtp[i] = False
+            self._motors_off(i)
+
+    # ------------------------------------------------------------------ low-level commander
+    def position_setpoint(self, i: int, xyz, yaw_deg: float = 0.0) -> None:
+        """Streamed set-point: takes CRTP priority (stops the HL planner); yaw is ignored."""
+        if not self._accepts(i):
+            return
+        self._ref[i] = xyz
+        self.last_setpoint_t[i] = self.t
+        if self.mode[i] != _STREAM or not self._crtp[i]:
+            self._crtp[i] = True
+            self._relax_t[i] = math.inf
+            self._set_mode(i, _STREAM)
+
+    def notify_setpoint_stop(self, i: int) -> None:
+        """Relax priority: the next HL command takes over; without one within 20 ms the drone drops."""
+        if not self._accepts(i) or not self._crtp[i]:
+            return
+        self._crtp[i] = False
+        if self.mode[i] in (_STREAM, _LEVEL_OUT):
+            self._relax_t[i] = self.t
+            self._next_event = -math.inf
+
+    def stop_setpoint(self, i: int) -> None:
+        """Stop set-point: motors off now (falls if airborne); not latched."""
+        if not self._accepts(i):
+            return
+        self._crtp[i] = True
+        self.last_setpoint_t[i] = self.t
+        self._motors_off(i)
+
+    # ------------------------------------------------------------------ supervisor
+    def emergency_stop(self, i: int) -> None:
+        """Latched: free fall, then LOCKED on the ground whatever follows, until reboot."""
+        if self.mode[i] != _LOCKED and not self._estop[i]:
+            self._do_emergency_stop(i)
+
+    def estop_watchdog(self, i: int) -> None:
+        """Keep-alive; the first one arms a 1 s dead-man switch that stays armed until reboot."""
+        if self.mode[i] == _LOCKED or self._estop[i]:
+            return
+        if not self._wd_armed[i]:
+            self._wd_armed[i] = True
+            self._next_event = -math.inf
+        self._wd_last[i] = self.t
+
+    def reboot(self, i: int) -> None:
+        """Power cycle: LANDED at the current xy on the ground, every latch and timer cleared."""
+        self.pos[i, 2] = self.ground_z
+        self._estop[i] = False
+        self._doomed[i] = False
+        self._crtp[i] = False
+        self._relax_t[i] = math.inf
+        self._wd_armed[i] = False
+        self._wd_last[i] = -math.inf
+        self.crashed[i] = False
+        self.last_setpoint_t[i] = -math.inf
+        self._set_mode(i, _LANDED)
