@@ -1,0 +1,200 @@
+"""Recorder: real MCAP files read back with the real reader; crash, slow-disk and full-disk behaviour."""
+
+from __future__ import annotations
+
+import errno
+import io
+import json
+import re
+import time
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from cfflock.recorder import Recorder, synthetic_run
+
+START = 1_700_000_000_000_000_000
+
+
+def _read_all(path: Path):
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        summary = r.get_summary()
+        msgs = [(s, c, m) for s, c, m in r.iter_messages()]
+    return summary, msgs
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("logs")
+    rec = Recorder(d, "synthetic flock", start_unix_ns=START)
+    info = synthetic_run(rec, duration_s=4.0, n=9, rate_hz=20.0)
+    return rec, info
+
+
+def test_file_name_rename_and_counts(run):
+    rec, info = run
+    path = info["path"]
+    assert path == rec.path and path.suffix == ".mcap" and path.exists()
+    assert not Path(str(path) + ".part").exists() and not list(path.parent.glob("*.part"))
+    assert re.fullmatch(r"\d{8}-\d{6}_synthetic-flock\.mcap", path.name)
+    assert rec.complete and rec.dropped == {} and rec.errors == []
+    summary, msgs = _read_all(path)
+    by_topic = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    want = dict(info["counts"], **{"/summary": 1})
+    assert by_topic == want
+    assert by_topic["/drone/state"] == 9 * 80 and by_topic["/scene"] == 40
+    assert sum(by_topic.values()) == len(msgs)
+
+
+def test_log_times_and_payloads(run):
+    _, info = run
+    summary, msgs = _read_all(info["path"])
+    metrics = [(m.log_time, json.loads(m.data)) for _, c, m in msgs if c.topic == "/metrics"]
+    assert len(metrics) == 80
+    for lt, p in metrics:
+        assert lt == START + round(p["t"] * 1e9)
+    assert metrics[0][1]["clear_obj"] is None  # inf -> null
+    assert summary.statistics.message_start_time == START
+    for _, _, m in msgs:  # never NaN / Infinity tokens
+        assert b"NaN" not in m.data and b"Infinity" not in m.data
+    mission = [json.loads(m.data) for _, c, m in msgs if c.topic == "/mission"][0]
+    assert mission["cfflock_log_version"] == "1.0" and len(mission["drones"]) == 9
+    summ = [json.loads(m.data) for _, c, m in msgs if c.topic == "/summary"][0]
+    assert summ["outcome"] == "completed" and summ["complete"] is True and summ["dropped"] == {}
+    assert summ["drone_stats"]["cf1"]["states"] == 80 and summ["drone_stats"]["cf9"]["estimates"] == 80
+    assert summ["drone_stats"]["cf9"]["vbat_min"] == pytest.approx(4.1 - 0.05 * 3.95 / 4.0 - 0.08)
+
+
+def test_every_message_validates_against_its_embedded_schema(run):
+    _, info = run
+    summary, msgs = _read_all(info["path"])
+    validators = {}
+    names = set()
+    for schema, channel, m in msgs:
+        assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+        doc = json.loads(schema.data)
+        assert doc["type"] == "object" and doc["title"] == schema.name
+        if schema.id not in validators:
+            cls = jsonschema.validators.validator_for(doc)
+            cls.check_schema(doc)
+            validators[schema.id] = cls(doc)
+        validators[schema.id].validate(json.loads(m.data))
+        names.add((channel.topic, schema.name))
+    assert ("/scene", "foxglove.SceneUpdate") in names and ("/tf", "foxglove.FrameTransforms") in names
+    assert ("/log", "foxglove.Log") in names and ("/drone/state", "cfflock.DroneState") in names
+
+
+def test_short_log_payload_is_completed_to_foxglove_log(tmp_path):
+    rec = Recorder(tmp_path, "m", start_unix_ns=START)
+    rec.log("/log", 1.5, {"level": 3, "message": "cf1: land"})
+    p = rec.close({"outcome": "completed"})
+    _, msgs = _read_all(p)
+    schema, _, m = next(x for x in msgs if x[1].topic == "/log")
+    d = json.loads(m.data)
+    jsonschema.validate(d, json.loads(schema.data))
+    assert d["timestamp"] == {"sec": 1_700_000_001, "nsec": 500_000_000} and d["level"] == 3
+
+
+def test_names_are_collision_safe(tmp_path):
+    a = Recorder(tmp_path, "same", start_unix_ns=START)
+    b = Recorder(tmp_path, "same", start_unix_ns=START)
+    assert a.path != b.path
+    pa, pb = a.close({}), b.close({})
+    assert pa.exists() and pb.exists() and pa != pb
+    c = Recorder(tmp_path, "same", start_unix_ns=START)
+    assert c.close({}) not in (pa, pb)
+
+
+def test_exception_in_context_manager_gives_finished_aborted_file(tmp_path):
+    with pytest.raises(RuntimeError):
+        with Recorder(tmp_path, "boom", start_unix_ns=START) as rec:
+            for k in range(50):
+                rec.log("/metrics", k * 0.02, {"t": k * 0.02, "dist_min": 1.0, "comp_max": 1.0,
+                                               "clear_obj": 1.0, "in_window": True, "n_members": 3})
+            raise RuntimeError("controller exploded")
+    assert rec.path.suffix == ".mcap"
+    _, msgs = _read_all(rec.path)
+    summ = json.loads(next(m.data for _, c, m in msgs if c.topic == "/summary"))
+    assert summ["outcome"] == "aborted" and "controller exploded" in summ["reason"]
+    assert sum(c.topic == "/metrics" for _, c, _ in msgs) == 50
+
+
+class SlowFile(io.BytesIO):
+    """A disk that stalls: every write blocks until `stall_until` (monotonic), then it is fast again."""
+
+    stall_until = 0.0
+
+    def write(self, b):
+        while time.monotonic() < self.stall_until:
+            time.sleep(0.01)
+        return super().write(b)
+
+    def close(self):  # keep the bytes readable after Recorder.close()
+        pass
+
+
+class FullDisk(io.BytesIO):
+    """A disk that fills up after `limit` bytes (ENOSPC)."""
+
+    def __init__(self, limit: int):
+        super().__init__()
+        self.limit = limit
+
+    def write(self, b):
+        if self.tell() + len(b) > self.limit:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return super().write(b)
+
+
+def _hammer(rec: Recorder, n: int) -> float:
+    worst = 0.0
+    for k in range(n):
+        t0 = time.perf_counter()
+        rec.log("/drone/state", k * 0.001, {"t": k * 0.001, "drone": "cf1", "index": 0,
+                                            "pos": [0.0, 0.0, 1.0], "truth": None, "setpoint": None,
+                                            "speed": 0.0, "vbat": 4.0,
+                                            "state": "flying", "link": "up", "age_s": 0.0, "member": True})
+        worst = max(worst, time.perf_counter() - t0)
+        assert rec.queued <= rec.queue_max
+    return worst
+
+
+def test_slow_disk_never_blocks_and_counts_drops(tmp_path):
+    files = []
+
+    def opener(path):
+        files.append(SlowFile())
+        return files[-1]
+
+    rec = Recorder(tmp_path, "slow", start_unix_ns=START, queue_max=500, opener=opener, flush_interval_s=0.05)
+    rec.log("/phase", 0.0, {"t": 0.0, "phase": "preflight", "detail": ""})
+    files[0].stall_until = time.monotonic() + 1.5  # the next flush blocks for ~1.5 s
+    time.sleep(0.2)
+    worst = _hammer(rec, 20_000)
+    assert worst < 0.05  # an enqueue, not a write: microseconds in practice
+    dropped = rec.dropped.get("/drone/state", 0)
+    assert dropped > 0 and not rec.complete
+    rec.close({"outcome": "completed"})
+    data = files[0].getvalue()
+    with io.BytesIO(data) as f:
+        r = make_reader(f)
+        summ = json.loads(next(m.data for _, c, m in r.iter_messages(topics="/summary")))
+        n = r.get_summary().statistics.channel_message_counts
+    assert summ["complete"] is False and summ["dropped"]["/drone/state"] == dropped
+    assert sum(n.values()) - 2 + dropped == 20_000  # everything is either in the file or counted
+
+
+def test_full_disk_counts_errors_and_keeps_part(tmp_path):
+    rec = Recorder(tmp_path, "full", start_unix_ns=START, opener=lambda p: FullDisk(20_000), chunk_size=4096,
+                   flush_interval_s=0.05)
+    worst = _hammer(rec, 5000)
+    time.sleep(0.2)
+    worst = max(worst, _hammer(rec, 5000))
+    assert worst < 0.05
+    path = rec.close({"outcome": "completed"})
+    assert path.name.endswith(".mcap.part")  # never finished -> stays .part
+    assert rec.errors and "No space left" in rec.errors[0]
+    assert not rec.complete and rec.dropped["/drone/state"] > 0
