@@ -1,0 +1,242 @@
+"""The `cfflock` command. User mistakes print one line and exit 2; they never show a traceback."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import yaml
+
+from cfflock import __version__
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    pass
+
+
+def _die(msg: str) -> int:
+    print(f"cfflock: error: {msg}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def _parse_set(items: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise UsageError(f"--set {item!r}: expected KEY=VALUE, e.g. --set controller.rate_hz=50")
+        key, value = item.split("=", 1)
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def _parse_faults(items: list[str] | None) -> list[Any]:
+    from cfflock.mock.faults import parse_fault_option
+
+    return [parse_fault_option(s) for s in items or []]
+
+
+def _load(args: argparse.Namespace, **kw: Any):
+    from cfflock.mission import load_mission
+
+    return load_mission(args.mission, overrides=_parse_set(getattr(args, "set", None)), **kw)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    m = _load(args)
+    con = Console()
+    con.print(f"[bold]{m.name}[/bold] ({m.path}): OK — {m.n} drones, controller {m.controller} "
+              f"at {m.rate_hz:g} Hz, preset eps={m.params.eps} N*={m.params.n_star} r_H={m.params.r_neigh}")
+    radios: dict[str, int] = {}
+    for d in m.drones:
+        key = d.uri.split("/")[2] if d.uri.startswith("radio://") else d.uri.split("://")[0]
+        radios[key] = radios.get(key, 0) + 1
+    con.print("radios: " + ", ".join(f"{k}: {v} drones" for k, v in radios.items()))
+    con.print(f"geofence: min {m.fence_min.tolist()} max {m.fence_max.tolist()} margin {m.spec.geofence.margin} m; "
+              f"{len(m.obstacles)} obstacles; thresholds dist {m.thresholds.dist_thr:.2f} clear "
+              f"{m.thresholds.clear_thr:.2f} comp {m.thresholds.comp_thr:.1f} m")
+    t = Table("t [s]", "action", "detail", box=None)
+    for e in m.timeline:
+        detail = f"target {list(e.target)}" if e.target else (f"{e.duration:g} s" if e.action in (
+            "takeoff", "goto_start", "land") else "")
+        t.add_row(f"{e.t:g}", e.action, detail)
+    con.print(t)
+    return 0
+
+
+def _print_result(res: Any, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(res.to_json(), sort_keys=True))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    j = res.to_json()
+    tab = Table(title=f"outcome: {res.outcome}" + (f" ({res.reason})" if res.reason else ""), box=None)
+    tab.add_column("metric")
+    tab.add_column("worst in window", justify="right")
+    tab.add_column("violating ticks", justify="right")
+
+    def f(x: Any) -> str:
+        return "—" if x is None else f"{x:.3f} m"
+
+    tab.add_row("min dist_min", f(j["min_dist_min"]), str(j["violations"]["dist_thr"]))
+    tab.add_row("max comp_max", f(j["max_comp_max"]), str(j["violations"]["comp_thr"]))
+    tab.add_row("min clear_obj", f(j["min_clear_obj"]), str(j["violations"]["clear_thr"]))
+    con.print(tab)
+    con.print(f"window {j['window'][0]:g}–{j['window'][1]:g} s; {j['ticks']} ticks, {j['missed_ticks']} missed, "
+              f"{j['late_ticks']} late; mission {j['mission_time_s']:.1f} s in {j['wall_time_s']:.2f} s wall "
+              f"({j['realtime_factor']:.1f}× real time)")
+    if res.events:
+        con.print(f"{len(res.events)} safety events; first: {res.events[0]}")
+    if res.log_path:
+        con.print(f"log: {res.log_path}" + ("" if res.log_complete else "  [red](incomplete: records dropped)[/red]"))
+
+
+def _run(args: argparse.Namespace, mode: str) -> int:
+    from cfflock.session import RunOptions, run_mission
+
+    kw = {}
+    if mode == "sim":
+        kw = {"drones": args.drones, "controller": args.controller, "llc": args.llc, "seed": args.seed}
+    else:
+        kw = {"seed": getattr(args, "seed", None)}
+    m = _load(args, **kw)
+    faults = _parse_faults(getattr(args, "fault", None))
+    if faults and mode == "real":
+        raise UsageError("--fault needs --mock: faults are injected into simulated drones only")
+    opts = RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
+                      handle_sigint=mode != "sim")
+    live = None
+    if mode != "sim" and not args.no_dashboard and sys.stdout.isatty():
+        from rich.live import Live
+
+        from cfflock.dashboard import render_frame
+
+        live = Live(auto_refresh=False, transient=False)
+        live.start()
+
+        def on_frame(frame: dict[str, Any]) -> None:
+            live.update(render_frame(frame), refresh=True)
+
+        opts.on_frame = on_frame
+    elif mode != "sim" and not args.no_dashboard:
+        def on_frame(frame: dict[str, Any]) -> None:  # not a terminal: one line a second
+            if int(frame["t"] * 4) % 4 == 0:
+                mm = frame["metrics"] or {}
+                print(f"t={frame['t']:6.1f}s phase={frame['phase']} dist_min={mm.get('dist_min', float('nan')):.2f}",
+                      flush=True)
+
+        opts.on_frame = on_frame
+    try:
+        res = run_mission(m, opts)
+    finally:
+        if live is not None:
+            live.stop()
+    _print_result(res, getattr(args, "json", False))
+    if res.log_path and not res.log_complete:
+        return 3
+    return 0 if res.outcome == "completed" else 1
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    if not args.mock:
+        from cfflock.radio.base import RadioUnavailable
+
+        try:
+            return _run(args, "real")
+        except RadioUnavailable as exc:
+            return _die(f"{exc} (use --mock for a dry run on simulated drones)")
+    return _run(args, "mock")
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    return _run(args, "sim")
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from cfflock.replay import ReplayError, replay_command
+
+    try:
+        return replay_command(args)
+    except ReplayError as exc:
+        return _die(str(exc))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cfflock", description="Fly a Crazyflie flock with Spatial Predictive Control.")
+    p.add_argument("--version", action="version", version=f"cfflock {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    c = sub.add_parser("check", help="validate a mission file and print its summary")
+    c.add_argument("mission")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a mission key (dotted path)")
+    c.set_defaults(func=cmd_check)
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("mission", help="mission YAML file")
+        sp.add_argument("--seed", type=int, help="simulation seed (default: the mission's)")
+        sp.add_argument("--log-dir", default="logs", help="where the MCAP log goes (default: logs/)")
+        sp.add_argument("--no-log", action="store_true", help="do not record an MCAP log")
+        sp.add_argument("--fault", action="append", metavar="SPEC",
+                        help="inject a fault, e.g. link_drop@20:cf03:duration=2 (simulated drones only)")
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a mission key (dotted path)")
+
+    f = sub.add_parser("fly", help="fly a mission in real time (real Crazyflies, or --mock)")
+    common(f)
+    f.add_argument("--mock", action="store_true", help="dry run on the mock radio (simulated drones, real time)")
+    f.add_argument("--no-dashboard", action="store_true", help="no live dashboard (for scripts)")
+    f.set_defaults(func=cmd_fly)
+
+    s = sub.add_parser("sim", help="simulate a mission as fast as possible (deterministic)")
+    common(s)
+    s.add_argument("--drones", type=int, help="flock size (missions with a flock: generator)")
+    s.add_argument("--controller", choices=["spc", "pfc"])
+    s.add_argument("--llc", choices=["A", "B"])
+    s.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    s.set_defaults(func=cmd_sim, no_dashboard=True)
+
+    r = sub.add_parser("replay", help="summarise logs: a directory (table of runs) or one MCAP file")
+    r.add_argument("target", help="a log directory or an .mcap / .mcap.part file")
+    r.add_argument("--json", action="store_true")
+    r.add_argument("--plot", metavar="OUT.png")
+    r.add_argument("--watch", action="store_true", help="play the flight back with the dashboard")
+    r.add_argument("--speed", type=float, default=1.0)
+    r.add_argument("--repair", metavar="OUT.mcap", help="write an indexed copy of an unfinished log")
+    r.set_defaults(func=cmd_replay)
+
+    for extra in ("cfflock.mock.vcf", "cfflock.bench"):
+        try:
+            mod = __import__(extra, fromlist=["register"])
+        except ImportError:
+            continue
+        mod.register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cfflock.mission import MissionError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.func(args) or 0)
+    except (MissionError, UsageError) as exc:
+        return _die(str(exc))
+    except KeyboardInterrupt:
+        print("cfflock: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

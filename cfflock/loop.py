@@ -1,0 +1,508 @@
+"""The flight loop: one code path for real flights, wall-clock dry runs and simulated-time runs.
+
+Per tick, at the mission's fixed rate: drain the radio's estimates, run due timeline events, let the
+safety layer judge the flock, run the controller (one batched call for every flock member), pass the
+set-points through the safety filter, stream them, and record. Time comes only from the `Clock`; the
+radio is only called through the `Radio` interface, so the same loop flies cflib, the mock or the UDP
+fleet.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cfflock import metrics as flock_metrics
+from cfflock.clock import Clock
+from cfflock.controller import controller_batch
+from cfflock.mission import Mission
+from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, Estimate, LinkState, Radio
+from cfflock.safety.layer import Action, SafetyLayer, Snapshot
+
+# Ground-station view of each drone's state.
+GROUND, TAKEOFF, HOVER, FLOCK, LANDING, LANDED, LOST, ESTOP = (
+    "ground", "takeoff", "hover", "flock", "landing", "landed", "lost", "estop",
+)
+AIRBORNE_STATES = (TAKEOFF, HOVER, FLOCK, LANDING, LOST)
+FINAL_STATES = (LANDED, ESTOP)
+
+
+@dataclass
+class RunResult:
+    outcome: str  # completed | aborted
+    reason: str
+    ticks: int
+    missed_ticks: int
+    late_ticks: int
+    mission_time: float
+    wall_time: float
+    window: tuple[float, float]
+    worst: dict[str, float]  # min dist_min, max comp_max, min clear_obj over the metric window
+    violations: dict[str, int]  # ticks violating each threshold in the window
+    final_states: list[str]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    lateness_p50: float = 0.0
+    lateness_p99: float = 0.0
+    log_path: str | None = None
+    log_complete: bool = True
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.mission_time / self.wall_time if self.wall_time > 0 else math.inf
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "outcome": self.outcome,
+            "reason": self.reason,
+            "min_dist_min": _finite(self.worst["dist_min"]),
+            "max_comp_max": _finite(self.worst["comp_max"]),
+            "min_clear_obj": _finite(self.worst["clear_obj"]),
+            "violations": self.violations,
+            "window": list(self.window),
+            "ticks": self.ticks,
+            "missed_ticks": self.missed_ticks,
+            "late_ticks": self.late_ticks,
+            "mission_time_s": round(self.mission_time, 6),
+            "wall_time_s": round(self.wall_time, 4),
+            "realtime_factor": round(self.realtime_factor, 2),
+            "final_states": self.final_states,
+            "log": self.log_path,
+            "log_complete": self.log_complete,
+        }
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+class Observer:
+    """Identity observation: every observer sees the estimates the radio delivered."""
+
+    def views(self, est: np.ndarray, t: float) -> np.ndarray:
+        return est
+
+
+class FlightLoop:
+    def __init__(
+        self,
+        mission: Mission,
+        radio: Radio,
+        clock: Clock,
+        *,
+        recorder: Any = None,
+        observer: Any = None,
+        on_frame: Callable[[dict[str, Any]], None] | None = None,
+        frame_every_s: float = 0.25,
+        record_every: int = 1,
+        injector: Any = None,
+        mode: str = "sim",
+    ) -> None:
+        self.m = mission
+        self.radio = radio
+        self.clock = clock
+        self.rec = recorder
+        self.observer = observer or Observer()
+        self.on_frame = on_frame
+        self.frame_every_s = frame_every_s
+        self.record_every = max(1, record_every)
+        self.injector = injector
+        self.mode = mode
+        n = mission.n
+        self.n = n
+        self.ids = [d.id for d in mission.drones]
+        self.hover = np.array([d.hover for d in mission.drones])
+        self.est = np.array([d.spawn for d in mission.drones], float)
+        self.est_t = np.full(n, -np.inf)
+        self.vbat = np.full(n, np.nan)
+        self.sup = np.zeros(n, dtype=np.int64)
+        self.state = [GROUND] * n
+        self.last_sent = self.hover.copy()
+        self.raw = np.full((n, 3), np.nan)
+        self.sent = np.full((n, 3), np.nan)
+        self.target: np.ndarray | None = None
+        self.controller_on = False
+        self.phase = "preflight"
+        self.safety = SafetyLayer(mission)
+        self.events: list[dict[str, Any]] = []
+        self.recent_events: deque[dict[str, Any]] = deque(maxlen=6)
+        self.abort_requested = 0  # 1: land everyone, 2: emergency-stop everyone airborne
+        self.t_start = 0.0
+        self._t = 0.0
+        self._landing_since: float | None = None
+        self._metrics_now: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ bookkeeping
+    def event(self, kind: str, action: str, reason: str, drone: int | None = None) -> None:
+        ev = {"t": round(self._t, 4), "drone": None if drone is None else self.ids[drone], "kind": kind,
+              "action": action, "reason": reason}
+        self.events.append(ev)
+        self.recent_events.append(ev)
+        if self.rec is not None:
+            self.rec.log("/safety/event", self._t, ev)
+            level = 3 if kind in ("abort", "estop", "exception") else 2
+            text = f"{ev['drone'] or 'flock'}: {kind} -> {action}: {reason}"
+            self.rec.log("/log", self._t, {"level": level, "message": text})
+
+    def set_phase(self, phase: str, detail: str = "") -> None:
+        if phase == self.phase:
+            return
+        self.phase = phase
+        if self.rec is not None:
+            self.rec.log("/phase", self._t, {"t": round(self._t, 4), "phase": phase, "detail": detail})
+
+    def members(self) -> np.ndarray:
+        return np.array([s == FLOCK for s in self.state], dtype=bool)
+
+    # ------------------------------------------------------------------ commands
+    def land_drone(self, i: int, reason: str, kind: str = "land") -> None:
+        """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land."""
+        if self.state[i] not in AIRBORNE_STATES or self.state[i] == LANDING:
+            return
+        if self.state[i] in (FLOCK, LOST):
+            self.radio.notify_setpoint_stop(i)
+        self.radio.land(i, 0.0, self.m.spec.safety.land_duration_s if kind != "timeline" else self._land_duration)
+        self.state[i] = LANDING
+        if kind != "timeline":
+            self.event(kind, "land", reason, i)
+
+    def estop_drone(self, i: int, reason: str) -> None:
+        if self.state[i] in FINAL_STATES or self.state[i] == GROUND:
+            return
+        self.radio.emergency_stop(i)
+        self.state[i] = ESTOP
+        self.event("estop", "emergency_stop", reason, i)
+
+    def request_abort(self) -> None:
+        """Operator abort: the first request lands everyone, the second emergency-stops the airborne."""
+        self.abort_requested += 1
+
+    _land_duration = 3.0
+
+    def _run_event(self, ev: Any) -> None:
+        a = ev.action
+        if a == "takeoff":
+            self.set_phase("takeoff")
+            for i in range(self.n):
+                if self.state[i] == GROUND:
+                    h = ev.height if ev.height is not None else float(self.hover[i, 2])
+                    self.radio.takeoff(i, h, ev.duration)
+                    self.state[i] = TAKEOFF
+        elif a == "goto_start":
+            for i in range(self.n):
+                if self.state[i] in (TAKEOFF, HOVER):
+                    self.radio.go_to(i, self.hover[i], ev.duration)
+                    self.state[i] = HOVER
+        elif a == "enable_controller":
+            self.controller_on = True
+            self.set_phase("flock", self.m.controller)
+            for i in range(self.n):
+                if self.state[i] in (TAKEOFF, HOVER):
+                    self.state[i] = FLOCK
+                    self.last_sent[i] = self.hover[i]
+        elif a == "set_target":
+            self.target = np.array(ev.target, float)
+            if self.rec is not None:
+                self.rec.log("/log", self._t, {"level": 1, "message": f"flock target {list(ev.target)}"})
+        elif a == "land":
+            self.set_phase("land")
+            self._land_duration = ev.duration
+            self.controller_on = False
+            for i in range(self.n):
+                self.land_drone(i, "timeline", kind="timeline")
+            self._landing_since = self._t
+
+    # ------------------------------------------------------------------ per tick
+    def _ingest(self, ests: list[Estimate]) -> None:
+        for e in ests:
+            i = e.drone
+            if e.t_recv < self.est_t[i]:
+                continue
+            self.safety.on_estimate(i, e, self.est[i], self.est_t[i])
+            self.est[i] = e.pos
+            self.est_t[i] = e.t_recv
+            self.vbat[i] = e.vbat
+            self.sup[i] = e.supervisor
+
+    def _update_states(self, t: float) -> None:
+        for i in range(self.n):
+            s = self.state[i]
+            if s == LANDING or s == LOST:
+                flying = bool(self.sup[i] & SUP_FLYING)
+                down = not flying and self.est[i, 2] < 0.15 and self.est_t[i] > self.t_start
+                if down or (self.sup[i] & SUP_LOCKED):
+                    self.state[i] = LANDED if not self.sup[i] & SUP_LOCKED else ESTOP
+            elif s == TAKEOFF and t > 0 and self.est[i, 2] > 0.5 * self.hover[i, 2]:
+                self.state[i] = HOVER
+
+    def _snapshot(self, t: float) -> Snapshot:
+        links = [self.radio.link(i).state for i in range(self.n)]
+        return Snapshot(t=t, est=self.est, est_t=self.est_t, vbat=self.vbat, sup=self.sup, states=self.state,
+                        links=links)
+
+    def _apply(self, actions: list[Action]) -> None:
+        for act in actions:
+            idx = range(self.n) if act.drone is None else [act.drone]
+            for i in idx:
+                if act.kind == "estop":
+                    self.estop_drone(i, act.reason)
+                elif act.kind == "lost":
+                    if self.state[i] in (FLOCK, HOVER, TAKEOFF):
+                        # still try the HL handover: if packets get through, the drone lands itself
+                        self.land_drone(i, act.reason, kind="link")
+                        self.state[i] = LOST
+                else:
+                    self.land_drone(i, act.reason, kind=act.cause)
+
+    def _control(self, t: float) -> None:
+        mem = self.members()
+        self.raw[:] = np.nan
+        if not mem.any():
+            return
+        idx = np.flatnonzero(mem)
+        if self.target is None:
+            self.raw[idx] = self.hover[idx]
+        else:
+            obstacles = self.safety.obstacles_with_gaps(self.m.obstacles, self.state, self.est)
+            try:
+                if self.injector is not None:
+                    self.injector.before_controller(t)
+                views = self.observer.views(self.est, t)
+                views = views[idx][:, idx] if views.ndim == 3 else views[idx]
+                self.raw[idx] = controller_batch(self.m.controller, views, self.target, obstacles, self.m.params)
+            except Exception as exc:  # any controller failure lands the flock, it never crashes the loop
+                self.event("exception", "land_all", f"controller raised {type(exc).__name__}: {exc}")
+                self._apply([Action("land", None, f"controller exception: {exc}", "exception")])
+                return
+        sent, evs = self.safety.filter(t, idx, self.raw[idx], self.est[idx], self.last_sent[idx])
+        for i_local, kind, reason in evs:
+            self.event(kind, "clamp", reason, int(idx[i_local]))
+        self.sent[:] = np.nan
+        self.sent[idx] = sent
+        self.last_sent[idx] = sent
+        for k, i in enumerate(idx):
+            self.radio.send_position(int(i), sent[k], 0.0)
+
+    def _stream_lost(self) -> None:
+        """Airborne drones streaming but outside the flock keep receiving their last set-point."""
+        for i in range(self.n):
+            if self.state[i] == LOST and self.radio.link(i).state is LinkState.UP:
+                self.radio.send_position(i, self.last_sent[i], 0.0)
+
+    def _done(self, t: float) -> tuple[bool, str]:
+        if all(s in FINAL_STATES or s == GROUND for s in self.state) and self.phase in ("land", "aborted"):
+            return True, ""
+        if t > self.m.end_time + 15.0:
+            return True, "landing timed out: " + ", ".join(
+                f"{self.ids[i]} {s}" for i, s in enumerate(self.state) if s not in FINAL_STATES)
+        return False, ""
+
+    # ------------------------------------------------------------------ main
+    def preflight(self) -> str | None:
+        """Open links and wait for a first estimate from every drone; returns a no-go reason or None."""
+        deadline = self.m.spec.radio.connect_timeout_s
+        links = self.radio.open(deadline)
+        bad = [f"{self.ids[i]} ({self.m.drones[i].uri}): {info.state.value} {info.detail}".strip()
+               for i, info in links.items() if info.state is not LinkState.UP]
+        if bad:
+            return "link not up: " + "; ".join(bad)
+        t_end = self.clock.now() + min(deadline, 5.0)
+        seen = np.zeros(self.n, bool)
+        while self.clock.now() < t_end:
+            for e in self.radio.poll():
+                seen[e.drone] = True
+                self.est[e.drone], self.vbat[e.drone], self.sup[e.drone] = e.pos, e.vbat, e.supervisor
+                self.est_t[e.drone] = e.t_recv
+            if seen.all():
+                break
+            self.clock.sleep_until(self.clock.now() + 0.01)
+        if not seen.all():
+            return "no estimate from " + ", ".join(self.ids[i] for i in np.flatnonzero(~seen))
+        return self.safety.preflight(self.est, self.vbat, self.sup, self.ids)
+
+    def run(self) -> RunResult:
+        wall0 = time.perf_counter()
+        period = 1.0 / self.m.rate_hz
+        window = self.m.metrics_window()
+        thr = self.m.thresholds
+        worst = {"dist_min": math.inf, "comp_max": 0.0, "clear_obj": math.inf}
+        viol = {"dist_thr": 0, "comp_thr": 0, "clear_thr": 0}
+        ticks = missed = late = 0
+        lateness: list[float] = []
+        if self.rec is not None:
+            self.rec.log("/mission", 0.0, {**self.m.summary_dict(), "yaml": self.m.text, "mode": self.mode})
+        reason = self.preflight()
+        if reason is not None:
+            self.set_phase("aborted", reason)
+            self.event("preflight", "no_go", reason)
+            return self._result("aborted", f"preflight: {reason}", 0, 0, 0, 0.0, wall0, window, worst, viol, [])
+        self.t_start = self.clock.now()
+        self.safety.t_offset = self.t_start
+        if self.injector is not None:
+            self.injector.t0 = self.t_start
+        timeline = deque(self.m.timeline)
+        k = 0
+        outcome, why = "completed", ""
+        next_frame = 0.0
+        truth_fn = getattr(self.radio, "truth", None)
+        try:
+            while True:
+                sched = self.t_start + k * period
+                self.clock.sleep_until(sched)
+                now = self.clock.now()
+                lag = now - sched
+                if lag > period:
+                    skipped = int(lag // period)
+                    missed += skipped
+                    k += skipped
+                    self.safety.on_missed_ticks(skipped * period)
+                if lag > 0.2 * period:
+                    late += 1
+                lateness.append(lag)
+                t = self._t = now - self.t_start
+                tick0 = time.perf_counter()
+
+                self._ingest(self.radio.poll())
+                self._update_states(t)
+                while timeline and timeline[0].t <= t + 1e-9:
+                    ev = timeline.popleft()
+                    if self.abort_requested == 0 and self.phase != "aborted":
+                        self._run_event(ev)
+                if self.abort_requested and self.phase != "aborted":
+                    self._operator_abort()
+                if self.abort_requested >= 2:
+                    for i in range(self.n):
+                        if self.state[i] in AIRBORNE_STATES:
+                            self.estop_drone(i, "second operator abort")
+                actions = self.safety.check(self._snapshot(t))
+                if actions:
+                    self._apply(actions)
+                    if any(a.drone is None for a in actions) and self.phase == "flock":
+                        self.controller_on = False
+                        self.set_phase("land", actions[0].reason)
+                if self.controller_on:
+                    self._control(t)
+                self._stream_lost()
+                for i in self.safety.keepalives_due(t, self.state):
+                    self.radio.keepalive(i)
+                if self.injector is not None:
+                    self.injector.after_tick(self, t)
+
+                truth = truth_fn() if truth_fn is not None else None
+                mem = self.members()
+                pos = (truth if truth is not None else self.est)[mem]
+                dmin = flock_metrics.dist_min(pos)
+                cmax = flock_metrics.comp_max(pos) if len(pos) else 0.0
+                clr = flock_metrics.clear_obj(pos, self.m.obstacles)
+                in_win = window[0] <= t <= window[1] and mem.any()
+                if in_win:
+                    worst["dist_min"] = min(worst["dist_min"], dmin)
+                    worst["comp_max"] = max(worst["comp_max"], cmax)
+                    worst["clear_obj"] = min(worst["clear_obj"], clr)
+                    viol["dist_thr"] += dmin < thr.dist_thr
+                    viol["comp_thr"] += cmax > thr.comp_thr
+                    viol["clear_thr"] += clr < thr.clear_thr
+                self._metrics_now = {"t": round(t, 4), "dist_min": dmin, "comp_max": cmax, "clear_obj": clr,
+                                     "in_window": bool(in_win), "n_members": int(mem.sum())}
+                ticks += 1
+                duration = time.perf_counter() - tick0
+                if self.rec is not None and (ticks % self.record_every == 0):
+                    self._record(t, truth, duration, lag, ticks, missed, late)
+                if self.on_frame is not None and (t >= next_frame or not self.clock.realtime):
+                    if not self.clock.realtime or t >= next_frame:
+                        next_frame = t + self.frame_every_s
+                        self.on_frame(self.frame(t, truth))
+                done, why_done = self._done(t)
+                if done:
+                    if why_done:
+                        outcome, why = "aborted", why_done
+                    elif self.phase == "aborted" or self.abort_requested:
+                        outcome, why = "aborted", self._abort_reason or "operator abort"
+                    elif any(e["kind"] not in ("clamp",) for e in self.events):
+                        why = "completed with safety events"
+                    break
+                k += 1
+        except KeyboardInterrupt:
+            raise
+        finally:
+            pass
+        if outcome == "completed" and any(s == ESTOP for s in self.state):
+            outcome, why = "aborted", "emergency stop"
+        elif outcome == "completed" and any(e["action"] in ("land", "land_all") for e in self.events
+                                            if e["kind"] != "timeline"):
+            outcome, why = "completed", "with safety landings: " + "; ".join(
+                f"{e['drone'] or 'flock'} {e['kind']}" for e in self.events if e["action"] in ("land", "land_all"))
+        return self._result(outcome, why, ticks, missed, late, self._t, wall0, window, worst, viol, lateness)
+
+    _abort_reason = ""
+
+    def _operator_abort(self) -> None:
+        self._abort_reason = "operator abort"
+        self.event("abort", "land_all", "operator abort (Ctrl-C)")
+        self.controller_on = False
+        for i in range(self.n):
+            self.land_drone(i, "operator abort", kind="abort")
+        self.set_phase("aborted", "operator abort")
+
+    def _result(self, outcome, why, ticks, missed, late, t, wall0, window, worst, viol, lateness) -> RunResult:
+        lat = np.array(lateness) if lateness else np.zeros(1)
+        return RunResult(
+            outcome=outcome, reason=why, ticks=ticks, missed_ticks=missed, late_ticks=late, mission_time=t,
+            wall_time=time.perf_counter() - wall0, window=window, worst=worst, violations=viol,
+            final_states=list(self.state), events=self.events,
+            lateness_p50=float(np.percentile(lat, 50)), lateness_p99=float(np.percentile(lat, 99)),
+        )
+
+    # ------------------------------------------------------------------ recording and display
+    def drone_payloads(self, t: float, truth: np.ndarray | None) -> list[dict[str, Any]]:
+        out = []
+        for i in range(self.n):
+            age = t + self.t_start - self.est_t[i]
+            sp = self.sent[i] if self.state[i] == FLOCK else None
+            out.append({
+                "t": round(t, 4), "drone": self.ids[i], "index": i,
+                "pos": [round(float(v), 4) for v in self.est[i]],
+                "truth": None if truth is None else [round(float(v), 4) for v in truth[i]],
+                "setpoint": None if sp is None or not np.all(np.isfinite(sp)) else [round(float(v), 4) for v in sp],
+                "speed": float(self.safety.speed[i]),
+                "vbat": None if not np.isfinite(self.vbat[i]) else round(float(self.vbat[i]), 3),
+                "state": self.state[i],
+                "link": self.radio.link(i).state.value,
+                "age_s": None if not np.isfinite(age) else round(float(age), 4),
+                "member": self.state[i] == FLOCK,
+            })
+        return out
+
+    def frame(self, t: float, truth: np.ndarray | None) -> dict[str, Any]:
+        return {
+            "t": t, "phase": self.phase, "mission": self.m.name, "controller": self.m.controller,
+            "drones": self.drone_payloads(t, truth), "metrics": self._metrics_now,
+            "thresholds": {"dist_thr": self.m.thresholds.dist_thr, "clear_thr": self.m.thresholds.clear_thr,
+                           "comp_thr": self.m.thresholds.comp_thr},
+            "target": None if self.target is None else self.target.tolist(),
+            "events": list(self.recent_events),
+        }
+
+    def _record(self, t, truth, duration, lag, ticks, missed, late) -> None:
+        rec = self.rec
+        for p in self.drone_payloads(t, truth):
+            rec.log("/drone/state", t, p)
+        if truth is not None:
+            rec.log("/truth", t, {"t": round(t, 4), "pos": np.round(truth, 4).tolist()})
+
+        def rows(a: np.ndarray) -> list[Any]:
+            return [None if not np.all(np.isfinite(r)) else [round(float(v), 4) for v in r] for r in a]
+
+        rec.log("/setpoint/raw", t, {"t": round(t, 4), "setpoints": rows(self.raw)})
+        rec.log("/setpoint/sent", t, {"t": round(t, 4), "setpoints": rows(self.sent)})
+        m = dict(self._metrics_now)
+        for key in ("dist_min", "comp_max", "clear_obj"):
+            m[key] = _finite(m[key]) if m else None
+        rec.log("/metrics", t, m)
+        rec.log("/loop/timing", t, {"t": round(t, 4), "tick": ticks, "duration_s": duration, "lateness_s": lag,
+                                    "missed_total": missed, "late_total": late})

@@ -1,0 +1,159 @@
+"""Fault injection for simulated drones and for the ground station itself.
+
+Faults come from a mission's `faults:` list or from `--fault kind@t[:drone][:key=value,...]`. The mock
+radio asks the injector about every estimate and command; the loop asks it before the controller runs
+and after each tick. Every fault is a window [t, t + duration) (duration omitted: for good), so runs
+stay deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cfflock.radio.base import LinkInfo, LinkState
+
+if TYPE_CHECKING:
+    from cfflock.mission import FaultSpec, Mission
+
+FAULT_KINDS = (
+    "link_drop",  # the link dies (socket closed): LOST, no data either way
+    "silent_link",  # bound but mute: link looks up, no estimates, commands vanish
+    "estimate_freeze",  # estimates keep coming with the position frozen
+    "estimate_outliers",  # jumps of `magnitude` m with probability `rate` per estimate
+    "nonfinite_estimate",  # NaN positions
+    "latency_spike",  # `magnitude` s of extra latency both ways
+    "packet_loss",  # drop with probability `rate` both ways
+    "battery_sag",  # the battery reads `magnitude` V lower
+    "controller_exception",  # the controller raises while active
+    "loop_stall",  # the ground station freezes for `magnitude` s once
+)
+DRONE_FAULTS = FAULT_KINDS[:8]
+
+
+class InjectedFault(RuntimeError):
+    """Raised by the controller_exception fault."""
+
+
+def parse_fault_option(spec: str) -> FaultSpec:
+    """`kind@t[:drone][:key=value,...]`, e.g. `link_drop@20:cf03:duration=2`. Raises UsageError."""
+    from cfflock.cli import UsageError
+    from cfflock.mission import FaultSpec
+
+    try:
+        head, *rest = spec.split(":")
+        kind, t = head.split("@")
+        fields: dict[str, Any] = {"kind": kind, "t": float(t)}
+        for part in rest:
+            if "=" in part:
+                for kv in part.split(","):
+                    k, v = kv.split("=")
+                    fields[k] = float(v)
+            elif part:
+                fields["drone"] = part
+    except ValueError:
+        raise UsageError(f"--fault {spec!r}: expected kind@t[:drone][:key=value,...], "
+                         f"e.g. link_drop@20:cf03:duration=2") from None
+    if kind not in FAULT_KINDS:
+        raise UsageError(f"--fault {spec!r}: unknown kind {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
+    try:
+        return FaultSpec(**fields)
+    except Exception as exc:  # pydantic ValidationError
+        raise UsageError(f"--fault {spec!r}: {str(exc).splitlines()[-1].strip()}") from None
+
+
+class FaultInjector:
+    def __init__(self, mission: Mission, faults: list[FaultSpec], clock: Any) -> None:
+        self.clock = clock
+        self.ids = [d.id for d in mission.drones]
+        self.faults = list(faults)
+        self.t0: float | None = None  # mission time 0 on the clock, set by the loop's first tick
+        self.rng = np.random.default_rng(np.random.SeedSequence([mission.seed, 0xFA17]))
+        self._frozen: dict[int, np.ndarray] = {}
+        self._stalled: set[int] = set()
+        self._sagged: set[int] = set()
+        for f in self.faults:
+            if f.drone is None and f.kind in DRONE_FAULTS:
+                pass  # a drone fault without a drone applies to every drone
+
+    # ------------------------------------------------------------------ helpers
+    def _mt(self, t_clock: float) -> float:
+        return t_clock - (self.t0 if self.t0 is not None else math.inf)
+
+    def _active(self, kind: str, i: int | None, t_clock: float) -> list[FaultSpec]:
+        t = self._mt(t_clock)
+        out = []
+        for f in self.faults:
+            if f.kind != kind:
+                continue
+            if i is not None and f.drone is not None and f.drone != self.ids[i]:
+                continue
+            end = f.t + f.duration if f.duration is not None else math.inf
+            if f.t <= t < end:
+                out.append(f)
+        return out
+
+    # ------------------------------------------------------------------ mock radio hooks
+    def link_dead(self, i: int, t: float) -> bool:
+        return bool(self._active("link_drop", i, t))
+
+    def update_links(self, radio: Any, t: float) -> None:
+        for i in range(radio.n):
+            dead = bool(self._active("link_drop", i, t))
+            state = radio.link(i).state
+            if dead and state is LinkState.UP:
+                radio.set_link(i, LinkInfo(LinkState.LOST, "injected link drop"))
+            elif not dead and state is LinkState.LOST and self.t0 is not None:
+                radio.set_link(i, LinkInfo(LinkState.UP, "link back"))
+            f = self._active("battery_sag", i, t)
+            radio.fleet.battery_offset[i] = -(f[0].magnitude or 0.5) if f else 0.0
+
+    def on_estimate(self, i: int, t: float, pos: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        if self._active("silent_link", i, t):
+            return pos, 0.0, True
+        loss = self._active("packet_loss", i, t)
+        if loss and self.rng.random() < (loss[0].rate if loss[0].rate is not None else 0.5):
+            return pos, 0.0, True
+        if self._active("estimate_freeze", i, t):
+            pos = self._frozen.setdefault(i, np.array(pos, float))
+        else:
+            self._frozen.pop(i, None)
+        out = self._active("estimate_outliers", i, t)
+        if out and self.rng.random() < (out[0].rate if out[0].rate is not None else 0.2):
+            d = self.rng.normal(size=3)
+            pos = pos + (out[0].magnitude or 1.0) * d / np.linalg.norm(d)
+        if self._active("nonfinite_estimate", i, t):
+            pos = np.full(3, np.nan)
+        spike = self._active("latency_spike", i, t)
+        return pos, (spike[0].magnitude or 0.3) if spike else 0.0, False
+
+    def on_command(self, i: int, t: float) -> tuple[float, bool]:
+        if self._active("silent_link", i, t):
+            return 0.0, True
+        loss = self._active("packet_loss", i, t)
+        if loss and self.rng.random() < (loss[0].rate if loss[0].rate is not None else 0.5):
+            return 0.0, True
+        spike = self._active("latency_spike", i, t)
+        return (spike[0].magnitude or 0.3) if spike else 0.0, False
+
+    # ------------------------------------------------------------------ ground-station hooks
+    def before_controller(self, t: float) -> None:
+        if self.t0 is None:
+            return
+        if self._active("controller_exception", None, self.t0 + t):
+            raise InjectedFault(f"injected controller exception at t = {t:.2f} s")
+
+    def after_tick(self, loop: Any, t: float) -> None:
+        if self.t0 is None:
+            self.t0 = loop.t_start
+        for k, f in enumerate(self.faults):
+            if f.kind == "loop_stall" and k not in self._stalled and t >= f.t:
+                self._stalled.add(k)
+                stall = f.magnitude or 1.0
+                if hasattr(self.clock, "advance"):
+                    self.clock.advance(stall)
+                else:
+                    time.sleep(stall)

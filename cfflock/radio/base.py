@@ -1,0 +1,99 @@
+"""The one interface every radio implements: the real cflib adapter, the in-process mock, the UDP fleet.
+
+It is shaped by how cflib really behaves (cflib-notes §4, §7): estimates arrive asynchronously per drone
+with timestamps; every command is fire-and-forget; links are slow to open, can die or go silent; take-off
+and landing go through the high-level commander. Nothing here may block the flight loop: `poll()` only
+drains what has arrived, and commands only enqueue.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+class LinkState(enum.Enum):
+    CONNECTING = "connecting"
+    UP = "up"
+    LOST = "lost"  # was up, then died (socket error, cflib connection_lost)
+    FAILED = "failed"  # never came up within the deadline
+    CLOSED = "closed"
+
+
+# supervisor.info bits (cflib-notes §4, "Variables to log")
+SUP_CAN_BE_ARMED = 1 << 0
+SUP_ARMED = 1 << 1
+SUP_AUTO_ARMED = 1 << 2
+SUP_CAN_FLY = 1 << 3
+SUP_FLYING = 1 << 4
+SUP_TUMBLED = 1 << 5
+SUP_LOCKED = 1 << 6
+SUP_CRASHED = 1 << 7
+SUP_HL_ACTIVE = 1 << 8
+SUP_HL_TRAJ_FINISHED = 1 << 9
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One log packet as the ground station received it."""
+
+    drone: int  # index in mission order
+    t_recv: float  # ground-station clock time of arrival, s
+    t_drone: float  # drone timestamp, s
+    pos: np.ndarray  # (3,) position estimate, m
+    yaw_deg: float
+    vbat: float  # V
+    supervisor: int  # supervisor.info bits
+    var: np.ndarray | None = None  # kalman position variance (3,), when logged
+
+
+@dataclass(frozen=True)
+class LinkInfo:
+    state: LinkState
+    detail: str = ""
+
+
+@runtime_checkable
+class Radio(Protocol):
+    """Every call returns at once; implementations queue work on their own threads where it could stall."""
+
+    def open(self, deadline_s: float) -> dict[int, LinkInfo]:
+        """Open every link in parallel; returns per drone within `deadline_s` whatever happened."""
+        ...
+
+    def poll(self) -> list[Estimate]:
+        """Estimates received since the last call, in arrival order."""
+        ...
+
+    def send_position(self, i: int, xyz: np.ndarray, yaw_deg: float = 0.0) -> None: ...
+
+    def takeoff(self, i: int, height: float, duration_s: float) -> None: ...
+
+    def land(self, i: int, height: float, duration_s: float) -> None: ...
+
+    def go_to(self, i: int, xyz: np.ndarray, duration_s: float) -> None: ...
+
+    def notify_setpoint_stop(self, i: int) -> None: ...
+
+    def emergency_stop(self, i: int) -> None: ...
+
+    def keepalive(self, i: int) -> None:
+        """The supervisor's emergency-stop watchdog keep-alive (1 s timeout once armed)."""
+        ...
+
+    def link(self, i: int) -> LinkInfo: ...
+
+    def close(self) -> None:
+        """Close every link. Only call with every drone on the ground: closing cuts motors."""
+        ...
+
+    def truth(self) -> np.ndarray | None:
+        """Ground-truth positions (n, 3) in simulation; None on real hardware."""
+        ...
+
+
+class RadioUnavailable(Exception):
+    """No radio can be used (no Crazyradio plugged in, cflib missing): a one-line message for the user."""

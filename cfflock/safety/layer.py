@@ -1,0 +1,189 @@
+"""The safety layer between the controller and the radio.
+
+It holds the little state the rules need (debounce timers, last accepted estimates, keep-alive schedule)
+but does no I/O and reads no clock: the loop hands it the time and the flock's state each tick, and
+executes the `Action`s it returns (land through the HL commander, emergency stop) itself.
+
+Decisions (docs/safety.md): a single implausible estimate is rejected, not acted on (LPS outliers are
+real); a drone is landed only when its estimates stay invalid for `INVALID_HOLD_S`. A drone that leaves
+the flock (landing, lost) becomes a vertical cylinder of `lost_drone_radius` at its last known position,
+so the flock's separation and obstacle terms reform the flock around the gap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cfflock.radio.base import SUP_CAN_FLY, SUP_LOCKED, LinkState
+from cfflock.safety import rules
+
+if TYPE_CHECKING:
+    from cfflock.mission import Mission
+
+INVALID_HOLD_S = 0.3  # estimates rejected for this long → the drone is landed
+JUMP_MARGIN_M = 0.35  # noise allowance on top of max_speed·dt before an estimate counts as a jump
+AIRBORNE = ("takeoff", "hover", "flock", "landing", "lost")
+CONTROLLED = ("takeoff", "hover", "flock")
+
+
+@dataclass(frozen=True)
+class Action:
+    kind: str  # land | estop | lost
+    drone: int | None  # None: every drone
+    reason: str
+    cause: str  # geofence | link | estimate | battery | overrun | exception | abort
+
+
+@dataclass
+class Snapshot:
+    t: float  # mission time
+    est: np.ndarray
+    est_t: np.ndarray  # receive time on the loop's clock (mission time + t_start)
+    vbat: np.ndarray
+    sup: np.ndarray
+    states: list[str]
+    links: list[LinkState]
+    t_offset: float = 0.0
+
+
+class SafetyLayer:
+    def __init__(self, mission: Mission) -> None:
+        self.m = mission
+        self.cfg = mission.spec.safety
+        self.fence = mission.spec.geofence
+        n = mission.n
+        self.n = n
+        self.speed = np.zeros(n)
+        self._invalid_since = np.full(n, np.inf)
+        self._low_since = np.full(n, np.inf)
+        self._crit_since = np.full(n, np.inf)
+        self._rejected = np.zeros(n, dtype=np.int64)
+        self._reason = [""] * n
+        self._overrun_s = 0.0
+        self._next_keepalive = 0.0
+        self._done: set[tuple[str, int | None]] = set()
+        self.t_offset = 0.0
+        self.rejected_total = 0
+
+    # ----------------------------------------------------------------- inputs
+    def on_estimate(self, i: int, e: Any, prev: np.ndarray, prev_t: float) -> bool:
+        """Accept or reject one estimate; rejected ones leave the last accepted estimate in place."""
+        var_bad = e.var is not None and np.any(np.asarray(e.var) > self.cfg.max_variance)
+        dt = e.t_recv - prev_t
+        jump = rules.implausible_jump(prev, e.pos, dt, self.cfg.max_speed, JUMP_MARGIN_M) if np.isfinite(prev_t) else (
+            not np.all(np.isfinite(e.pos)))
+        if jump or var_bad:
+            self._rejected[i] += 1
+            self.rejected_total += 1
+            self._reason[i] = ("estimator variance above limit" if var_bad else
+                               "non-finite estimate" if not np.all(np.isfinite(e.pos)) else
+                               "estimate jumped further than the drone can fly")
+            if not np.isfinite(self._invalid_since[i]):
+                self._invalid_since[i] = e.t_recv
+            return False
+        self._invalid_since[i] = np.inf
+        if np.isfinite(prev_t) and dt > 1e-3:
+            self.speed[i] = float(np.linalg.norm(e.pos - prev) / dt)
+        return True
+
+    def on_missed_ticks(self, seconds: float) -> None:
+        self._overrun_s = max(self._overrun_s, seconds)
+
+    # ----------------------------------------------------------------- per-tick decisions
+    def check(self, s: Snapshot) -> list[Action]:
+        out: list[Action] = []
+        now = s.t + self.t_offset
+        ctrl = np.array([st in CONTROLLED for st in s.states])
+        air = np.array([st in AIRBORNE for st in s.states])
+
+        def once(kind: str, drone: int | None, reason: str, cause: str) -> None:
+            key = (cause, drone)
+            if key not in self._done:
+                self._done.add(key)
+                out.append(Action(kind, drone, reason, cause))
+
+        if self._overrun_s > self.cfg.loop_overrun_s and air.any():
+            once("land", None, f"control loop stalled for {self._overrun_s:.2f} s "
+                 f"(limit {self.cfg.loop_overrun_s} s)", "overrun")
+        self._overrun_s = 0.0
+
+        age = now - s.est_t
+        lost = (rules.stale(age, self.cfg.link_timeout_s) |
+                np.array([ln in (LinkState.LOST, LinkState.FAILED, LinkState.CLOSED) for ln in s.links])) & ctrl
+        for i in np.flatnonzero(lost):
+            link = s.links[i].value
+            why = f"link {link}" if s.links[i] is not LinkState.UP else (
+                f"no estimate for {age[i]:.2f} s (timeout {self.cfg.link_timeout_s} s)")
+            once("lost", int(i), why, "link")
+
+        invalid = ctrl & np.isfinite(self._invalid_since) & (now - self._invalid_since >= INVALID_HOLD_S)
+        for i in np.flatnonzero(invalid & ~lost):
+            once("land", int(i), f"{self._reason[i]} for {now - self._invalid_since[i]:.2f} s", "estimate")
+
+        out_mask = rules.outside_fence(s.est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
+        for i in np.flatnonzero(out_mask & ctrl & ~lost):
+            p = np.round(s.est[i], 2).tolist()
+            if self.fence.on_breach == "land_all":
+                once("land", None, f"drone {self.m.drones[i].id} at {p} outside the geofence", "geofence")
+            else:
+                once("land", int(i), f"estimate {p} outside the geofence by more than "
+                     f"{self.fence.outside_tolerance} m", "geofence")
+
+        vb = np.where(np.isfinite(s.vbat), s.vbat, np.inf)
+        low, self._low_since = rules.sustained(vb < self.cfg.battery_land_v, self._low_since, now,
+                                               self.cfg.battery_sustain_s)
+        crit, self._crit_since = rules.sustained(vb < self.cfg.battery_critical_v, self._crit_since, now,
+                                                 min(1.0, self.cfg.battery_sustain_s))
+        if np.any(crit & air):
+            i = int(np.flatnonzero(crit & air)[0])
+            once("land", None, f"battery of {self.m.drones[i].id} critical ({vb[i]:.2f} V < "
+                 f"{self.cfg.battery_critical_v} V)", "battery_critical")
+        for i in np.flatnonzero(low & ctrl):
+            once("land", int(i), f"battery {vb[i]:.2f} V below {self.cfg.battery_land_v} V for "
+                 f"{self.cfg.battery_sustain_s} s", "battery")
+        return out
+
+    def filter(self, t: float, idx: np.ndarray, raw: np.ndarray, est: np.ndarray,
+               last_safe: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str, str]]]:
+        """Whatever the controller produced, return finite set-points inside the fence."""
+        sp, held, shortened = rules.sanitize(raw, est, last_safe, self.cfg.max_step)
+        sp, clamped = rules.clamp_to_fence(sp, self.m.fence_min, self.m.fence_max, self.fence.margin)
+        events = []
+        for k in np.flatnonzero(held):
+            events.append((int(k), "setpoint", "non-finite controller output; holding last safe set-point"))
+        for k in np.flatnonzero(shortened & ~held):
+            events.append((int(k), "setpoint", f"step longer than max_step {self.cfg.max_step} m shortened"))
+        for k in np.flatnonzero(clamped):
+            events.append((int(k), "geofence", "set-point clamped inside the fence"))
+        return sp, events
+
+    def keepalives_due(self, t: float, states: list[str]) -> list[int]:
+        """The emergency-stop watchdog keep-alive, sent by the safety layer, not the controller."""
+        if not self.cfg.watchdog or t < self._next_keepalive:
+            return []
+        self._next_keepalive = t + 1.0 / self.cfg.keepalive_hz
+        return [i for i, st in enumerate(states) if st in AIRBORNE]
+
+    def obstacles_with_gaps(self, obstacles: np.ndarray, states: list[str], est: np.ndarray) -> np.ndarray:
+        gone = [i for i, st in enumerate(states) if st in ("landing", "lost")]
+        if not gone:
+            return obstacles
+        return np.vstack([obstacles, rules.gap_obstacles(est[gone], self.cfg.lost_drone_radius)])
+
+    def preflight(self, est: np.ndarray, vbat: np.ndarray, sup: np.ndarray, ids: list[str]) -> str | None:
+        """Go/no-go for the whole fleet before take-off."""
+        problems = []
+        for i, name in enumerate(ids):
+            if not np.isfinite(vbat[i]) or vbat[i] < self.cfg.battery_launch_v:
+                problems.append(f"{name} battery {vbat[i]:.2f} V < launch threshold {self.cfg.battery_launch_v} V")
+            if sup[i] & SUP_LOCKED:
+                problems.append(f"{name} supervisor locked (reboot needed)")
+            elif not sup[i] & SUP_CAN_FLY:
+                problems.append(f"{name} supervisor says it cannot fly")
+        inside = ~rules.outside_fence(est, self.m.fence_min, self.m.fence_max, 0.0)
+        for i in np.flatnonzero(~inside):
+            problems.append(f"{ids[i]} estimate {np.round(est[i], 2).tolist()} outside the geofence")
+        return "; ".join(problems) or None
