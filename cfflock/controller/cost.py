@@ -219,7 +219,8 @@ def gradient_terms(
     diff = q - p
     d = _norm(diff)
     ids = None if nbr_ids is None else np.asarray(nbr_ids).reshape(len(q))
-    sep_vec = _sep_vectors(diff, d, params, lambda: coincident_dirs(self_id, ids, (len(q),))).sum(0)
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite input -> non-finite g -> caller holds
+        sep_vec = _sep_vectors(diff, d, params, lambda: coincident_dirs(self_id, ids, (len(q),))).sum(0)
     terms = _grad_terms_from_sums(
         p[None], q.sum(0)[None], sep_vec[None], np.array([len(q)]), as_target(target),
         as_obstacles(obstacles), params,
