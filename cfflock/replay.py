@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -221,7 +222,7 @@ def _load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) -
         finished, recovered = False, True
         if footer and not err:
             note = "log index damaged; read by linear scan"
-        elif not footer and err in ("", "EndOfFile"):
+        elif not footer and err in ("", "EndOfFile", "error"):  # error = struct.error: cut mid-record
             note = "unfinished log"
         else:
             note = f"damaged log ({err})" if err else "damaged log"
@@ -683,7 +684,6 @@ def replay_command(args) -> int:
     from rich.console import Console
 
     con = Console()
-    err = Console(stderr=True)
     try:
         target = Path(args.target)
         if target.is_dir():
@@ -702,7 +702,7 @@ def replay_command(args) -> int:
             return 0
         s = summarize(target)
         if s.get("recovered"):
-            err.print(s["note"])
+            print(s["note"], file=sys.stderr)
         if getattr(args, "json", False):
             print(json.dumps(_jsonable(s), indent=1))
         elif not getattr(args, "watch", False):
@@ -715,7 +715,7 @@ def replay_command(args) -> int:
             _watch(target, float(getattr(args, "speed", 1.0) or 1.0), con)
         return 0
     except ReplayError as e:
-        err.print(f"error: {e}", markup=False, highlight=False)
+        print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -1,0 +1,244 @@
+"""Replay: summaries of real logs, recovery of unfinished logs (incl. a SIGKILLed recorder), repair,
+fuzzing with truncations and bit flips, run tables, plots, the replay command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from cfflock import recorder as recmod
+from cfflock import replay
+from cfflock.recorder import Recorder, synthetic_run
+from cfflock.replay import ReplayError
+
+START = 1_700_000_000_000_000_000
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs")
+    big = synthetic_run(Recorder(d, "nine", start_unix_ns=START), duration_s=4.0, n=9, rate_hz=20.0)
+    # a small multi-chunk log for fuzzing: 3 drones, small chunks
+    small = synthetic_run(Recorder(d, "small", start_unix_ns=START + 10**9, chunk_size=4096), duration_s=2.0,
+                          n=3, rate_hz=20.0, scene_hz=5.0)
+    return d, big, small
+
+
+def test_summarize_numbers(logs):
+    _, big, _ = logs
+    s = replay.summarize(big["path"])
+    assert s["mission"] == "nine" and s["controller"] == "spc" and len(s["drones"]) == 9
+    assert s["outcome"] == "completed" and s["log_complete"] and not s["recovered"] and s["finished"]
+    assert s["duration_s"] == pytest.approx(3.95)
+    assert [p["phase"] for p in s["phases"]] == ["preflight", "takeoff", "flock", "land", "landed"]
+    assert [p["t"] for p in s["phases"]] == pytest.approx([0.0, 0.4, 1.0, 3.4, 3.95])
+    assert [e["t"] for e in s["events"]] == pytest.approx([2.0, 2.45])
+    dm, co, cm = s["metrics"]["dist_min"], s["metrics"]["clear_obj"], s["metrics"]["comp_max"]
+    assert dm["min"] == 0.15 and dm["threshold"] == 0.20
+    assert dm["violations"] == [pytest.approx([1.8, 2.15])]  # 0.45T..0.55T, last sample before 2.2
+    assert co["violations"] == [pytest.approx([2.4, 2.55])] and co["min"] == 0.25
+    assert cm["violations"] == [] and cm["max"] < 4.0
+    assert dm["samples"] == 48  # only in_window samples (1.0 <= t < 3.4)
+    cf9 = s["drone_stats"]["cf9"]
+    assert cf9["vbat_min"] == pytest.approx(4.1 - 0.05 * 3.95 / 4 - 0.08)
+    assert cf9["estimate_rate_hz"] == pytest.approx(20.0) and cf9["age_max_s"] == pytest.approx(0.012)
+    tm = s["timing"]
+    assert tm["ticks"] == 80 and tm["late"] == 2 and tm["missed"] == 0
+    assert tm["lateness_p50_s"] == pytest.approx(0.0002) and tm["lateness_p99_s"] > 0.001
+    json.dumps(s, allow_nan=False)
+
+
+def test_unfinished_log_is_recovered_and_stats_match(logs, tmp_path):
+    _, _, small = logs
+    data = small["path"].read_bytes()
+    part = tmp_path / "cut.mcap.part"
+    part.write_bytes(data[: int(len(data) * 0.6)])
+    s = replay.summarize(part)
+    assert s["recovered"] and not s["finished"] and s["outcome"] == "unfinished" and not s["log_complete"]
+    assert "unfinished log, recovered up to t = " in s["note"]
+    assert 0.3 < s["recovered_up_to_s"] < 1.95
+    assert s["drone_stats"]["cf1"]["states"] > 0  # recomputed from the messages (no /summary)
+    full = replay.summarize(small["path"])
+    assert full["drone_stats"]["cf1"]["states"] == 40
+    redo = replay._analyse(replay._load(small["path"], None))  # same numbers from the raw messages
+    assert redo["drone_stats"]["cf1"]["vbat_min"] == pytest.approx(full["drone_stats"]["cf1"]["vbat_min"])
+
+
+def test_repair_gives_indexed_file(logs, tmp_path):
+    _, _, small = logs
+    data = small["path"].read_bytes()
+    part = tmp_path / "cut.mcap.part"
+    part.write_bytes(data[: int(len(data) * 0.7)])
+    out = tmp_path / "fixed.mcap"
+    res = replay.repair(part, out)
+    assert res["messages"] > 0
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        summ = r.get_summary()
+        assert summ is not None and summ.chunk_indexes
+        assert summ.statistics.message_count == res["messages"] == sum(1 for _ in r.iter_messages())
+    s = replay.summarize(out)
+    assert s["finished"] and not s["recovered"]
+    assert s["recovered_up_to_s"] is None and s["mission"] == "small"
+
+
+def test_frames_for_playback(logs):
+    _, big, _ = logs
+    fr = list(replay.frames(big["path"]))
+    assert len(fr) == 80
+    f = fr[40]
+    assert f["t"] == pytest.approx(2.0) and f["phase"] == "flock" and len(f["drones"]) == 9
+    assert [d["drone"] for d in f["drones"]] == [f"cf{i}" for i in range(1, 10)]
+    assert f["metrics"]["t"] == pytest.approx(2.0) and f["thresholds"]["dist_thr"] == 0.2
+    assert len(f["events"]) == 1 and f["mission"]["name"] == "nine"
+
+
+def test_bad_inputs_give_one_line_errors(tmp_path, monkeypatch):
+    cases = {"text.mcap": b"hello world, not mcap\n", "empty.mcap": b"", "magic.mcap": b"\x89MCAP0\r\n"}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(ReplayError) as ei:
+            replay.summarize(tmp_path / name)
+        assert "\n" not in str(ei.value)
+    with pytest.raises(ReplayError, match="no such file"):
+        replay.summarize(tmp_path / "missing.mcap")
+    monkeypatch.setattr(recmod, "LOG_VERSION", "2.0")
+    fut = synthetic_run(Recorder(tmp_path / "future", "future", start_unix_ns=START), duration_s=0.5)
+    with pytest.raises(ReplayError, match="newer"):
+        replay.summarize(fut["path"])
+
+
+def _exercise(path: Path) -> None:
+    """Every reader entry point: ReplayError or a result, nothing else."""
+    for fn in (replay.summarize, lambda p: list(replay.frames(p)),
+               lambda p: replay.repair(p, p.with_name("rep.mcap"))):
+        try:
+            fn(path)
+        except ReplayError as e:
+            assert str(e) and "\n" not in str(e)
+
+
+def test_fuzz_truncations_and_bit_flips(logs, tmp_path):
+    _, _, small = logs
+    data = small["path"].read_bytes()
+    rng = random.Random(1234)
+    target = tmp_path / "fuzz.mcap"
+    offsets = sorted({0, 1, 7, 8, 9, 20, 50, len(data) - 1, len(data) - 8, len(data) - 30}
+                     | {rng.randrange(len(data)) for _ in range(40)})
+    for off in offsets:
+        target.write_bytes(data[:off])
+        _exercise(target)
+    for _ in range(80):
+        b = bytearray(data)
+        for _ in range(rng.choice([1, 1, 2, 8])):
+            i = rng.randrange(len(b))
+            b[i] ^= 1 << rng.randrange(8)
+        target.write_bytes(bytes(b))
+        _exercise(target)
+    for _ in range(10):  # garbage spliced into the middle
+        i = rng.randrange(8, len(data))
+        target.write_bytes(data[:i] + os.urandom(64) + data[i:])
+        _exercise(target)
+
+
+def test_list_runs_mixed_directory(logs, tmp_path):
+    _, big, small = logs
+    (tmp_path / big["path"].name).write_bytes(big["path"].read_bytes())
+    cut = small["path"].read_bytes()
+    (tmp_path / "20231114-221321_small.mcap.part").write_bytes(cut[: len(cut) // 2])
+    (tmp_path / "garbage.mcap").write_bytes(os.urandom(500))
+    (tmp_path / "notes.txt").write_text("ignored")
+    runs = replay.list_runs(tmp_path)
+    assert len(runs) == 3
+    by = {Path(r.path).name: r for r in runs}
+    fin = by[big["path"].name]
+    assert fin.outcome == "completed" and fin.complete and fin.drones == 9 and fin.controller == "spc"
+    assert fin.worst["dist_min"] == {"value": 0.15, "threshold": 0.2, "violated": True}
+    assert fin.worst["comp_max"]["violated"] is False
+    unf = by["20231114-221321_small.mcap.part"]
+    assert unf.outcome == "unfinished" and unf.recovered and not unf.complete and unf.error is None
+    assert by["garbage.mcap"].error and "not an MCAP file" in by["garbage.mcap"].error
+    from rich.console import Console
+
+    Console(file=open(os.devnull, "w"), width=150).print(replay.render_run_table(runs))
+
+
+def test_plot_writes_png(logs, tmp_path):
+    from cfflock.plots import plot
+
+    _, big, _ = logs
+    out = plot(big["path"], tmp_path / "run.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
+
+
+def _ns(**kw):
+    base = dict(target=None, json=False, plot=None, watch=False, speed=1.0, repair=None)
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def test_replay_command(logs, tmp_path, capsys):
+    d, big, _ = logs
+    assert replay.replay_command(_ns(target=str(big["path"]), json=True)) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["metrics"]["dist_min"]["violations"] == [pytest.approx([1.8, 2.15])]
+    assert replay.replay_command(_ns(target=str(d), json=True)) == 0
+    assert len(json.loads(capsys.readouterr().out)) == 2
+    assert replay.replay_command(_ns(target=str(big["path"]))) == 0
+    assert "dist_min" in capsys.readouterr().out
+    (tmp_path / "bad.mcap").write_bytes(b"junk")
+    assert replay.replay_command(_ns(target=str(tmp_path / "bad.mcap"))) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+    assert replay.replay_command(_ns(target=str(big["path"]), watch=True, speed=50.0)) == 0
+
+
+KILL_CHILD = textwrap.dedent("""
+    import sys, time
+    from cfflock.recorder import Recorder
+    rec = Recorder(sys.argv[1], "killme")
+    t0 = time.monotonic()
+    print(t0, rec.path, flush=True)
+    k = 0
+    while True:
+        t = time.monotonic() - t0
+        rec.log("/metrics", t, {"t": t, "dist_min": 0.5, "comp_max": 1.0, "clear_obj": 1.0,
+                                "in_window": True, "n_members": 9})
+        k += 1
+        time.sleep(0.002)
+""")
+
+
+@pytest.mark.slow
+def test_sigkill_loses_at_most_one_second(tmp_path):
+    p = subprocess.Popen([sys.executable, "-c", KILL_CHILD, str(tmp_path)], stdout=subprocess.PIPE, text=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    try:
+        t0_s, path_s = p.stdout.readline().split()
+        t0 = float(t0_s)
+        time.sleep(2.5)
+        t_kill = time.monotonic() - t0
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    path = Path(path_s)
+    assert path.name.endswith(".mcap.part") and path.exists()
+    data = replay.load(path, ("/metrics",))
+    assert data.recovered and "unfinished log, recovered up to t = " in data.note
+    ts = [m["t"] for m in data.payloads("/metrics")]
+    assert len(ts) > 400  # ~500 msg/s
+    assert t_kill - 1.0 <= max(ts) <= t_kill
+    s = replay.summarize(path)
+    assert s["outcome"] == "unfinished" and s["recovered_up_to_s"] == pytest.approx(max(ts), abs=1e-6)
