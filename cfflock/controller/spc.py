@@ -132,7 +132,7 @@ def _dense_rows(
     n = V.shape[0]
     vec = _sep_vectors(diff, d, params, lambda: coincident_dirs(own[:, None], np.arange(n)[None, :],
                                                                  d.shape), mask)
-    sep_vec = np.einsum("cn,cnk->ck", Mf, vec)
+    sep_vec = np.matmul(Mf[:, None, :], vec)[:, 0, :]
     g = _sum_terms(_grad_terms_from_sums(Pc, Sq, sep_vec, m, target, obs, params))
     if kind == "pfc":
         return pfc_from_gradient(Pc, g, params)
@@ -142,9 +142,9 @@ def _dense_rows(
     dX = X[:, :, None, :] - Vq[:, None, :, :]
     d2 = (dX * dX).sum(-1)
     s = np.maximum(np.sqrt(d2) - 2.0 * params.r_drone, params.hat0)
-    Mk = Mf[:, None, :]
-    coh_sum = (d2 * Mk).sum(-1)
-    sep_sum = (Mk / (s * s)).sum(-1)
+    Mc = Mf[:, :, None]  # neighbour sums as batched mat-vec products (fewer, faster calls than reduce)
+    coh_sum = np.matmul(d2, Mc)[..., 0]
+    sep_sum = np.matmul(1.0 / (s * s), Mc)[..., 0]
     C = _sum_terms(_cand_terms_from_sums(X, coh_sum, sep_sum, Sq, m, target, obs, params))
     return _select(Pc, X, C, N, ok, params)
 
