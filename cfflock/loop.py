@@ -31,6 +31,7 @@ GROUND, TAKEOFF, HOVER, FLOCK, LANDING, LANDED, LOST, ESTOP = (
 )
 AIRBORNE_STATES = (TAKEOFF, HOVER, FLOCK, LANDING, LOST)
 FINAL_STATES = (LANDED, ESTOP)
+PREFLIGHT_LISTEN_S = 0.5
 
 
 @dataclass
@@ -219,15 +220,24 @@ class FlightLoop:
 
     # ------------------------------------------------------------------ per tick
     def _ingest(self, ests: list[Estimate]) -> None:
+        """Keep the newest estimate per drone; the safety layer accepts or rejects them all at once."""
+        if not ests:
+            return
+        latest: dict[int, Estimate] = {}
         for e in ests:
-            i = e.drone
-            if e.t_recv < self.est_t[i]:
-                continue
-            self.safety.on_estimate(i, e, self.est[i], self.est_t[i])
-            self.est[i] = e.pos
-            self.est_t[i] = e.t_recv
-            self.vbat[i] = e.vbat
-            self.sup[i] = e.supervisor
+            if e.t_recv >= self.est_t[e.drone]:
+                latest[e.drone] = e
+        idx = np.fromiter(latest, dtype=np.intp, count=len(latest))
+        es = list(latest.values())
+        pos = np.array([e.pos for e in es], float).reshape(-1, 3)
+        t_recv = np.array([e.t_recv for e in es])
+        var = [e.var for e in es]
+        ok = self.safety.on_estimates(idx, pos, t_recv, var, self.est[idx], self.est_t[idx])
+        self.vbat[idx] = [e.vbat for e in es]
+        self.sup[idx] = [e.supervisor for e in es]
+        good = idx[ok]
+        self.est[good] = pos[ok]
+        self.est_t[good] = t_recv[ok]
 
     def _update_states(self, t: float) -> None:
         for i in range(self.n):
@@ -311,18 +321,24 @@ class FlightLoop:
                for i, info in links.items() if info.state is not LinkState.UP]
         if bad:
             return "link not up: " + "; ".join(bad)
-        t_end = self.clock.now() + min(deadline, 5.0)
-        seen = np.zeros(self.n, bool)
+        # Listen for PREFLIGHT_LISTEN_S and judge each drone on the median of what it sent, so one
+        # positioning outlier does not ground the fleet.
+        t0 = self.clock.now()
+        t_end = t0 + min(deadline, 5.0)
+        samples: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         while self.clock.now() < t_end:
             for e in self.radio.poll():
-                seen[e.drone] = True
-                self.est[e.drone], self.vbat[e.drone], self.sup[e.drone] = e.pos, e.vbat, e.supervisor
+                samples[e.drone].append(e.pos)
+                self.vbat[e.drone], self.sup[e.drone] = e.vbat, e.supervisor
                 self.est_t[e.drone] = e.t_recv
-            if seen.all():
+            if all(samples) and self.clock.now() - t0 >= PREFLIGHT_LISTEN_S:
                 break
             self.clock.sleep_until(self.clock.now() + 0.01)
-        if not seen.all():
-            return "no estimate from " + ", ".join(self.ids[i] for i in np.flatnonzero(~seen))
+        missing = [self.ids[i] for i in range(self.n) if not samples[i]]
+        if missing:
+            return "no estimate from " + ", ".join(missing)
+        for i in range(self.n):
+            self.est[i] = np.median(np.array(samples[i]), axis=0)
         return self.safety.preflight(self.est, self.vbat, self.sup, self.ids)
 
     def run(self) -> RunResult:
@@ -421,23 +437,32 @@ class FlightLoop:
                 if done:
                     if why_done:
                         outcome, why = "aborted", why_done
-                    elif self.phase == "aborted" or self.abort_requested:
-                        outcome, why = "aborted", self._abort_reason or "operator abort"
-                    elif any(e["kind"] not in ("clamp",) for e in self.events):
-                        why = "completed with safety events"
                     break
                 k += 1
-        except KeyboardInterrupt:
-            raise
-        finally:
-            pass
-        if outcome == "completed" and any(s == ESTOP for s in self.state):
-            outcome, why = "aborted", "emergency stop"
-        elif outcome == "completed" and any(e["action"] in ("land", "land_all") for e in self.events
-                                            if e["kind"] != "timeline"):
-            outcome, why = "completed", "with safety landings: " + "; ".join(
-                f"{e['drone'] or 'flock'} {e['kind']}" for e in self.events if e["action"] in ("land", "land_all"))
+        except Exception as exc:  # a bug in the loop itself: bring everyone down, then report
+            self.event("exception", "land_all", f"flight loop raised {type(exc).__name__}: {exc}")
+            for i in range(self.n):
+                self.land_drone(i, "flight loop exception", kind="exception")
+            outcome, why = "aborted", f"flight loop exception: {type(exc).__name__}: {exc}"
+        if outcome == "completed":
+            outcome, why = self._judge()
         return self._result(outcome, why, ticks, missed, late, self._t, wall0, window, worst, viol, lateness)
+
+    def _judge(self) -> tuple[str, str]:
+        """A run is aborted if the operator aborted, anything was emergency-stopped or the flock was landed
+        early; it completed (with a note) if only single drones were landed by a safety rule."""
+        landings = [e for e in self.events if e["action"] in ("land", "land_all", "emergency_stop", "no_go")]
+        if any(s == ESTOP for s in self.state):
+            return "aborted", "emergency stop: " + ", ".join(
+                self.ids[i] for i, s in enumerate(self.state) if s == ESTOP)
+        if self.abort_requested:
+            return "aborted", "operator abort"
+        flock_wide = [e for e in landings if e["drone"] is None]
+        if flock_wide:
+            return "aborted", f"{flock_wide[0]['kind']}: {flock_wide[0]['reason']}"
+        if landings:
+            return "completed", "safety landed " + "; ".join(f"{e['drone']} ({e['kind']})" for e in landings)
+        return "completed", ""
 
     _abort_reason = ""
 

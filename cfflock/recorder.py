@@ -442,7 +442,7 @@ def synthetic_run(rec: Recorder, duration_s: float = 4.0, n: int = 9, rate_hz: f
                 int(0.85 * ticks): "land", ticks - 1: "landed"}
     T = duration_s
     viol = {"dist_min": (0.45 * T, 0.55 * T), "clear_obj": (0.6 * T, 0.65 * T)}
-    scene_every = max(1, int(round(rate_hz / scene_hz)))
+    scene_every = max(1, int(round(rate_hz / scene_hz))) if scene_hz > 0 else 0  # 0: no scene/tf
     late_total = 0
     counts: dict[str, int] = {}
 
@@ -487,7 +487,7 @@ def synthetic_run(rec: Recorder, duration_s: float = 4.0, n: int = 9, rate_hz: f
         if k == int(0.62 * ticks):
             log("/safety/event", t, {"t": t, "drone": None, "kind": "obstacle", "action": "warn",
                                      "reason": "clear_obj 0.25 < 0.28"})
-        if k % scene_every == 0:
+        if scene_every and k % scene_every == 0:
             t_ns = rec.start_unix_ns + round(t * 1e9)
             log("/scene", t, scene_update(t_ns, truth, names, obstacles, fmin, fmax, np.array([0, 0, 1.0]),
                                           sp))

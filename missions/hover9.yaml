@@ -28,19 +28,19 @@ radio:
   positioning: tdoa3
 
 timeline:
-  - {t: 0.0,  action: takeoff, height: 1.0, duration: 3.0}
+  - {t: 0.0,  action: takeoff, height: 1.2, duration: 3.0}
   - {t: 4.0,  action: enable_controller}
-  - {t: 4.0,  action: set_target, target: [0.0, 0.0, 1.0]}
+  - {t: 4.0,  action: set_target, target: [0.0, 0.0, 1.4]}
   - {t: 10.0, action: metrics_start}
-  - {t: 20.0, action: set_target, target: [0.0, 1.0, 1.0]}
-  - {t: 35.0, action: set_target, target: [1.0, 0.0, 1.0]}
-  - {t: 50.0, action: set_target, target: [0.0, 0.0, 1.0]}
+  - {t: 20.0, action: set_target, target: [0.0, 1.0, 1.4]}
+  - {t: 35.0, action: set_target, target: [1.0, 0.0, 1.4]}
+  - {t: 50.0, action: set_target, target: [0.0, 0.0, 1.4]}
   - {t: 62.0, action: metrics_stop}
   - {t: 62.0, action: land, duration: 3.0}
 
 geofence:                     # lab volume; keep >= 0.5 m inside the anchors' convex hull
   min: [-2.5, -2.5, 0.0]
-  max: [2.5, 2.5, 2.2]
+  max: [2.5, 2.5, 2.8]
   margin: 0.2
   outside_tolerance: 0.3
   on_breach: land_drone

@@ -90,25 +90,28 @@ class MockRadio:
         self.fleet.advance_to(now)
 
     def _sample_logs(self, t: float) -> None:
-        est = self.fleet.estimates()
-        n = self.n
-        lost = self._rng.random(n) < self._loss
+        fleet, n = self.fleet, self.n
+        est = fleet.estimates()
+        vbat = fleet.vbats().tolist()
+        lost = (self._rng.random(n) < self._loss).tolist() if self._loss else [False] * n
         delay = self._obs_lat + self._rng.uniform(0.0, self._jitter, n) if self._jitter else np.full(n, self._obs_lat)
+        t_recv_all = np.maximum(t + delay, self._last_obs_t)  # a link delivers in order
+        up = LinkState.UP
         for i in range(n):
-            if self._links[i].state is not LinkState.UP:
+            if self._links[i].state is not up:
                 continue
             pos = est[i]
-            extra = 0.0
+            t_recv = t_recv_all[i]
             if self.faults is not None:
                 pos, extra, drop = self.faults.on_estimate(i, t, pos)
                 if drop:
                     continue
+                t_recv = max(t_recv + extra, self._last_obs_t[i])
             if lost[i]:
                 self.sent["lost"] += 1
                 continue
-            t_recv = max(t + delay[i] + extra, self._last_obs_t[i])  # a link delivers in order
             self._last_obs_t[i] = t_recv
-            e = Estimate(i, t_recv, t, np.array(pos, float), 0.0, self.fleet.vbat(i), self.fleet.supervisor_info(i))
+            e = Estimate(i, float(t_recv), t, pos, 0.0, vbat[i], fleet.supervisor_info(i))
             heapq.heappush(self._inbox, (t_recv, next(self._seq), e))
 
     def _schedule(self, i: int, fn: Callable[[], None], lossy: bool = False) -> None:

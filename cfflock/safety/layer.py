@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 INVALID_HOLD_S = 0.3  # estimates rejected for this long → the drone is landed
 JUMP_MARGIN_M = 0.35  # noise allowance on top of max_speed·dt before an estimate counts as a jump
+FENCE_HOLD_S = 0.15  # outside the fence for this long (a few estimates) → land; one outlier is not a breach
 AIRBORNE = ("takeoff", "hover", "flock", "landing", "lost")
 CONTROLLED = ("takeoff", "hover", "flock")
 
@@ -60,6 +61,11 @@ class SafetyLayer:
         self._invalid_since = np.full(n, np.inf)
         self._low_since = np.full(n, np.inf)
         self._crit_since = np.full(n, np.inf)
+        self._out_since = np.full(n, np.inf)
+        self._held = np.zeros(n, bool)
+        self._short = np.zeros(n, bool)
+        self._clamp = np.zeros(n, bool)
+        self.counts = {"held": 0, "shortened": 0, "clamped": 0}
         self._rejected = np.zeros(n, dtype=np.int64)
         self._reason = [""] * n
         self._overrun_s = 0.0
@@ -69,25 +75,31 @@ class SafetyLayer:
         self.rejected_total = 0
 
     # ----------------------------------------------------------------- inputs
-    def on_estimate(self, i: int, e: Any, prev: np.ndarray, prev_t: float) -> bool:
-        """Accept or reject one estimate; rejected ones leave the last accepted estimate in place."""
-        var_bad = e.var is not None and np.any(np.asarray(e.var) > self.cfg.max_variance)
-        dt = e.t_recv - prev_t
-        jump = rules.implausible_jump(prev, e.pos, dt, self.cfg.max_speed, JUMP_MARGIN_M) if np.isfinite(prev_t) else (
-            not np.all(np.isfinite(e.pos)))
-        if jump or var_bad:
-            self._rejected[i] += 1
-            self.rejected_total += 1
-            self._reason[i] = ("estimator variance above limit" if var_bad else
-                               "non-finite estimate" if not np.all(np.isfinite(e.pos)) else
-                               "estimate jumped further than the drone can fly")
-            if not np.isfinite(self._invalid_since[i]):
-                self._invalid_since[i] = e.t_recv
-            return False
-        self._invalid_since[i] = np.inf
-        if np.isfinite(prev_t) and dt > 1e-3:
-            self.speed[i] = float(np.linalg.norm(e.pos - prev) / dt)
-        return True
+    def on_estimates(self, idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: list[Any],
+                     prev: np.ndarray, prev_t: np.ndarray) -> np.ndarray:
+        """Accept or reject new estimates; rejected ones leave the last accepted estimate in place."""
+        finite = np.all(np.isfinite(pos), axis=1)
+        dt = t_recv - prev_t
+        known = np.isfinite(dt) & np.all(np.isfinite(prev), axis=1)
+        jump, dist = rules.implausible_jump(prev, pos, dt, self.cfg.max_speed, JUMP_MARGIN_M)
+        var_bad = np.array([v is not None and bool(np.any(np.asarray(v) > self.cfg.max_variance)) for v in var],
+                           dtype=bool) if any(v is not None for v in var) else np.zeros(len(idx), bool)
+        bad = ~finite | jump | var_bad
+        if bad.any():
+            for k in np.flatnonzero(bad):
+                i = idx[k]
+                self._rejected[i] += 1
+                self.rejected_total += 1
+                self._reason[i] = ("estimator variance above limit" if var_bad[k] else
+                                   "non-finite estimate" if not finite[k] else
+                                   "estimate jumped further than the drone can fly")
+                if not np.isfinite(self._invalid_since[i]):
+                    self._invalid_since[i] = t_recv[k]
+        ok = ~bad
+        self._invalid_since[idx[ok]] = np.inf
+        moving = ok & known & (dt > 1e-3)
+        self.speed[idx[moving]] = dist[moving] / dt[moving]
+        return ok
 
     def on_missed_ticks(self, seconds: float) -> None:
         self._overrun_s = max(self._overrun_s, seconds)
@@ -123,7 +135,8 @@ class SafetyLayer:
         for i in np.flatnonzero(invalid & ~lost):
             once("land", int(i), f"{self._reason[i]} for {now - self._invalid_since[i]:.2f} s", "estimate")
 
-        out_mask = rules.outside_fence(s.est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
+        breach = rules.outside_fence(s.est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
+        out_mask, self._out_since = rules.sustained(breach, self._out_since, now, FENCE_HOLD_S)
         for i in np.flatnonzero(out_mask & ctrl & ~lost):
             p = np.round(s.est[i], 2).tolist()
             if self.fence.on_breach == "land_all":
@@ -151,13 +164,19 @@ class SafetyLayer:
         """Whatever the controller produced, return finite set-points inside the fence."""
         sp, held, shortened = rules.sanitize(raw, est, last_safe, self.cfg.max_step)
         sp, clamped = rules.clamp_to_fence(sp, self.m.fence_min, self.m.fence_max, self.fence.margin)
+        self.counts["held"] += int(held.sum())
+        self.counts["shortened"] += int(shortened.sum())
+        self.counts["clamped"] += int(clamped.sum())
         events = []
-        for k in np.flatnonzero(held):
-            events.append((int(k), "setpoint", "non-finite controller output; holding last safe set-point"))
-        for k in np.flatnonzero(shortened & ~held):
-            events.append((int(k), "setpoint", f"step longer than max_step {self.cfg.max_step} m shortened"))
-        for k in np.flatnonzero(clamped):
-            events.append((int(k), "geofence", "set-point clamped inside the fence"))
+        # report a filter only when it starts acting on a drone, not on every tick it keeps acting
+        for mask, prev, kind, reason in (
+            (held, self._held, "setpoint", "non-finite controller output; holding last safe set-point"),
+            (shortened & ~held, self._short, "setpoint", f"step longer than max_step {self.cfg.max_step} m shortened"),
+            (clamped, self._clamp, "geofence", "set-point clamped inside the fence"),
+        ):
+            for k in np.flatnonzero(mask & ~prev[idx]):
+                events.append((int(k), kind, reason))
+            prev[idx] = mask
         return sp, events
 
     def keepalives_due(self, t: float, states: list[str]) -> list[int]:
@@ -183,7 +202,7 @@ class SafetyLayer:
                 problems.append(f"{name} supervisor locked (reboot needed)")
             elif not sup[i] & SUP_CAN_FLY:
                 problems.append(f"{name} supervisor says it cannot fly")
-        inside = ~rules.outside_fence(est, self.m.fence_min, self.m.fence_max, 0.0)
+        inside = ~rules.outside_fence(est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
         for i in np.flatnonzero(~inside):
             problems.append(f"{ids[i]} estimate {np.round(est[i], 2).tolist()} outside the geofence")
         return "; ".join(problems) or None

@@ -52,13 +52,17 @@ def stale(age: np.ndarray, timeout: float) -> np.ndarray:
     return ~(age <= timeout)
 
 
-def implausible_jump(prev: np.ndarray, new: np.ndarray, dt: float, max_speed: float, margin: float) -> bool:
-    """A new estimate further from the previous one than the drone could fly, plus a noise margin."""
-    if not np.all(np.isfinite(new)):
-        return True
-    if not np.all(np.isfinite(prev)) or not np.isfinite(dt):
-        return False
-    return bool(np.linalg.norm(new - prev) > max_speed * max(dt, 0.0) + margin)
+def implausible_jump(prev: np.ndarray, new: np.ndarray, dt: np.ndarray, max_speed: float,
+                     margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (m,3) whose new estimate is further from the previous one than the drone could fly, plus a
+    noise margin; non-finite new rows count as jumps, rows without a previous estimate never do.
+    Returns (jump mask, distance)."""
+    new, prev, dt = np.asarray(new, float), np.asarray(prev, float), np.asarray(dt, float)
+    known = np.isfinite(dt) & np.all(np.isfinite(prev), axis=-1)
+    with np.errstate(invalid="ignore"):
+        dist = np.linalg.norm(new - prev, axis=-1)
+        jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
+    return jump | ~np.all(np.isfinite(new), axis=-1), dist
 
 
 def sustained(flag: np.ndarray, since: np.ndarray, t: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
