@@ -16,17 +16,21 @@ from __future__ import annotations
 import functools
 import json
 import math
+import struct
 import sys
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any, TypeVar
 
+import lz4.frame
 import numpy as np
+import zstandard
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -112,65 +116,160 @@ def _decode(data: bytes) -> dict | None:
     return d if isinstance(d, dict) else None
 
 
+_HDR = struct.Struct("<BQ")
+_MSG = struct.Struct("<BQHIQQ")  # opcode, length, channel_id, sequence, log_time, publish_time
+_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x02, 0x04, 0x05, 0x06, 0x0C, 0x0F
+
+
+class _Sink:
+    """Collects decoded messages of the wanted topics while records are scanned."""
+
+    def __init__(self, topics: set[str] | None) -> None:
+        self.topics = topics
+        self.msgs: dict[str, list] = {}
+        self.chans: dict[int, str] = {}
+        self.meta: dict[str, dict] = {}
+        self.corrupt = 0
+        self.last: int | None = None
+
+
+def _str_at(buf, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    end = pos + 4 + n
+    if end > len(buf):
+        raise ValueError("string overruns record")
+    return bytes(buf[pos + 4:end]).decode(), end
+
+
+def _scan(buf: bytes, sink: _Sink) -> None:
+    """Walk the records of a chunk (or of a record body run) without building record objects: only
+    Channel and Message records are looked at, and only wanted messages are JSON-decoded."""
+    pos, n = 0, len(buf)
+    chans, topics, msgs = sink.chans, sink.topics, sink.msgs
+    while pos < n:
+        op, ln = _HDR.unpack_from(buf, pos)
+        end = pos + 9 + ln
+        if end > n:
+            raise ValueError("record overruns chunk")
+        if op == _OP_MESSAGE:
+            _, _, cid, _, lt, _ = _MSG.unpack_from(buf, pos)
+            topic = chans.get(cid)
+            if topic is None:
+                sink.corrupt += 1
+            else:
+                if sink.last is None or lt > sink.last:
+                    sink.last = lt
+                if topics is None or topic in topics:
+                    d = _decode(buf[pos + 31:end])
+                    if d is None:
+                        sink.corrupt += 1
+                    else:
+                        msgs.setdefault(topic, []).append((lt, d))
+        elif op == _OP_CHANNEL:
+            (cid,) = struct.unpack_from("<H", buf, pos + 9)
+            chans[cid], _ = _str_at(buf, pos + 13)
+        pos = end
+
+
+def _chunk_records(body: bytes) -> bytes:
+    """Decompressed, CRC-checked records of one Chunk record body."""
+    _t0, _t1, usize, crc, clen = struct.unpack_from("<QQQII", body, 0)
+    comp = bytes(body[32:32 + clen]).decode()
+    (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    data = body[40 + clen:40 + clen + rlen]
+    if len(data) != rlen or usize > _RECORD_LIMIT:
+        raise ValueError("chunk overruns record")
+    if comp == "zstd":
+        raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+    elif comp == "lz4":
+        raw = lz4.frame.decompress(data)
+    elif comp == "":
+        raw = bytes(data)
+    else:
+        raise ValueError(f"unknown compression {comp!r}")
+    if len(raw) != usize or (crc and zlib.crc32(raw) != crc):
+        raise ValueError("chunk CRC mismatch")
+    return raw
+
+
+def _metadata(body: bytes, sink: _Sink) -> None:
+    name, pos = _str_at(body, 0)
+    (mlen,) = struct.unpack_from("<I", body, pos)
+    pos += 4
+    end = pos + mlen
+    d = {}
+    while pos < end:
+        k, pos = _str_at(body, pos)
+        v, pos = _str_at(body, pos)
+        d[k] = v
+    sink.meta[name] = d
+
+
 def _read_seeking(path: Path, topics: set[str] | None) -> tuple[dict, dict, int, int | None]:
-    msgs: dict[str, list] = {}
-    meta: dict[str, dict] = {}
-    corrupt = 0
-    last = None
+    """Finished file: summary gives channels and chunk offsets; chunks are scanned directly."""
+    sink = _Sink(topics)
     with open(path, "rb") as f:
         r = SeekingReader(f, validate_crcs=True, record_size_limit=_RECORD_LIMIT)
         summary = r.get_summary()
-        if summary is None or not summary.chunk_indexes and summary.statistics is None:
+        if summary is None or not summary.chunk_indexes:
             raise ValueError("no summary")
         for m in r.iter_metadata():
-            meta[m.name] = dict(m.metadata)
-        for _schema, channel, message in r.iter_messages(
-                topics=sorted(topics) if topics is not None else None, log_time_order=False):
-            d = _decode(message.data)
-            if d is None:
-                corrupt += 1
+            sink.meta[m.name] = dict(m.metadata)
+        sink.chans.update({cid: ch.topic for cid, ch in summary.channels.items()})
+        wanted = None if topics is None else {cid for cid, t in sink.chans.items() if t in topics}
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if wanted is not None and ci.message_index_offsets and not wanted & set(ci.message_index_offsets):
                 continue
-            msgs.setdefault(channel.topic, []).append((message.log_time, d))
-        if summary.statistics is not None and summary.statistics.message_count:
-            last = summary.statistics.message_end_time
-    return msgs, meta, corrupt, last
+            f.seek(ci.chunk_start_offset)
+            op, ln = _HDR.unpack(f.read(9))
+            if op != _OP_CHUNK or ln > _RECORD_LIMIT:
+                raise ValueError("chunk index points at no chunk")
+            body = f.read(ln)
+            if len(body) != ln:
+                raise ValueError("chunk cut short")
+            _scan(_chunk_records(body), sink)
+        last = summary.statistics.message_end_time if summary.statistics else sink.last
+    return sink.msgs, sink.meta, sink.corrupt, last
 
 
 def _read_linear(path: Path, topics: set[str] | None) -> tuple[dict, dict, int, int | None, bool, str]:
-    """Stream records in file order; stop at the first bad record. Returns (..., footer_seen, error)."""
-    msgs: dict[str, list] = {}
-    meta: dict[str, dict] = {}
-    chans: dict[int, str] = {}
-    corrupt = 0
-    last = None
+    """Unfinished/damaged file: records in file order up to the first bad or incomplete one.
+    Returns (..., footer_seen, error name or "")."""
+    sink = _Sink(topics)
     footer = False
     err = ""
     with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f, validate_crcs=True, record_size_limit=_RECORD_LIMIT).records:
-                if isinstance(rec, Message):
-                    topic = chans.get(rec.channel_id)
-                    if topic is None:
-                        corrupt += 1
-                        continue
-                    if last is None or rec.log_time > last:
-                        last = rec.log_time
-                    if topics is not None and topic not in topics:
-                        continue
-                    d = _decode(rec.data)
-                    if d is None:
-                        corrupt += 1
-                        continue
-                    msgs.setdefault(topic, []).append((rec.log_time, d))
-                elif isinstance(rec, Channel):
-                    chans[rec.id] = rec.topic
-                elif isinstance(rec, Metadata):
-                    meta[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Footer):
+        f.read(8)
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                err = "EndOfFile" if head else ""
+                break
+            op, ln = _HDR.unpack(head)
+            if ln > _RECORD_LIMIT:
+                err = "RecordLengthLimitExceeded"
+                break
+            body = f.read(ln)
+            if len(body) != ln:
+                err = "EndOfFile"
+                break
+            try:
+                if op == _OP_CHUNK:
+                    _scan(_chunk_records(body), sink)
+                elif op in (_OP_MESSAGE, _OP_CHANNEL):
+                    _scan(head + body, sink)
+                elif op == _OP_METADATA:
+                    _metadata(body, sink)
+                elif op == _OP_DATA_END:
+                    footer = True  # data section complete; the summary that follows is not needed
+                    break
+                elif op == _OP_FOOTER:
                     footer = True
-        except Exception as e:  # EndOfFile, CRC, struct, zstd ... : keep what was read
-            err = f"{type(e).__name__}"
-    return msgs, meta, corrupt, last, footer, err
+                    break
+            except Exception as e:  # CRC, zstd, struct ...: keep what was read before this record
+                err = type(e).__name__
+                break
+    return sink.msgs, sink.meta, sink.corrupt, sink.last, footer, err
 
 
 def _start_ns(meta: dict, msgs: dict) -> int | None:
@@ -222,7 +321,7 @@ def _load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) -
         finished, recovered = False, True
         if footer and not err:
             note = "log index damaged; read by linear scan"
-        elif not footer and err in ("", "EndOfFile", "error"):  # error = struct.error: cut mid-record
+        elif not footer and err in ("", "EndOfFile"):
             note = "unfinished log"
         else:
             note = f"damaged log ({err})" if err else "damaged log"
