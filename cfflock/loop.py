@@ -32,6 +32,7 @@ GROUND, TAKEOFF, HOVER, FLOCK, LANDING, LANDED, LOST, ESTOP = (
 AIRBORNE_STATES = (TAKEOFF, HOVER, FLOCK, LANDING, LOST)
 FINAL_STATES = (LANDED, ESTOP)
 PREFLIGHT_LISTEN_S = 0.5
+SCENE_HZ = 10.0
 
 
 @dataclass
@@ -137,6 +138,7 @@ class FlightLoop:
         self._t = 0.0
         self._landing_since: float | None = None
         self._metrics_now: dict[str, Any] = {}
+        self._next_scene = -np.inf
 
     # ------------------------------------------------------------------ bookkeeping
     def event(self, kind: str, action: str, reason: str, drone: int | None = None) -> None:
@@ -146,7 +148,7 @@ class FlightLoop:
         self.recent_events.append(ev)
         if self.rec is not None:
             self.rec.log("/safety/event", self._t, ev)
-            level = 3 if kind in ("abort", "estop", "exception") else 2
+            level = 4 if kind in ("abort", "estop", "exception") else 3  # foxglove.Log ERROR / WARNING
             text = f"{ev['drone'] or 'flock'}: {kind} -> {action}: {reason}"
             self.rec.log("/log", self._t, {"level": level, "message": text})
 
@@ -223,6 +225,12 @@ class FlightLoop:
         """Keep the newest estimate per drone; the safety layer accepts or rejects them all at once."""
         if not ests:
             return
+        if self.rec is not None:
+            for e in ests:
+                self.rec.log("/estimate", e.t_recv - self.t_start, {
+                    "t_recv": round(e.t_recv - self.t_start, 4), "drone": self.ids[e.drone], "index": e.drone,
+                    "t_drone": round(e.t_drone, 4), "pos": [round(float(v), 4) for v in e.pos],
+                    "vbat": round(float(e.vbat), 3), "supervisor": int(e.supervisor)})
         latest: dict[int, Estimate] = {}
         for e in ests:
             if e.t_recv >= self.est_t[e.drone]:
@@ -531,3 +539,13 @@ class FlightLoop:
         rec.log("/metrics", t, m)
         rec.log("/loop/timing", t, {"t": round(t, 4), "tick": ticks, "duration_s": duration, "lateness_s": lag,
                                     "missed_total": missed, "late_total": late})
+        if t >= self._next_scene:  # the 3D scene at SCENE_HZ is plenty for viewing and keeps logs small
+            self._next_scene = t + 1.0 / SCENE_HZ
+            from cfflock import foxglove
+
+            t_ns = rec.start_unix_ns + round(t * 1e9)
+            shown = truth if truth is not None else self.est
+            rec.log("/scene", t, foxglove.scene_update(
+                t_ns, shown, self.ids, self.m.obstacles, self.m.fence_min, self.m.fence_max, self.target,
+                np.where(self.members()[:, None], self.sent, np.nan), z_top=float(self.m.fence_max[2])))
+            rec.log("/tf", t, foxglove.frame_transforms(t_ns, shown, self.ids))
