@@ -1,0 +1,244 @@
+"""Preflight go/no-go for the whole fleet: one table before take-off, any no-go refuses take-off.
+
+Per drone: the link is up; the battery (median over the listening time, so one bad sample does not decide)
+is at or above `safety.battery_launch_v` and the drone is not on the charger; the estimator converged after
+a reset (`kalman.resetEstimation` 1 -> 0, then the Kalman position variance must settle: every axis spans
+less than `VAR_SPAN` over a `VAR_WINDOW_S` window and stays below `safety.max_variance`, within
+`radio.estimator_timeout_s` - cflib's own `reset_estimators` waits forever); the supervisor says can-fly and
+is not locked, crashed or tumbled; `loco.mode` matches `radio.positioning` (TDoA3 for a fleet).
+
+Works with any `Radio`. The estimator reset, parameter reads and the power state are optional capabilities
+(`reset_estimator(i)`, `has_variance(i)`, `param(i, name)`, `pm_state(i)`: `CflibRadio` has them all); a
+check a radio cannot make is shown as n/a and does not block.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cfflock.radio.base import SUP_CAN_FLY, SUP_CRASHED, SUP_LOCKED, SUP_TUMBLED, LinkState
+
+if TYPE_CHECKING:
+    from rich.table import Table
+
+    from cfflock.clock import Clock
+    from cfflock.mission import Mission
+    from cfflock.radio.base import Radio
+
+#: loco.mode values (firmware locodeck.c): 0 auto, 1 TWR, 2 TDoA2, 3 TDoA3.
+LOCO_MODES = {"twr": 1, "tdoa2": 2, "tdoa3": 3}
+LOCO_NAMES = {0: "auto", 1: "twr", 2: "tdoa2", 3: "tdoa3"}
+#: Convergence: the span of each variance over the window (cflib's reset_estimators uses 0.001 over 5 s).
+VAR_SPAN = 0.001
+VAR_WINDOW_S = 1.0
+VAR_MIN_SAMPLES = 5
+#: Variance samples received this soon after the reset request may still predate it.
+RESET_SETTLE_S = 0.3
+#: Listen at least this long for battery and supervisor bits.
+MIN_LISTEN_S = 0.5
+PM_STATES = {0: "battery", 1: "charging", 2: "charged", 3: "low power", 4: "shutdown"}
+CHECKS = ("link", "battery", "estimator", "supervisor", "positioning")
+
+
+@dataclass(frozen=True)
+class Check:
+    ok: bool | None  # None: not applicable on this radio, does not block
+    value: str
+    reason: str = ""
+
+
+@dataclass
+class DroneReport:
+    id: str
+    uri: str
+    checks: dict[str, Check] = field(default_factory=dict)
+
+    @property
+    def go(self) -> bool:
+        return all(c.ok is not False for c in self.checks.values())
+
+    @property
+    def reasons(self) -> list[str]:
+        return [c.reason or f"{k} {c.value}" for k, c in self.checks.items() if c.ok is False]
+
+
+@dataclass
+class PreflightReport:
+    drones: list[DroneReport]
+    elapsed_s: float
+
+    @property
+    def go(self) -> bool:
+        return all(d.go for d in self.drones)
+
+    @property
+    def reason(self) -> str | None:
+        """One line naming every no-go drone and why; None when the fleet is go."""
+        bad = [f"{d.id}: {', '.join(d.reasons)}" for d in self.drones if not d.go]
+        return "; ".join(bad) or None
+
+
+def _converged(samples: list[tuple[float, np.ndarray]], max_var: float) -> tuple[bool, np.ndarray | None]:
+    """Settled when the trailing window is full, every axis spans < VAR_SPAN and stays under max_var."""
+    if not samples:
+        return False, None
+    t_last, last = samples[-1]
+    if t_last - samples[0][0] < VAR_WINDOW_S:
+        return False, last
+    win = np.array([v for t, v in samples if t >= t_last - VAR_WINDOW_S])
+    if len(win) < VAR_MIN_SAMPLES:
+        return False, last
+    span = win.max(axis=0) - win.min(axis=0)
+    return bool(np.all(span < VAR_SPAN) and np.all(win < max_var)), last
+
+
+def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> PreflightReport:
+    """Judge every drone; returns within `timeout` s (the estimator wait is also capped by
+    `radio.estimator_timeout_s`). Consumes the radio's estimates while it listens."""
+    t0 = clock.now()
+    n = mission.n
+    safety, rcfg = mission.spec.safety, mission.spec.radio
+    t_end = t0 + timeout
+    t_est_end = min(t_end, t0 + rcfg.estimator_timeout_s + RESET_SETTLE_S)
+    reset_fn = getattr(radio, "reset_estimator", None)
+    has_var_fn = getattr(radio, "has_variance", None)
+    param_fn = getattr(radio, "param", None)
+    pm_fn = getattr(radio, "pm_state", None)
+
+    up = [radio.link(i).state is LinkState.UP for i in range(n)]
+    t_reset = np.full(n, np.nan)
+    for i in range(n):
+        if up[i] and reset_fn is not None and has_var_fn is not None and has_var_fn(i):
+            reset_fn(i)
+            t_reset[i] = clock.now()
+    vbat: list[list[float]] = [[] for _ in range(n)]
+    sup = [None] * n
+    var_samples: list[list[tuple[float, np.ndarray]]] = [[] for _ in range(n)]
+    last_var: list[Any] = [None] * n
+    conv = [False] * n
+
+    while True:
+        for e in radio.poll():
+            i = e.drone
+            vbat[i].append(e.vbat)
+            sup[i] = e.supervisor
+            if e.var is not None and e.var is not last_var[i]:
+                last_var[i] = e.var
+                if np.isnan(t_reset[i]) or e.t_recv >= t_reset[i] + RESET_SETTLE_S:
+                    var_samples[i].append((e.t_recv, np.asarray(e.var, float)))
+        now = clock.now()
+        for i in range(n):
+            if up[i] and not np.isnan(t_reset[i]) and not conv[i]:
+                conv[i] = _converged(var_samples[i], safety.max_variance)[0]
+        waiting_est = any(up[i] and not np.isnan(t_reset[i]) and not conv[i] for i in range(n)) and now < t_est_end
+        heard = all(sup[i] is not None for i in range(n) if up[i])
+        if now >= t_end or (not waiting_est and heard and now - t0 >= MIN_LISTEN_S):
+            break
+        clock.sleep_until(now + 0.01)
+
+    drones = []
+    for i, d in enumerate(mission.drones):
+        rep = DroneReport(d.id, d.uri)
+        info = radio.link(i)
+        if info.state is not LinkState.UP:
+            rep.checks["link"] = Check(False, info.state.value, f"link {info.state.value} {info.detail}".strip())
+            for k in CHECKS[1:]:
+                rep.checks[k] = Check(None, "—")
+            drones.append(rep)
+            continue
+        rep.checks["link"] = Check(True, "up")
+        rep.checks["battery"] = _battery(vbat[i], pm_fn(i) if pm_fn is not None else None, safety.battery_launch_v)
+        rep.checks["estimator"] = _estimator(i, t_reset[i], conv[i], var_samples[i], last_var[i],
+                                             safety.max_variance, rcfg.estimator_timeout_s)
+        rep.checks["supervisor"] = _supervisor(sup[i])
+        rep.checks["positioning"] = _positioning(param_fn(i, "loco.mode") if param_fn is not None else "n/a",
+                                                 rcfg.positioning)
+        drones.append(rep)
+    return PreflightReport(drones, clock.now() - t0)
+
+
+def _battery(samples: list[float], pm_state: int | None, launch_v: float) -> Check:
+    good = [v for v in samples if np.isfinite(v)]
+    if not good:
+        return Check(False, "—", "no battery reading")
+    v = float(np.median(good))
+    if pm_state in (1, 2, 3, 4):
+        what = PM_STATES[pm_state]
+        hint = " (on the charger)" if pm_state in (1, 2) else ""
+        return Check(False, f"{v:.2f} V {what}", f"power state {what}{hint}")
+    if v < launch_v:
+        return Check(False, f"{v:.2f} V", f"battery {v:.2f} V < launch threshold {launch_v:g} V")
+    return Check(True, f"{v:.2f} V")
+
+
+def _estimator(i: int, t_reset: float, converged: bool, samples: list, last_var: Any, max_var: float,
+               timeout_s: float) -> Check:
+    if np.isnan(t_reset):  # this radio cannot reset: judge the variance it reports, if any
+        if last_var is None:
+            return Check(None, "n/a")
+        worst = float(np.max(last_var))
+        if worst >= max_var:
+            return Check(False, f"var {worst:.2g}", f"estimator variance {worst:.2g} >= {max_var:g}")
+        return Check(True, f"var {worst:.2g}")
+    if converged:
+        return Check(True, f"converged (var {float(np.max(samples[-1][1])):.1e})")
+    if not samples:
+        return Check(False, "no variance", f"estimator: no variance data within {timeout_s:g} s of the reset")
+    worst = float(np.max(samples[-1][1]))
+    return Check(False, f"var {worst:.1e}", f"estimator not converged within {timeout_s:g} s (var {worst:.1e})")
+
+
+def _supervisor(bits: int | None) -> Check:
+    if bits is None:
+        return Check(False, "—", "no supervisor.info received")
+    value = f"0x{bits:03x}"
+    if bits & SUP_LOCKED:
+        return Check(False, f"locked {value}", "supervisor locked (reboot needed)")
+    if bits & SUP_CRASHED:
+        return Check(False, f"crashed {value}", "supervisor reports a crash")
+    if bits & SUP_TUMBLED:
+        return Check(False, f"tumbled {value}", "supervisor reports tumbled (upside down?)")
+    if not bits & SUP_CAN_FLY:
+        return Check(False, f"cannot fly {value}", f"supervisor says it cannot fly (supervisor.info {value})")
+    return Check(True, f"can fly {value}")
+
+
+def _positioning(raw: str | None, wanted: str) -> Check:
+    if wanted == "any":
+        return Check(None, "any")
+    if raw == "n/a":
+        return Check(None, "n/a")
+    if raw is None:
+        return Check(False, "no loco.mode", "loco.mode not in the param TOC (no Loco deck?)")
+    try:
+        mode = int(float(raw))
+    except ValueError:
+        return Check(False, raw, f"loco.mode {raw!r} unreadable")
+    name = LOCO_NAMES.get(mode, str(mode))
+    if mode != LOCO_MODES[wanted]:
+        return Check(False, name, f"loco.mode {mode} ({name}), mission wants {wanted} ({LOCO_MODES[wanted]})")
+    return Check(True, name)
+
+
+def render(report: PreflightReport) -> Table:
+    """The report as one rich table (green go, red no-go, dim n/a)."""
+    from rich.table import Table
+
+    verdict = "[bold green]GO[/]" if report.go else "[bold red]NO-GO[/]"
+    tab = Table(title=f"preflight: {verdict} ({len(report.drones)} drones, {report.elapsed_s:.1f} s)")
+    tab.add_column("drone")
+    tab.add_column("URI", overflow="fold")
+    for k in CHECKS:
+        tab.add_column(k)
+    tab.add_column("verdict")
+    for d in report.drones:
+        cells = []
+        for k in CHECKS:
+            c = d.checks.get(k, Check(None, "—"))
+            style = "green" if c.ok else ("dim" if c.ok is None else "red")
+            cells.append(f"[{style}]{c.value}[/]")
+        tab.add_row(d.id, d.uri, *cells, "[green]go[/]" if d.go else f"[red]no-go: {'; '.join(d.reasons)}[/]")
+    return tab
