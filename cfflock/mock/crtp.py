@@ -1,0 +1,228 @@
+"""CRTP packet helpers and the virtual Crazyflie's TOCs (cflib-notes §6).
+
+Pure functions over bytes: no sockets, no time. The virtual fleet (`cfflock.mock.vcf`) builds every reply
+with these, and the tests use them to talk to a drone without cflib. Integers are little-endian, as on
+the Crazyflie.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+from dataclasses import dataclass
+
+# ports
+PORT_CONSOLE, PORT_PARAM, PORT_COMMANDER, PORT_MEM, PORT_LOG = 0, 2, 3, 4, 5
+PORT_LOCALIZATION, PORT_GENERIC_COMMANDER, PORT_HL_COMMANDER, PORT_SUPERVISOR = 6, 7, 8, 9
+PORT_PLATFORM, PORT_LINK = 13, 15
+
+# log port (5) commands, channel 1
+LOG_CREATE, LOG_APPEND, LOG_DELETE, LOG_START, LOG_STOP, LOG_RESET, LOG_CREATE_V2, LOG_APPEND_V2 = range(8)
+TOC_ITEM_V2, TOC_INFO_V2 = 2, 3
+LOG_MAX_BLOCKS, LOG_MAX_OPS, LOG_MAX_LEN = 16, 128, 26
+
+# errno values cflib maps (any other makes cflib raise KeyError)
+ENOENT, E2BIG, ENOEXEC, ENOMEM, EEXIST = 2, 7, 8, 12, 17
+
+PROTOCOL_VERSION = 12
+LINK_SOURCE = b"Bitcraze Crazyflie".ljust(30, b"\0")
+
+# log type id -> (struct code, size); cflib LogTocElement.types
+LOG_TYPES: dict[int, tuple[str, int]] = {
+    1: ("B", 1), 2: ("H", 2), 3: ("I", 4), 4: ("b", 1), 5: ("h", 2), 6: ("i", 4), 7: ("f", 4), 8: ("e", 2),
+}
+LOG_UINT8, LOG_UINT16, LOG_UINT32, LOG_INT8, LOG_INT16, LOG_INT32, LOG_FLOAT, LOG_FP16 = range(1, 9)
+_INT_RANGE = {"B": (0, 255), "H": (0, 65535), "I": (0, 2**32 - 1), "b": (-128, 127), "h": (-32768, 32767),
+              "i": (-(2**31), 2**31 - 1)}
+
+# param type nibble -> struct code; cflib ParamTocElement.types
+PARAM_TYPES: dict[int, str] = {
+    0x08: "B", 0x09: "H", 0x0A: "I", 0x0B: "Q", 0x00: "b", 0x01: "h", 0x02: "i", 0x03: "q",
+    0x05: "e", 0x06: "f", 0x07: "d",
+}
+PARAM_UINT8, PARAM_UINT16, PARAM_FLOAT = 0x08, 0x09, 0x06
+PARAM_RONLY = 0x40  # never 0x10 (extended): cflib would then query 2:3 and wait for answers
+
+
+@dataclass(frozen=True)
+class LogVar:
+    group: str
+    name: str
+    type_id: int
+
+    @property
+    def full(self) -> str:
+        return f"{self.group}.{self.name}"
+
+
+@dataclass(frozen=True)
+class ParamVar:
+    group: str
+    name: str
+    meta: int  # type nibble | PARAM_RONLY
+    default: float
+
+    @property
+    def full(self) -> str:
+        return f"{self.group}.{self.name}"
+
+    @property
+    def code(self) -> str:
+        return PARAM_TYPES[self.meta & 0x0F]
+
+    @property
+    def readonly(self) -> bool:
+        return bool(self.meta & PARAM_RONLY)
+
+
+def _lv(full: str, type_id: int) -> LogVar:
+    g, n = full.split(".")
+    return LogVar(g, n, type_id)
+
+
+def _pv(full: str, meta: int, default: float) -> ParamVar:
+    g, n = full.split(".")
+    return ParamVar(g, n, meta, default)
+
+
+#: The log TOC, in index order. Values come from `vcf.VirtualFleet._sample`.
+LOG_TOC: tuple[LogVar, ...] = (
+    *(_lv(f"stateEstimate.{a}", LOG_FLOAT) for a in ("x", "y", "z", "yaw", "vx", "vy", "vz", "roll", "pitch")),
+    *(_lv(f"stateEstimateZ.{a}", LOG_INT16) for a in ("x", "y", "z", "vx", "vy", "vz")),
+    _lv("pm.vbat", LOG_FLOAT),
+    _lv("pm.state", LOG_INT8),
+    _lv("pm.batteryLevel", LOG_UINT8),
+    _lv("supervisor.info", LOG_UINT16),
+    *(_lv(f"kalman.varP{a}", LOG_FLOAT) for a in ("X", "Y", "Z")),
+    _lv("radio.rssi", LOG_UINT8),
+    _lv("radio.isConnected", LOG_UINT8),
+)
+
+#: The param TOC, in index order.
+PARAM_TOC: tuple[ParamVar, ...] = (
+    _pv("kalman.resetEstimation", PARAM_UINT8, 0),
+    _pv("stabilizer.estimator", PARAM_UINT8, 2),  # 2 = kalman
+    _pv("stabilizer.controller", PARAM_UINT8, 1),  # 1 = PID
+    _pv("stabilizer.stop", PARAM_UINT16, 0),  # nonzero: emergency stop
+    _pv("loco.mode", PARAM_UINT8, 3),  # 3 = TDoA3
+    _pv("commander.enHighLevel", PARAM_UINT8, 1),
+    _pv("hlCommander.groupmask", PARAM_UINT8, 0),
+    _pv("supervisor.tmblChckEn", PARAM_UINT8, 1),
+    _pv("deck.bcLoco", PARAM_UINT8 | PARAM_RONLY, 1),
+    _pv("pm.lowVoltage", PARAM_FLOAT, 3.2),
+)
+
+LOG_INDEX = {v.full: i for i, v in enumerate(LOG_TOC)}
+PARAM_INDEX = {v.full: i for i, v in enumerate(PARAM_TOC)}
+
+
+def toc_crc(kind: str, items: tuple[LogVar, ...] | tuple[ParamVar, ...]) -> int:
+    """A stable 32-bit hash of a TOC: cflib's cache is keyed by CRC alone, so it must change with the TOC.
+
+    ``kind`` ("log"/"param") is hashed in too, so the two TOCs never share a CRC (and a cache file).
+    """
+    text = kind + ";" + ";".join(
+        f"{v.group}.{v.name}:{v.type_id if isinstance(v, LogVar) else v.meta}" for v in items)
+    return zlib.crc32(text.encode())
+
+
+LOG_CRC = toc_crc("log", LOG_TOC)
+PARAM_CRC = toc_crc("param", PARAM_TOC)
+
+
+# ---------------------------------------------------------------------- header
+def header(port: int, channel: int) -> int:
+    """CRTP header byte; bits 2-3 set as cflib does (they are the safelink bits on radio)."""
+    return ((port & 0x0F) << 4) | 0x0C | (channel & 0x03)
+
+
+def packet(port: int, channel: int, payload: bytes = b"") -> bytes:
+    """One datagram: header byte then payload (cflib >= 0.1.32 UDP framing)."""
+    return bytes([header(port, channel)]) + bytes(payload)
+
+
+def split(datagram: bytes) -> tuple[int, int, bytes]:
+    """(port, channel, payload) of one datagram; raises ValueError when empty."""
+    if not datagram:
+        raise ValueError("empty datagram")
+    b = datagram[0]
+    return (b >> 4) & 0x0F, b & 0x03, datagram[1:]
+
+
+# ---------------------------------------------------------------------- TOC replies
+def toc_info_v2(kind: str) -> bytes:
+    """Payload of the v2 TOC info reply: log adds max blocks and max ops."""
+    if kind == "log":
+        return struct.pack("<BHIBB", TOC_INFO_V2, len(LOG_TOC), LOG_CRC, LOG_MAX_BLOCKS, LOG_MAX_OPS)
+    return struct.pack("<BHI", TOC_INFO_V2, len(PARAM_TOC), PARAM_CRC)
+
+
+def toc_item_v2(kind: str, index: int) -> bytes | None:
+    """Payload of a v2 TOC item reply, or None for an index beyond the TOC (the firmware does not answer)."""
+    toc = LOG_TOC if kind == "log" else PARAM_TOC
+    if not 0 <= index < len(toc):
+        return None
+    v = toc[index]
+    t = v.type_id if isinstance(v, LogVar) else v.meta
+    return struct.pack("<BHB", TOC_ITEM_V2, index, t) + v.group.encode() + b"\0" + v.name.encode() + b"\0"
+
+
+# ---------------------------------------------------------------------- values
+def _cast_int(value: float, code: str) -> int:
+    lo, hi = _INT_RANGE[code]
+    if not math.isfinite(value):
+        return 0
+    return max(lo, min(hi, int(value)))  # C truncation, saturated instead of wrapping
+
+
+def pack_log_value(fetch_type: int, value: float) -> bytes:
+    """One log value converted to its fetch type, as the firmware's log task does."""
+    code, _ = LOG_TYPES[fetch_type]
+    if code in "fe":
+        if code == "e" and math.isfinite(value):
+            value = max(-65504.0, min(65504.0, value))
+        return struct.pack("<" + code, float(value))
+    return struct.pack("<" + code, _cast_int(value, code))
+
+
+def log_block_size(fetch_types: list[int]) -> int:
+    return sum(LOG_TYPES[t][1] for t in fetch_types)
+
+
+def log_data(block_id: int, timestamp_ms: int, fetch_types: list[int], values: list[float]) -> bytes:
+    """5:2 payload: block id, 24-bit ms timestamp, values packed in block order."""
+    ts = int(timestamp_ms) & 0xFFFFFF
+    body = b"".join(pack_log_value(t, v) for t, v in zip(fetch_types, values, strict=True))
+    return bytes([block_id, ts & 0xFF, (ts >> 8) & 0xFF, ts >> 16]) + body
+
+
+def pack_param(var: ParamVar, value: float) -> bytes:
+    code = var.code
+    if code in "efd":
+        return struct.pack("<" + code, float(value))
+    bits = struct.calcsize(code) * 8
+    lo, hi = (0, 2**bits - 1) if code.isupper() else (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1)
+    return struct.pack("<" + code, max(lo, min(hi, int(value))))
+
+
+def unpack_param(var: ParamVar, raw: bytes) -> float:
+    """Value of a param write payload; raises struct.error when the length is wrong."""
+    return struct.unpack("<" + var.code, raw)[0]
+
+
+# ---------------------------------------------------------------------- commands (client side, for tests)
+def position_setpoint(x: float, y: float, z: float, yaw_deg: float) -> bytes:
+    return packet(PORT_GENERIC_COMMANDER, 0, struct.pack("<Bffff", 7, x, y, z, yaw_deg))
+
+
+def hl_takeoff(height: float, duration: float, group: int = 0) -> bytes:
+    return packet(PORT_HL_COMMANDER, 0, struct.pack("<BBff?f", 7, group, height, 0.0, False, duration))
+
+
+def hl_land(height: float, duration: float, group: int = 0) -> bytes:
+    return packet(PORT_HL_COMMANDER, 0, struct.pack("<BBff?f", 8, group, height, 0.0, False, duration))
+
+
+def hl_goto(x: float, y: float, z: float, duration: float, relative: bool = False, group: int = 0) -> bytes:
+    return packet(PORT_HL_COMMANDER, 0, struct.pack("<BBBBfffff", 12, group, relative, False, x, y, z, 0.0, duration))
