@@ -6,6 +6,7 @@ events}. Building frames is the loop's (or the replayer's) job; this module only
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from rich.console import Group
@@ -24,11 +25,11 @@ def _fmt_vec(v: list[float] | None) -> str:
 
 
 def _metric(name: str, value: float | None, thr: float, below_is_bad: bool) -> Text:
-    if value is None:
+    if value is None or not math.isfinite(value):
         return Text(f"{name} —", style="dim")
     bad = value < thr if below_is_bad else value > thr
-    sym = "<" if below_is_bad else ">"
-    return Text(f"{name} {value:5.2f} m ({'!' if bad else 'ok'} {sym}{thr:.2f})",
+    limit = "min" if below_is_bad else "max"
+    return Text(f"{name} {value:5.2f} m ({limit} {thr:.2f}{' VIOLATED' if bad else ''})",
                 style="bold red" if bad else "green")
 
 

@@ -21,18 +21,20 @@ import numpy as np
 from cfflock import metrics as flock_metrics
 from cfflock.clock import Clock
 from cfflock.controller import controller_batch
+from cfflock.landing import may_descend
 from cfflock.mission import Mission
 from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, Estimate, LinkState, Radio
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
 
 # Ground-station view of each drone's state.
-GROUND, TAKEOFF, HOVER, FLOCK, LANDING, LANDED, LOST, ESTOP = (
-    "ground", "takeoff", "hover", "flock", "landing", "landed", "lost", "estop",
+GROUND, TAKEOFF, HOVER, FLOCK, QUEUED, LANDING, LANDED, LOST, ESTOP = (
+    "ground", "takeoff", "hover", "flock", "queued", "landing", "landed", "lost", "estop",
 )
-AIRBORNE_STATES = (TAKEOFF, HOVER, FLOCK, LANDING, LOST)
+AIRBORNE_STATES = (TAKEOFF, HOVER, FLOCK, QUEUED, LANDING, LOST)
 FINAL_STATES = (LANDED, ESTOP)
 PREFLIGHT_LISTEN_S = 0.5
 SCENE_HZ = 10.0
+SPEED_WINDOW_S = 0.5
 
 
 @dataclass
@@ -139,6 +141,9 @@ class FlightLoop:
         self._landing_since: float | None = None
         self._metrics_now: dict[str, Any] = {}
         self._next_scene = -np.inf
+        self.speed = np.zeros(n)  # displayed speed: displacement over >= SPEED_WINDOW_S, robust to LPS noise
+        self._speed_ref_t = np.full(n, -np.inf)
+        self._speed_ref_p = self.est.copy()
 
     # ------------------------------------------------------------------ bookkeeping
     def event(self, kind: str, action: str, reason: str, drone: int | None = None) -> None:
@@ -167,12 +172,32 @@ class FlightLoop:
         """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land."""
         if self.state[i] not in AIRBORNE_STATES or self.state[i] == LANDING:
             return
-        if self.state[i] in (FLOCK, LOST):
+        if self.state[i] in (FLOCK, LOST, QUEUED):
             self.radio.notify_setpoint_stop(i)
         self.radio.land(i, 0.0, self.m.spec.safety.land_duration_s if kind != "timeline" else self._land_duration)
         self.state[i] = LANDING
         if kind != "timeline":
             self.event(kind, "land", reason, i)
+
+    def queue_landing(self, reason: str, kind: str) -> None:
+        """Land the whole flock, lowest drone of each column first (cfflock.landing)."""
+        self.controller_on = False
+        for i in range(self.n):
+            if self.state[i] in (TAKEOFF, HOVER, FLOCK):
+                self.state[i] = QUEUED
+        self._queue_reason, self._queue_kind = reason, kind
+        self._release_landings()
+
+    def _release_landings(self) -> None:
+        waiting = np.array([s == QUEUED for s in self.state])
+        if not waiting.any():
+            return
+        airborne = np.array([s in AIRBORNE_STATES for s in self.state])
+        for i in np.flatnonzero(may_descend(self.est, waiting, airborne)):
+            self.state[i] = FLOCK  # streaming until the handover below
+            self.land_drone(int(i), self._queue_reason, kind=self._queue_kind)
+
+    _queue_reason, _queue_kind = "timeline", "timeline"
 
     def estop_drone(self, i: int, reason: str) -> None:
         if self.state[i] in FINAL_STATES or self.state[i] == GROUND:
@@ -215,10 +240,7 @@ class FlightLoop:
         elif a == "land":
             self.set_phase("land")
             self._land_duration = ev.duration
-            self.controller_on = False
-            for i in range(self.n):
-                self.land_drone(i, "timeline", kind="timeline")
-            self._landing_since = self._t
+            self.queue_landing("timeline", "timeline")
 
     # ------------------------------------------------------------------ per tick
     def _ingest(self, ests: list[Estimate]) -> None:
@@ -246,6 +268,14 @@ class FlightLoop:
         good = idx[ok]
         self.est[good] = pos[ok]
         self.est_t[good] = t_recv[ok]
+        dt = self.est_t[good] - self._speed_ref_t[good]
+        due = good[dt >= SPEED_WINDOW_S]
+        if len(due):
+            span = self.est_t[due] - self._speed_ref_t[due]
+            self.speed[due] = np.linalg.norm(self.est[due] - self._speed_ref_p[due], axis=1) / span
+        fresh = good[~(dt < SPEED_WINDOW_S)]
+        self._speed_ref_t[fresh] = self.est_t[fresh]
+        self._speed_ref_p[fresh] = self.est[fresh]
 
     def _update_states(self, t: float) -> None:
         for i in range(self.n):
@@ -266,14 +296,19 @@ class FlightLoop:
     def _apply(self, actions: list[Action]) -> None:
         for act in actions:
             idx = range(self.n) if act.drone is None else [act.drone]
+            if act.drone is None and act.kind == "land":  # one flock-wide event, so _judge sees it
+                self.event(act.cause, "land_all", act.reason)
             for i in idx:
                 if act.kind == "estop":
                     self.estop_drone(i, act.reason)
                 elif act.kind == "lost":
-                    if self.state[i] in (FLOCK, HOVER, TAKEOFF):
+                    if self.state[i] in (FLOCK, HOVER, TAKEOFF, QUEUED):
                         # still try the HL handover: if packets get through, the drone lands itself
                         self.land_drone(i, act.reason, kind="link")
                         self.state[i] = LOST
+                elif act.drone is None:
+                    self.queue_landing(act.reason, act.cause)
+                    break
                 else:
                     self.land_drone(i, act.reason, kind=act.cause)
 
@@ -294,8 +329,7 @@ class FlightLoop:
                 views = views[idx][:, idx] if views.ndim == 3 else views[idx]
                 self.raw[idx] = controller_batch(self.m.controller, views, self.target, obstacles, self.m.params)
             except Exception as exc:  # any controller failure lands the flock, it never crashes the loop
-                self.event("exception", "land_all", f"controller raised {type(exc).__name__}: {exc}")
-                self._apply([Action("land", None, f"controller exception: {exc}", "exception")])
+                self._apply([Action("land", None, f"controller raised {type(exc).__name__}: {exc}", "exception")])
                 return
         sent, evs = self.safety.filter(t, idx, self.raw[idx], self.est[idx], self.last_sent[idx])
         for i_local, kind, reason in evs:
@@ -306,16 +340,19 @@ class FlightLoop:
         for k, i in enumerate(idx):
             self.radio.send_position(int(i), sent[k], 0.0)
 
-    def _stream_lost(self) -> None:
-        """Airborne drones streaming but outside the flock keep receiving their last set-point."""
+    def _stream_holds(self) -> None:
+        """Streaming drones outside the flock (lost, waiting to land) keep receiving their last set-point:
+        the firmware levels out after 0.5 s and cuts the motors after 2 s without one."""
         for i in range(self.n):
-            if self.state[i] == LOST and self.radio.link(i).state is LinkState.UP:
+            if self.state[i] in (LOST, QUEUED) and self.radio.link(i).state is LinkState.UP:
+                if self.state[i] == QUEUED and not np.all(np.isfinite(self.last_sent[i])):
+                    continue
                 self.radio.send_position(i, self.last_sent[i], 0.0)
 
     def _done(self, t: float) -> tuple[bool, str]:
         if all(s in FINAL_STATES or s == GROUND for s in self.state) and self.phase in ("land", "aborted"):
             return True, ""
-        if t > self.m.end_time + 15.0:
+        if t > self.m.end_time + 15.0 + 4.0 * self.m.spec.safety.land_duration_s:  # room for landing waves
             return True, "landing timed out: " + ", ".join(
                 f"{self.ids[i]} {s}" for i, s in enumerate(self.state) if s not in FINAL_STATES)
         return False, ""
@@ -411,7 +448,8 @@ class FlightLoop:
                         self.set_phase("land", actions[0].reason)
                 if self.controller_on:
                     self._control(t)
-                self._stream_lost()
+                self._release_landings()
+                self._stream_holds()
                 for i in self.safety.keepalives_due(t, self.state):
                     self.radio.keepalive(i)
                 if self.injector is not None:
@@ -477,9 +515,7 @@ class FlightLoop:
     def _operator_abort(self) -> None:
         self._abort_reason = "operator abort"
         self.event("abort", "land_all", "operator abort (Ctrl-C)")
-        self.controller_on = False
-        for i in range(self.n):
-            self.land_drone(i, "operator abort", kind="abort")
+        self.queue_landing("operator abort", "abort")
         self.set_phase("aborted", "operator abort")
 
     def _result(self, outcome, why, ticks, missed, late, t, wall0, window, worst, viol, lateness) -> RunResult:
@@ -502,7 +538,7 @@ class FlightLoop:
                 "pos": [round(float(v), 4) for v in self.est[i]],
                 "truth": None if truth is None else [round(float(v), 4) for v in truth[i]],
                 "setpoint": None if sp is None or not np.all(np.isfinite(sp)) else [round(float(v), 4) for v in sp],
-                "speed": float(self.safety.speed[i]),
+                "speed": round(float(self.speed[i]), 3),
                 "vbat": None if not np.isfinite(self.vbat[i]) else round(float(self.vbat[i]), 3),
                 "state": self.state[i],
                 "link": self.radio.link(i).state.value,

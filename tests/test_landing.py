@@ -1,0 +1,46 @@
+"""Staggered landing: the lowest drone of each column lands first; separate columns land together."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cfflock.landing import may_descend
+
+
+def test_stacked_drones_land_lowest_first():
+    pos = np.array([[0.0, 0.0, 2.0], [0.1, 0.0, 1.0], [3.0, 0.0, 1.5]])
+    waiting = np.ones(3, bool)
+    airborne = np.ones(3, bool)
+    assert may_descend(pos, waiting, airborne).tolist() == [False, True, True]
+    airborne[1] = False  # the lower one has landed: the column is free
+    assert may_descend(pos, waiting & airborne, airborne).tolist() == [True, False, True]
+
+
+def test_a_descending_drone_below_blocks_but_not_one_beside():
+    pos = np.array([[0.0, 0.0, 2.0], [0.3, 0.0, 0.5], [0.6, 0.0, 0.4]])
+    waiting = np.array([True, False, False])
+    airborne = np.array([True, True, False])  # drone 1 is still descending, drone 2 is down
+    assert not may_descend(pos, waiting, airborne)[0]
+    pos[1, :2] = [0.6, 0.0]  # 0.6 m away in xy: another column
+    assert may_descend(pos, waiting, airborne)[0]
+
+
+def test_equal_heights_release_one_of_the_pair_and_no_deadlock():
+    rng = np.random.default_rng(0)
+    pos = np.column_stack([rng.uniform(-0.3, 0.3, (12, 2)), np.full(12, 1.0)])
+    waiting = np.ones(12, bool)
+    airborne = np.ones(12, bool)
+    released = 0
+    for _ in range(12):  # landing one column-minimum at a time empties the flock
+        ok = may_descend(pos, waiting, airborne)
+        assert ok.any()
+        i = int(np.flatnonzero(ok)[0])
+        waiting[i] = airborne[i] = False
+        released += 1
+    assert released == 12 and not waiting.any()
+
+
+def test_no_drones_and_nan_positions_are_harmless():
+    assert may_descend(np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0, bool)).shape == (0,)
+    pos = np.array([[np.nan, np.nan, np.nan], [0.0, 0.0, 1.0]])
+    assert may_descend(pos, np.ones(2, bool), np.ones(2, bool)).tolist() == [True, True]
