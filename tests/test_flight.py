@@ -24,12 +24,12 @@ MISSIONS = ROOT / "missions"
 
 
 class TruthSpy(FlightLoop):
-    """Records the ground-truth minimum pair distance of airborne drones every tick."""
+    """Records the ground-truth minimum pair distance of airborne drones every tick (take-off to touchdown)."""
 
     pair_min = np.inf
 
-    def _control(self, t):
-        super()._control(t)
+    def _update_states(self, t):
+        super()._update_states(t)
         truth = self.radio.truth()
         air = truth[:, 2] > 0.3
         if air.sum() >= 2:
