@@ -165,13 +165,14 @@ def _battery(samples: list[float], pm_state: int | None, launch_v: float) -> Che
     if not good:
         return Check(False, "—", "no battery reading")
     v = float(np.median(good))
+    why, value = [], f"{v:.2f} V"
     if pm_state in (1, 2, 3, 4):
         what = PM_STATES[pm_state]
-        hint = " (on the charger)" if pm_state in (1, 2) else ""
-        return Check(False, f"{v:.2f} V {what}", f"power state {what}{hint}")
+        value += f" {what}"
+        why.append(f"power state {what}" + (" (on the charger)" if pm_state in (1, 2) else ""))
     if v < launch_v:
-        return Check(False, f"{v:.2f} V", f"battery {v:.2f} V < launch threshold {launch_v:g} V")
-    return Check(True, f"{v:.2f} V")
+        why.append(f"battery {v:.2f} V < launch threshold {launch_v:g} V")
+    return Check(not why, value, ", ".join(why))
 
 
 def _estimator(i: int, t_reset: float, converged: bool, samples: list, last_var: Any, max_var: float,

@@ -1,0 +1,273 @@
+"""CflibRadio through real cflib against the virtual fleet in a subprocess (`cfflock vcf`). No mock of cflib.
+
+One fleet + one open radio serve the class (drones are given distinct jobs so the tests do not interfere);
+the end-to-end flight gets its own fleet and runs the CLI as a subprocess.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cfflock.clock import WallClock
+from cfflock.mission import load_mission
+from cfflock.mock.vcf import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.radio.base import SUP_LOCKED, LinkState, Radio
+from cfflock.radio.cflibradio import LOG_MAX_BYTES, MAIN_VARS, CflibRadio, log_block_bytes, period_ms
+from cfflock.radio.preflight import preflight, render
+
+ROOT = Path(__file__).resolve().parents[1]
+VCF_MISSION = ROOT / "missions" / "hover9-vcf.yaml"
+pytestmark = pytest.mark.slow
+
+
+def mission_file(tmp: Path, base: int, keep: int | None = None, ports: dict[int, int] | None = None) -> Path:
+    """hover9-vcf with its URIs moved to `base` (optionally only the first `keep` drones, or some ports
+    replaced), so parallel runs never share ports."""
+    text = VCF_MISSION.read_text()
+    k = iter(range(100))
+
+    def port(m: re.Match) -> str:
+        i = next(k)
+        return f"udp://127.0.0.1:{(ports or {}).get(i, int(m.group(1)) - 19850 + base)}"
+
+    text = re.sub(r"udp://127\.0\.0\.1:(\d+)", port, text)
+    if keep is not None:
+        lines = text.splitlines()
+        drone_lines = [i for i, ln in enumerate(lines) if re.match(r"\s*- \{id: cf\d\d", ln)]
+        drop = set(drone_lines[keep:])
+        text = "\n".join(ln for i, ln in enumerate(lines) if i not in drop) + "\n"
+    path = tmp / f"m{base}-{keep}.yaml"
+    path.write_text(text)
+    return path
+
+
+def wait_for(pred, timeout: float, step: float = 0.05):
+    t_end = time.monotonic() + timeout
+    while True:
+        v = pred()
+        if v or time.monotonic() > t_end:
+            return v
+        time.sleep(step)
+
+
+def test_log_block_fits_one_packet():
+    # stateEstimate.x/y/z/yaw float, pm.vbat float, supervisor.info uint16, pm.state int8
+    types = ["float"] * 5 + ["uint16_t", "int8_t"]
+    assert len(types) == len(MAIN_VARS)
+    assert log_block_bytes(types) == 23 <= LOG_MAX_BYTES
+    assert period_ms(20) == 50 and period_ms(50) == 20 and period_ms(100) == 10 and period_ms(30) == 30
+
+
+class TestFleet:
+    """Nine virtual drones, one CflibRadio opened once (as the loop does)."""
+
+    @pytest.fixture(scope="class")
+    def env(self, tmp_path_factory):
+        tmp = tmp_path_factory.mktemp("vcf")
+        base = free_base_port(9)
+        mpath = mission_file(tmp, base)
+        proc, uris = spawn_fleet(9, base, ["--mission", str(mpath)])
+        mission = load_mission(mpath, overrides={"radio.cache_dir": str(tmp / "toc")})
+        clock = WallClock()
+        radio = CflibRadio(mission, clock)
+        t0 = time.perf_counter()
+        links = radio.open(5.0)
+        t_open = time.perf_counter() - t0
+        yield {"radio": radio, "clock": clock, "mission": mission, "base": base, "links": links, "t_open": t_open,
+               "proc": proc, "tmp": tmp}
+        radio.close()
+        stop_fleet(proc)
+
+    def drain(self, env, seconds: float) -> list:
+        out, t_end = [], time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            out += env["radio"].poll()
+            time.sleep(0.005)
+        return out
+
+    def stream(self, env, i: int, xyz, seconds: float, hz: float = 20.0, keepalive: bool = False) -> None:
+        """What the loop does: poll and stream at a fixed rate (keep-alives at 4 Hz if asked)."""
+        radio = env["radio"]
+        t_end = time.monotonic() + seconds
+        k = 0
+        while time.monotonic() < t_end:
+            radio.poll()
+            if xyz is not None:
+                radio.send_position(i, np.asarray(xyz, float), 0.0)
+            if keepalive and k % max(1, int(hz / 4)) == 0:
+                radio.keepalive(i)
+            k += 1
+            time.sleep(1.0 / hz)
+
+    def test_opens_nine_links_in_parallel(self, env):
+        assert isinstance(env["radio"], Radio)
+        assert all(info.state is LinkState.UP for info in env["links"].values()), env["links"]
+        assert env["t_open"] < 3.0  # cold TOC cache, 9 links in parallel; the deadline was 5 s
+        assert sorted(Path(env["tmp"] / "toc").glob("*.json"))  # the shared TOC cache was written
+        assert env["radio"].truth() is None
+
+    def test_estimates_at_configured_rate(self, env):
+        ests = self.drain(env, 2.0)
+        mission = env["mission"]
+        nominal = 1000.0 / period_ms(mission.spec.radio.log_rate_hz)
+        for i, d in enumerate(mission.drones):
+            mine = [e for e in ests if e.drone == i]
+            assert len(mine) >= 0.85 * nominal * 2.0, (d.id, len(mine))
+            pos = np.array([e.pos for e in mine])
+            assert np.all(np.linalg.norm(pos - d.spawn, axis=1) < 0.6), d.id  # LPS noise ~0.1 m around spawn
+            assert all(3.0 < e.vbat < 4.3 for e in mine)
+            assert all(e.var is not None for e in mine[10:])  # the 10 Hz variance block may start a bit later
+            t_drone = np.array([e.t_drone for e in mine])
+            assert np.all(np.diff(t_drone) > 0)
+            assert np.all(np.diff([e.t_recv for e in mine]) >= 0)
+            dt = np.median(np.diff(t_drone))
+            assert abs(dt - 1.0 / nominal) < 0.006
+
+    def test_preflight_go_for_healthy_fleet(self, env):
+        rep = env["radio"].preflight_report(10.0)
+        assert rep.go, rep.reason
+        assert rep.reason is None
+        assert all(d.checks["estimator"].ok and d.checks["positioning"].value == "tdoa3" for d in rep.drones)
+        assert rep.elapsed_s < env["mission"].spec.radio.estimator_timeout_s
+        assert render(rep).row_count == 9
+
+    def test_preflight_no_go_reasons(self, env):
+        radio, mission = env["radio"], env["mission"]
+        radio.set_param(4, "loco.mode", 2)  # cf05 on TDoA2
+        radio.set_param(5, "pm.lowVoltage", 4.5)  # cf06 reports pm.state "low power"
+        assert wait_for(lambda: radio.param(4, "loco.mode") == "2", 2.0)
+        rep = radio.preflight_report(10.0)
+        assert not rep.go
+        bad = {d.id: d for d in rep.drones if not d.go}
+        assert set(bad) == {"cf05", "cf06"}, rep.reason
+        assert "loco.mode 2 (tdoa2), mission wants tdoa3" in rep.reason
+        assert "cf06: power state low power" in rep.reason
+        # a launch threshold above every battery: each drone is refused with its voltage
+        strict = load_mission(mission.path, overrides={"safety.battery_launch_v": 4.3, "radio.positioning": "any",
+                                                       "radio.cache_dir": mission.spec.radio.cache_dir})
+        rep2 = preflight(radio, strict, env["clock"], 8.0)
+        assert all("< launch threshold 4.3 V" in " ".join(d.reasons) for d in rep2.drones), rep2.reason
+        radio.set_param(4, "loco.mode", 3)
+        radio.set_param(5, "pm.lowVoltage", 3.2)
+
+    def test_send_position_moves_drone_then_handover_lands_softly(self, env):
+        radio, base = env["radio"], env["base"]
+        spawn = env["mission"].drones[0].spawn
+        target = [spawn[0] + 0.2, spawn[1], 0.7]
+        self.stream(env, 0, target, 3.0)
+        tr = query_truth(base)
+        assert tr["mode"][0] == "STREAM" and np.allclose(tr["pos"][0], target, atol=0.12), tr["pos"][0]
+        radio.notify_setpoint_stop(0)  # back to back, in order, through the sender thread
+        radio.land(0, 0.0, 2.0)
+        wait_for(lambda: query_truth(base)["mode"][0] == "LANDED", 4.0, 0.2)
+        tr = query_truth(base)
+        assert tr["mode"][0] == "LANDED" and not tr["locked"][0] and tr["crashes"][0] == 0, tr
+        assert tr["pos"][0][2] < 0.05
+
+    def test_takeoff_goto_land_through_hl(self, env):
+        radio, base = env["radio"], env["base"]
+        spawn = env["mission"].drones[1].spawn
+        radio.takeoff(1, 0.8, 1.5)
+        self.stream(env, 1, None, 2.0)
+        tr = query_truth(base)
+        assert tr["mode"][1] == "HL" and abs(tr["pos"][1][2] - 0.8) < 0.1
+        radio.go_to(1, np.array([spawn[0] + 0.4, spawn[1], 1.0]), 1.5)
+        self.stream(env, 1, None, 2.0)
+        assert np.allclose(query_truth(base)["pos"][1], [spawn[0] + 0.4, spawn[1], 1.0], atol=0.1)
+        radio.land(1, 0.0, 1.5)
+        wait_for(lambda: query_truth(base)["mode"][1] == "LANDED", 4.0, 0.2)
+        tr = query_truth(base)
+        assert tr["mode"][1] == "LANDED" and not tr["locked"][1] and tr["crashes"][1] == 0
+
+    def test_emergency_stop_locks(self, env):
+        radio, base = env["radio"], env["base"]
+        radio.takeoff(2, 0.6, 1.0)
+        self.stream(env, 2, None, 1.5)
+        radio.send_position(2, np.array([0.5, -0.5, 0.6]))  # queued behind-or-not, the e-stop jumps ahead
+        radio.emergency_stop(2)
+        assert wait_for(lambda: query_truth(base)["locked"][2], 2.0)
+        ests = self.drain(env, 0.5)
+        assert any(e.drone == 2 and e.supervisor & SUP_LOCKED for e in ests)
+
+    def test_keepalive_holds_watchdog_and_stopping_trips_it(self, env):
+        radio, base = env["radio"], env["base"]
+        radio.takeoff(3, 0.6, 1.0)
+        self.stream(env, 3, None, 2.5, keepalive=True)  # armed by the first keep-alive, fed at 4 Hz
+        tr = query_truth(base)
+        assert not tr["locked"][3] and tr["mode"][3] == "HL"
+        t0 = time.monotonic()
+        assert wait_for(lambda: query_truth(base)["locked"][3], 3.0)  # no more keep-alives: 1 s watchdog
+        assert 0.7 < time.monotonic() - t0 < 2.0
+
+    def test_closed_socket_is_lost_within_a_second(self, env):
+        radio, base = env["radio"], env["base"]
+        assert radio.link(6).state is LinkState.UP
+        inject_remote(base, 6, "close")
+        t0 = time.monotonic()
+        assert wait_for(lambda: (radio.poll(), radio.link(6).state is LinkState.LOST)[1], 2.0, 0.02)
+        assert time.monotonic() - t0 < 1.0
+        assert "cf07" in radio.link(6).detail and "connection lost" in radio.link(6).detail
+        radio.send_position(6, np.zeros(3))  # commands to a dead link are dropped, never raise
+        assert radio.link(7).state is LinkState.UP
+
+    def test_silent_socket_is_lost_by_the_freshness_watchdog(self, env):
+        radio, base = env["radio"], env["base"]
+        inject_remote(base, 7, "silent")
+        t0 = time.monotonic()
+        assert wait_for(lambda: (radio.poll(), radio.link(7).state is LinkState.LOST)[1], 3.0, 0.02)
+        dt = time.monotonic() - t0
+        assert 0.9 < dt < 1.6, dt
+        info = radio.link(7)
+        assert re.search(r"silent \(no data for 1\.\d s\)", info.detail), info.detail
+        assert radio.link(8).state is LinkState.UP
+        assert radio.stats()["cf08"]["errors"] == []
+
+
+def test_failed_at_open_within_deadline(tmp_path):
+    """Nothing listening → FAILED fast (ICMP refused); a mute peer → FAILED at the deadline, not a hang."""
+    mute = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mute.bind(("127.0.0.1", 0))
+    dead_port = free_base_port(1)
+    path = mission_file(tmp_path, 30000, keep=2, ports={0: dead_port, 1: mute.getsockname()[1]})
+    mission = load_mission(path, overrides={"radio.cache_dir": str(tmp_path / "toc")})
+    radio = CflibRadio(mission, WallClock())
+    try:
+        t0 = time.perf_counter()
+        links = radio.open(1.0)
+        dt = time.perf_counter() - t0
+        assert dt < 1.5
+        assert links[0].state is LinkState.FAILED and links[1].state is LinkState.FAILED
+        assert links[0].detail.startswith(f"cf01 udp://127.0.0.1:{dead_port}: connection refused"), links[0].detail
+        assert "cf02" in links[1].detail and "not up within 1 s (no answer)" in links[1].detail, links[1].detail
+    finally:
+        radio.close()
+        mute.close()
+
+
+def test_fly_hover9_end_to_end(tmp_path):
+    """`cfflock fly` (the CLI, a subprocess) flies hover9 through real cflib against 9 virtual drones."""
+    base = free_base_port(9)
+    mpath = mission_file(tmp_path, base)
+    proc, _ = spawn_fleet(9, base, ["--mission", str(mpath)])
+    try:
+        cmd = [sys.executable, "-m", "cfflock.cli", "fly", str(mpath), "--no-dashboard", "--log-dir",
+               str(tmp_path / "logs"), "--set", f"radio.cache_dir={tempfile.mkdtemp(dir=tmp_path)}"]
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=150, cwd=ROOT)
+        assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+        assert "outcome: completed" in res.stdout, res.stdout[-2000:]
+        tr = query_truth(base)
+        assert tr["mode"] == ["LANDED"] * 9, tr["mode"]
+        assert not any(tr["locked"]) and not any(tr["crashes"])
+        assert max(p[2] for p in tr["pos"]) < 0.05
+        assert list((tmp_path / "logs").rglob("*.mcap"))
+    finally:
+        stop_fleet(proc)
