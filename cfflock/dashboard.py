@@ -36,11 +36,17 @@ def _metric(name: str, value: float | None, thr: float, below_is_bad: bool) -> T
 def render_frame(frame: dict[str, Any]) -> Group:
     thr = frame.get("thresholds") or {}
     m = frame.get("metrics") or {}
+    mission = frame.get("mission", "?")
+    controller = frame.get("controller")
+    if isinstance(mission, dict):  # replay frames carry the whole /mission record
+        controller = controller or mission.get("controller")
+        thr = thr or mission.get("thresholds") or {}
+        mission = mission.get("name", "?")
     head = Text.assemble(
-        (f"{frame.get('mission', '?')}", "bold"), "  ",
+        (f"{mission}", "bold"), "  ",
         (f"t = {frame.get('t', 0.0):7.2f} s", "bold"), "  phase ",
         (str(frame.get("phase", "?")), "bold magenta"), "  controller ",
-        str(frame.get("controller", "?")), "  target ", _fmt_vec(frame.get("target")),
+        str(controller or "?"), "  target ", _fmt_vec(frame.get("target")),
     )
     metrics = Text("  ").join([
         _metric("dist_min", m.get("dist_min"), thr.get("dist_thr", 0.2), True),
