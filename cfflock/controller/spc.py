@@ -185,7 +185,7 @@ def _dense_fast(V: Array, shared: bool, target: Array | None, obs: Array, params
     if np.count_nonzero(d < h) > n:
         return None
     mask = d < params.r_neigh
-    mask.reshape(-1)[:: n + 1] = False
+    np.fill_diagonal(mask, False)  # (any memory layout: loop.py passes column-sliced views)
     m = np.count_nonzero(mask, axis=1)
     Mf = mask.astype(float)
     if shared:
