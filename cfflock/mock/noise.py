@@ -39,8 +39,13 @@ class PaperNoise:
         self.last_draw: float | None = None
 
     def _draw(self) -> None:
+        # same draws and values as clip(sigma * standard_normal((n, n, 3)), -lim, lim), without temporaries
         lim = self.clip_sigma * self.sigma
-        self.offsets = np.clip(self.sigma * self.rng.standard_normal((self.n, self.n, 3)), -lim, lim)
+        z = self.rng.standard_normal((self.n, self.n, 3))
+        z *= self.sigma
+        np.minimum(z, lim, out=z)
+        np.maximum(z, -lim, out=z)
+        self.offsets = z
 
     def views(self, truth: np.ndarray, t: float) -> np.ndarray:
         """(n,n,3) noisy views of ``truth`` (n,3) at time ``t``; redraws per call or every ``hold_s``."""
