@@ -8,7 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import pdist
 
 __all__ = [
     "Metrics", "Thresholds", "dist_min", "comp_max", "clear_obj", "flock_metrics", "violations",
@@ -28,7 +27,11 @@ def dist_min(pos: ArrayLike) -> float:
     if len(p) < 2:
         return math.inf
     if len(p) <= _KDTREE_MIN:
-        return float(pdist(p).min())
+        # all pairs in numpy (pdist's wrapper costs ~100 µs per call at 9 drones); same sums as pdist
+        d = p[:, None, :] - p[None, :, :]
+        d2 = np.multiply(d, d).sum(-1)
+        np.fill_diagonal(d2, math.inf)
+        return math.sqrt(float(d2.min()))
     d, _ = cKDTree(p).query(p, k=2)  # nearest other point of each drone (coincident -> 0)
     return float(d[:, 1].min())
 
