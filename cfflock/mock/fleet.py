@@ -73,7 +73,7 @@ class BatteryModel:
     initial_charge: float = 1.0
 
     def voltage(self, charge: np.ndarray, motors_on: np.ndarray, offset: np.ndarray) -> np.ndarray:
-        q = np.clip(charge, 0.0, 1.0)
+        q = np.minimum(np.maximum(charge, 0.0), 1.0)  # = clip(charge, 0, 1), without clip's wrapper cost
         return self.v_empty + (self.v_full - self.v_empty) * q - self.sag_flying * motors_on - offset
 
 
@@ -132,8 +132,12 @@ class SimFleet:
         self._kp_dt = np.zeros((n, 3))
         self._kd_dt = np.zeros((n, 3))
         self._amax_dt = np.zeros((n, 3))
+        self._namax_dt = np.zeros((n, 3))  # -_amax_dt
         self._bias_dt = np.zeros((n, 3))
+        self._bias_on = False  # some row has a bias (a free fall)
         self._vmax = np.zeros((n, 3))
+        self._nvmax = np.zeros((n, 3))  # -_vmax
+        self._on = np.zeros(n, dtype=bool)  # motors on (mode in _MOTORS_ON)
         self._nstd_dt = np.zeros((n, 3))
         self._drain_dt = np.zeros(n)
         self._tmp = np.empty((n, 3))
@@ -152,7 +156,7 @@ class SimFleet:
         return self.pos[:, 2] > self.ground_z + AIRBORNE_Z
 
     def motors_on(self) -> np.ndarray:
-        return np.isin(self.mode, _MOTORS_ON)
+        return self._on.copy()
 
     def hl_finished(self) -> np.ndarray:
         """(n,) bool: the HL planner is idle or its trajectory has ended (supervisor bit 9)."""
@@ -177,11 +181,11 @@ class SimFleet:
 
     def vbat(self, i: int) -> float:
         return float(
-            self.battery.voltage(self.charge[i], self.mode[i] in _MOTORS_ON, self.battery_offset[i])
+            self.battery.voltage(self.charge[i], bool(self._on[i]), self.battery_offset[i])
         )
 
     def vbats(self) -> np.ndarray:
-        return self.battery.voltage(self.charge, self.motors_on(), self.battery_offset)
+        return self.battery.voltage(self.charge, self._on, self.battery_offset)
 
     def supervisor_info(self, i: int) -> int:
         """The drone's ``supervisor.info`` bit field (cflib-notes §4)."""
@@ -226,9 +230,9 @@ class SimFleet:
         np.multiply(self._kd_dt, vel, out=tmp)
         a -= tmp
         np.minimum(a, self._amax_dt, out=a)
-        np.negative(self._amax_dt, out=tmp)
-        np.maximum(a, tmp, out=a)
-        a += self._bias_dt
+        np.maximum(a, self._namax_dt, out=a)
+        if self._bias_on:
+            a += self._bias_dt
         if self._noise_on:
             z = self._noise
             self.rng.standard_normal(out=z)
@@ -236,15 +240,14 @@ class SimFleet:
             a += z
         vel += a
         np.minimum(vel, self._vmax, out=vel)
-        np.negative(self._vmax, out=tmp)
-        np.maximum(vel, tmp, out=vel)
+        np.maximum(vel, self._nvmax, out=vel)
         np.multiply(vel, self.dt, out=tmp)
         pos += tmp
         self.charge -= self._drain_dt
         self._k += 1
-        below = pos[:, 2] < self.ground_z
-        if below.any():
-            self._ground_contact(np.flatnonzero(below))
+        z = pos[:, 2]
+        if z.min() < self.ground_z:
+            self._ground_contact(np.flatnonzero(z < self.ground_z))
 
     def _ground_contact(self, idx: np.ndarray) -> None:
         gz = self.ground_z
@@ -342,6 +345,10 @@ class SimFleet:
                 self._doomed[idx] = False
         if mode != _HL:
             self._hl_running[idx] = False
+        self._on[idx] = mode in _MOTORS_ON
+        np.negative(self._amax_dt, out=self._namax_dt)
+        np.negative(self._vmax, out=self._nvmax)
+        self._bias_on = bool(self._bias_dt.any())
         self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
         self._next_event = -math.inf
 
