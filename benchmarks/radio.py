@@ -17,6 +17,7 @@ import argparse
 import datetime
 import os
 import platform
+import re
 import sys
 import tempfile
 import time
@@ -30,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from cfflock.clock import WallClock  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
-from cfflock.mock.vcf import spawn_fleet  # noqa: E402
+from cfflock.mock.vcf import free_base_port, spawn_fleet  # noqa: E402
 from cfflock.radio.base import LinkState  # noqa: E402
 from cfflock.radio.cflibradio import CflibRadio, period_ms  # noqa: E402
 
@@ -49,9 +50,14 @@ def _proc_cpu_s(pid: int) -> float | None:
 
 def run(seconds: float, drones: int, base_port: int) -> dict:
     cache = tempfile.mkdtemp(prefix="cfflock-bench-toc-")
-    proc, uris = spawn_fleet(drones, base_port, [])
+    base_port = base_port or free_base_port(drones)
+    text = re.sub(r"udp://127\.0\.0\.1:(\d+)", lambda m: f"udp://127.0.0.1:{int(m.group(1)) - 19850 + base_port}",
+                  (ROOT / "missions" / "hover9-vcf.yaml").read_text())
+    mpath = Path(cache) / "hover9-vcf.yaml"
+    mpath.write_text(text)
+    proc, uris = spawn_fleet(drones, base_port, ["--mission", str(mpath)])
     try:
-        mission = load_mission(ROOT / "missions" / "hover9-vcf.yaml", overrides={
+        mission = load_mission(mpath, overrides={
             "radio.log_rate_hz": LOG_HZ, "controller.rate_hz": SP_HZ, "radio.cache_dir": cache})
         if mission.n != drones:
             raise SystemExit(f"missions/hover9-vcf.yaml has {mission.n} drones; run with --drones {mission.n}")
@@ -157,7 +163,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--drones", type=int, default=9)
-    ap.add_argument("--base-port", type=int, default=19950)
+    ap.add_argument("--base-port", type=int, default=None, help="default: free ports")
     ap.add_argument("--write", action="store_true", help="append the figures to docs/performance.md")
     args = ap.parse_args()
     r = run(args.seconds, args.drones, args.base_port)
