@@ -1,0 +1,154 @@
+"""Simulation speed: real-time factor of `cfflock sim missions/paper_obs3.yaml`, and real-time loop lateness.
+
+Run: python benchmarks/sim.py            (about 2-3 min: RTF at 9 and 30 drones + a 20 s lateness run)
+     python benchmarks/sim.py --quick    (fewer repetitions, no Python-controller baseline, 20 s lateness run)
+     python benchmarks/sim.py --lateness-full   (the issue's 2-minute wall-clock lateness run, ~2.2 min extra)
+
+Real-time factor (RTF) = simulated mission time / wall time of `run_mission` (best of --reps), with
+log_dir=None (no recorder), and once with the MCAP recorder writing into a temporary directory.
+
+Baseline, measured in the same run: the same mission with the controller replaced by the plain per-drone
+Python translation of SPC from benchmarks/controller.py (`baseline_views_tick`: loops over observers,
+neighbours and candidates, `math` only, on the same (n,n,3) per-observer views). It flies the same
+scenario (set-points agree with `spc_batch` to ~1e-12; the trajectory is chaotic, so the run is not
+bit-identical). The ratio RTF / baseline RTF is the end-to-end gain of the vectorised controller.
+The fixed reference points are 1x (real time) and Crazyswarm2's simulation figure of 0.15x real time.
+
+Lateness: missions/hover9.yaml through the wall-clock loop (RunOptions(mode="mock")) at 50 Hz control and
+50 Hz log rate; p50/p99/max lateness of the tick start after its schedule, and missed ticks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import cfflock.loop as loop_mod  # noqa: E402
+from cfflock.mission import load_mission  # noqa: E402
+from cfflock.session import RunOptions, run_mission  # noqa: E402
+
+GOALS = {9: 100.0, 30: 20.0}
+CRAZYSWARM2_RTF = 0.15
+
+
+def rtf(mission, reps: int, log_dir: str | None = None) -> tuple[float, object]:
+    best = math.inf
+    res = None
+    for _ in range(reps):
+        res = run_mission(mission, RunOptions(log_dir=log_dir))
+        best = min(best, res.wall_time)
+    return res.mission_time / best, res
+
+
+def with_python_controller(mission) -> float:
+    """RTF of one run with loop.controller_batch replaced by the plain-Python per-drone SPC."""
+    from controller import baseline_tick, baseline_views_tick
+
+    real = loop_mod.controller_batch
+
+    def python_controller(kind, views, target, obstacles, params):
+        if kind != "spc":
+            return real(kind, views, target, obstacles, params)
+        obs = [] if obstacles is None else [tuple(map(float, o)) for o in np.asarray(obstacles).reshape(-1, 3)]
+        tgt = tuple(map(float, target))
+        v = np.asarray(views, float)
+        if v.ndim == 3:
+            out = baseline_views_tick(v.tolist(), tgt, obs, params)
+        else:
+            out = baseline_tick([tuple(r) for r in v.tolist()], tgt, obs, params)
+        return np.array(out, float).reshape(-1, 3)
+
+    loop_mod.controller_batch = python_controller
+    try:
+        res = run_mission(mission, RunOptions(log_dir=None))
+    finally:
+        loop_mod.controller_batch = real
+    return res.mission_time / res.wall_time
+
+
+def lateness_run(full: bool) -> dict[str, float]:
+    """hover9 through the wall-clock loop at 50 Hz; quick: a 20 s timeline, full: a 2-minute one."""
+    if full:  # ~2 minutes airborne: the hover9 target pattern repeated
+        tl = [{"t": 0.0, "action": "takeoff", "height": 1.2, "duration": 3.0},
+              {"t": 4.0, "action": "enable_controller"},
+              {"t": 4.0, "action": "set_target", "target": [0.0, 0.0, 1.4]},
+              {"t": 10.0, "action": "metrics_start"}]
+        pattern = ([0.0, 1.0, 1.4], [1.0, 0.0, 1.4], [0.0, 0.0, 1.4])
+        for k, t in enumerate(range(20, 115, 15)):
+            tl.append({"t": float(t), "action": "set_target", "target": pattern[k % 3]})
+        tl += [{"t": 117.0, "action": "metrics_stop"}, {"t": 117.0, "action": "land", "duration": 3.0}]
+    else:
+        tl = [{"t": 0.0, "action": "takeoff", "height": 1.2, "duration": 3.0},
+              {"t": 4.0, "action": "enable_controller"},
+              {"t": 4.0, "action": "set_target", "target": [0.0, 0.0, 1.4]},
+              {"t": 6.0, "action": "metrics_start"},
+              {"t": 10.0, "action": "set_target", "target": [0.0, 1.0, 1.4]},
+              {"t": 16.0, "action": "metrics_stop"},
+              {"t": 16.0, "action": "land", "duration": 3.0}]
+    m = load_mission(ROOT / "missions/hover9.yaml",
+                     overrides={"controller.rate_hz": 50, "radio.log_rate_hz": 50, "timeline": tl})
+    captured: dict[str, float] = {}
+    real_result = loop_mod.FlightLoop._result
+
+    def _result(self, *a, **kw):  # RunResult has no max lateness; read the list the loop passes here
+        lateness = kw.get("lateness", a[-1] if a else None)
+        captured["max"] = float(max(lateness)) if lateness else 0.0
+        return real_result(self, *a, **kw)
+
+    loop_mod.FlightLoop._result = _result
+    try:
+        r = run_mission(m, RunOptions(mode="mock", log_dir=None))
+    finally:
+        loop_mod.FlightLoop._result = real_result
+    return {"outcome": r.outcome, "mission_s": r.mission_time, "ticks": r.ticks, "missed": r.missed_ticks,
+            "late": r.late_ticks, "p50": r.lateness_p50, "p99": r.lateness_p99, "max": captured.get("max", math.nan)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1 repetition, no baseline run (lateness run is 20 s)")
+    ap.add_argument("--reps", type=int, default=3, help="repetitions per RTF figure (best of)")
+    ap.add_argument("--lateness-full", action="store_true", help="2-minute wall-clock lateness run")
+    ap.add_argument("--no-lateness", action="store_true")
+    ap.add_argument("--no-baseline", action="store_true")
+    args = ap.parse_args()
+    reps = 1 if args.quick else args.reps
+    t0 = time.perf_counter()
+    rows = []
+    for n in (9, 30):
+        m = load_mission(ROOT / "missions/paper_obs3.yaml", drones=n)
+        f, res = rtf(m, reps)
+        with tempfile.TemporaryDirectory() as tmp:
+            f_rec, _ = rtf(m, 1, log_dir=tmp)
+        f_base = math.nan if (args.quick or args.no_baseline) else with_python_controller(m)
+        rows.append((n, f, f_rec, f_base, res))
+    print(f"paper_obs3 (`cfflock sim`), seed 0, 50 Hz, {rows[0][4].mission_time:.1f} s simulated; "
+          f"best of {reps}, wall clock")
+    print(f"{'drones':>6} {'RTF':>7} {'goal':>6} {'met':>4} {'RTF rec':>8} {'RTF py-ctl':>10} "
+          f"{'x py-ctl':>8} {'x CS2 0.15':>10}")
+    for n, f, f_rec, f_base, res in rows:
+        print(f"{n:>6} {f:>7.1f} {GOALS[n]:>6.0f} {'yes' if f >= GOALS[n] else 'no':>4} {f_rec:>8.1f} "
+              f"{f_base:>10.1f} {f / f_base:>8.1f} {f / CRAZYSWARM2_RTF:>10.0f}")
+        print(f"{'':>6} outcome {res.outcome}, ticks {res.ticks}, min dist_min {res.worst['dist_min']:.6f}, "
+              f"max comp_max {res.worst['comp_max']:.6f}")
+    if not args.no_lateness:
+        lr = lateness_run(args.lateness_full)
+        print(f"\nhover9, wall-clock loop (mode=mock), 50 Hz control + 50 Hz logs, {lr['mission_s']:.0f} s: "
+              f"{lr['outcome']}, {lr['ticks']} ticks")
+        print(f"lateness p50 {lr['p50'] * 1e3:.2f} ms, p99 {lr['p99'] * 1e3:.2f} ms, max {lr['max'] * 1e3:.2f} ms; "
+              f"missed ticks {lr['missed']}, late ticks (> 20 % of the period) {lr['late']}")
+    print(f"\n(total {time.perf_counter() - t0:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
