@@ -206,6 +206,17 @@ class SimFleet:
             bits |= 1 << 9
         return bits
 
+    def supervisor_infos(self) -> np.ndarray:
+        """(n,) int64: ``supervisor_info(i)`` of every drone in one vectorised call."""
+        m = self.mode
+        locked = m == _LOCKED
+        bits = np.where(locked, 1 << 6, (1 << 0) | (1 << 1) | (1 << 3)).astype(np.int64)
+        bits |= (self._on & (self.pos[:, 2] > self.ground_z + AIRBORNE_Z)).astype(np.int64) << 4
+        bits |= self.crashed.astype(np.int64) << 7
+        bits |= (m == _HL).astype(np.int64) << 8
+        bits |= (~self._hl_running).astype(np.int64) << 9
+        return bits
+
     # ------------------------------------------------------------------ time
     def advance_to(self, t: float) -> None:
         """Integrate up to the last grid point k·dt ≤ t; ``self.t`` becomes ``t``."""
@@ -441,6 +452,22 @@ class SimFleet:
             self._crtp[i] = True
             self._relax_t[i] = math.inf
             self._set_mode(i, _STREAM)
+
+    def position_setpoints(self, idx, xyz) -> None:
+        """``position_setpoint(i, xyz[k])`` for every ``i = idx[k]`` (distinct drones) in one call."""
+        idx = np.asarray(idx, dtype=np.intp).reshape(-1)
+        xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
+        acc = (self.mode[idx] != _LOCKED) & ~self._doomed[idx]
+        j = idx[acc]
+        if j.size == 0:
+            return
+        self._ref[j] = xyz[acc]
+        self.last_setpoint_t[j] = self.t
+        sw = j[(self.mode[j] != _STREAM) | ~self._crtp[j]]
+        if sw.size:
+            self._crtp[sw] = True
+            self._relax_t[sw] = math.inf
+            self._set_mode(sw, _STREAM)
 
     def notify_setpoint_stop(self, i: int) -> None:
         """Relax priority: the next HL command takes over; without one within 20 ms the drone drops."""
