@@ -110,11 +110,20 @@ def _run(args: argparse.Namespace, mode: str) -> int:
         kw = {"seed": getattr(args, "seed", None)}
     m = _load(args, **kw)
     faults = _parse_faults(getattr(args, "fault", None))
+    live = None
     if faults and mode == "real":
         raise UsageError("--fault needs --mock: faults are injected into simulated drones only")
     opts = RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
                       handle_sigint=mode != "sim")
-    live = None
+    if mode != "sim":
+        from rich.console import Console
+
+        from cfflock.radio.preflight import render
+
+        def on_preflight(report: Any) -> None:
+            (live.console if live is not None else Console()).print(render(report))
+
+        opts.on_preflight = on_preflight
     if mode != "sim" and not args.no_dashboard and sys.stdout.isatty():
         from rich.live import Live
 

@@ -106,6 +106,7 @@ class FlightLoop:
         record_every: int = 1,
         injector: Any = None,
         mode: str = "sim",
+        on_preflight: Callable[[Any], None] | None = None,
     ) -> None:
         self.m = mission
         self.radio = radio
@@ -117,6 +118,8 @@ class FlightLoop:
         self.record_every = max(1, record_every)
         self.injector = injector
         self.mode = mode
+        self.on_preflight = on_preflight
+        self.preflight_report: Any = None
         n = mission.n
         self.n = n
         self.ids = [d.id for d in mission.drones]
@@ -366,6 +369,17 @@ class FlightLoop:
                for i, info in links.items() if info.state is not LinkState.UP]
         if bad:
             return "link not up: " + "; ".join(bad)
+        from cfflock.radio.preflight import preflight
+
+        report = preflight(self.radio, self.m, self.clock, self.m.spec.radio.estimator_timeout_s + 2.0)
+        self.preflight_report = report
+        if self.rec is not None:
+            self.rec.log("/log", 0.0, {"level": 2 if report.go else 4,
+                                       "message": "preflight: " + (report.reason or "go")})
+        if self.on_preflight is not None:
+            self.on_preflight(report)
+        if not report.go:
+            return report.reason
         # Listen for PREFLIGHT_LISTEN_S and judge each drone on the median of what it sent, so one
         # positioning outlier does not ground the fleet.
         t0 = self.clock.now()

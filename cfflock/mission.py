@@ -552,7 +552,10 @@ def _check_faults(spec: MissionFile, fail) -> None:
 
 
 def _check_radio_budget(spec: MissionFile, drones: tuple[Drone, ...], fail) -> None:
-    """Per Crazyradio: set-points + log packets + pings per second must fit the dongle's budget."""
+    """Per Crazyradio and direction, the packets of all its drones must fit the dongle's budget.
+
+    Up: set-points, emergency-stop keep-alives, pings. Down: the estimate log block, the variance block
+    (at most 10 Hz, cfflock.radio.cflibradio), ping echoes."""
     per_radio: Counter[str] = Counter()
     for d in drones:
         m = re.match(r"^radio://([^/]+)/", d.uri)
@@ -560,9 +563,12 @@ def _check_radio_budget(spec: MissionFile, drones: tuple[Drone, ...], fail) -> N
             per_radio[m.group(1)] += 1
     rate = spec.controller.rate_hz
     log_rate = spec.radio.log_rate_hz
+    up = rate + (spec.safety.keepalive_hz if spec.safety.watchdog else 0.0) + PING_PPS
+    down = log_rate + min(log_rate, 10.0) + PING_PPS
     for dongle, count in per_radio.items():
-        pps = count * (rate + log_rate + PING_PPS)
+        pps = count * max(up, down)
         if pps > RADIO_BUDGET_PPS:
-            raise fail(("controller", "rate_hz"), f"Crazyradio {dongle} carries {count} drones at {rate:g} Hz "
-                       f"set-points + {log_rate:g} Hz log + {PING_PPS:g} Hz ping = {pps:.0f} packets/s; expected at "
-                       f"most {RADIO_BUDGET_PPS:.0f}: lower the rate or spread the drones over more radios")
+            raise fail(("controller", "rate_hz"), f"Crazyradio {dongle} carries {count} drones x {max(up, down):g} "
+                       f"packets/s (up: {rate:g} Hz set-points + keep-alives + pings; down: {log_rate:g} Hz log + "
+                       f"variance + pings) = {pps:.0f} packets/s; expected at most {RADIO_BUDGET_PPS:.0f}: "
+                       "lower the rates or spread the drones over more radios")

@@ -39,6 +39,7 @@ class RunOptions:
     record_every: int = 1
     faults: list[Any] | None = None  # extra FaultSpec from --fault
     on_frame: Callable[[dict[str, Any]], None] | None = None
+    on_preflight: Callable[[Any], None] | None = None  # receives the go/no-go report before take-off
     handle_sigint: bool = False
     radio: Radio | None = None  # injected (tests, vcf)
 
@@ -70,7 +71,8 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
 
         rec = Recorder(opts.log_dir, mission.name)
     loop = FlightLoop(mission, radio, clock, recorder=rec, observer=observer, on_frame=opts.on_frame,
-                      record_every=opts.record_every, injector=injector, mode=opts.mode)
+                      record_every=opts.record_every, injector=injector, mode=opts.mode,
+                      on_preflight=opts.on_preflight)
     old_handler = None
     if opts.handle_sigint and threading.current_thread() is threading.main_thread():
         def on_sigint(signum: int, frame: Any) -> None:
