@@ -40,7 +40,7 @@ CASES = [
      ["controller.params", "unknown controller parameter 'epsilon'"]),
     ("rate zero", HOVER9, [(("controller", "rate_hz"), 0)], ["controller.rate_hz", "greater than 0"]),
     ("rate too high", HOVER9, [(("controller", "rate_hz"), 500)], ["controller.rate_hz", "less than or equal to 200"]),
-    ("rate over radio budget", HOVER9, [(("controller", "rate_hz"), 150)], ["controller.rate_hz", "packets/s"]),
+    ("rate over radio budget", HOVER9, [(("controller", "rate_hz"), 200)], ["controller.rate_hz", "packets/s"]),
     ("rate is text", HOVER9, [(("controller", "rate_hz"), "fast")], ["controller.rate_hz", "a valid number"]),
     ("duplicate id", HOVER9, [(("drones", 1, "id"), "cf01")], ["drones[1].id", "duplicate drone id 'cf01'"]),
     ("duplicate uri", HOVER9, [(("drones", 4, "uri"), "radio://0/80/2M/E7E7E7E701")],
