@@ -151,7 +151,7 @@ class VirtualFleet:
         self._threads: list[threading.Thread] = []
         self._sel: selectors.BaseSelector | None = None
         self._truth_sock: socket.socket | None = None
-        self._t0 = 0.0
+        self._t0 = time.monotonic()  # re-based by start(); set here so handle() works on an unstarted fleet
         self._fleet_t0 = self.fleet.t
         self._delayed: list[tuple[float, int, _Drone, bytes]] = []
         self._actions: list[tuple[float, int, Callable[[], None]]] = []  # (monotonic, seq, fn): fault timers
@@ -179,6 +179,7 @@ class VirtualFleet:
             self._close_all()
             raise
         self._t0 = time.monotonic()
+        self._fleet_t0 = self.fleet.t
         self._stop.clear()
         self._threads = [threading.Thread(target=self._sim_loop, name="vcf-sim", daemon=True),
                          threading.Thread(target=self._io_loop, name="vcf-io", daemon=True)]
@@ -891,9 +892,20 @@ def parse_fault(spec: str) -> tuple[float, str | None, str, dict[str, float]]:
                          f"{', '.join(FAULT_KINDS)}, e.g. close@10:cf03 or drop@5:rate=0.3,duration=2") from None
 
 
-def cmd_vcf(args: argparse.Namespace) -> int:
-    from cfflock.cli import UsageError
+class UsageError(Exception):
+    """A user mistake: one line on stderr, exit 2 (not cfflock.cli's class: under `python -m cfflock.cli` the
+    CLI module is __main__, so an exception class imported from cfflock.cli would not be caught there)."""
 
+
+def cmd_vcf(args: argparse.Namespace) -> int:
+    try:
+        return _run_vcf(args)
+    except UsageError as exc:
+        print(f"cfflock: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run_vcf(args: argparse.Namespace) -> int:
     if not args.allow_remote and not is_loopback(args.host):
         raise UsageError(f"--host {args.host} is not loopback; add --allow-remote to serve other machines")
     names = None
@@ -910,11 +922,19 @@ def cmd_vcf(args: argparse.Namespace) -> int:
         if args.noise == "none":
             fleet.sensor = None
         names = [d.id for d in m.drones]
+        udp = [d.uri for d in m.drones if d.uri.startswith("udp://")]
+        if args.base_port is None and len(udp) == m.n:
+            args.base_port = int(udp[0].rsplit(":", 1)[1])
     else:
         count = args.count if args.count is not None else 9
         seed = args.seed if args.seed is not None else 0
         fleet = default_fleet(count, llc=args.llc or "A", noise=args.noise or "lps", seed=seed)
-    faults = [parse_fault(s) for s in args.fault or []]
+    if args.base_port is None:
+        args.base_port = DEFAULT_BASE_PORT
+    try:
+        faults = [parse_fault(s) for s in args.fault or []]
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     try:
         vf = VirtualFleet(count, args.base_port, args.host, fleet, names=names, allow_remote=args.allow_remote,
                           seed=seed, link_timeout_s=None if args.link_timeout <= 0 else args.link_timeout)
@@ -924,6 +944,9 @@ def cmd_vcf(args: argparse.Namespace) -> int:
         vf.start()
     except (OSError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    if args.mission and [d.uri for d in m.drones] != vf.uris:
+        print(f"vcf: warning: the mission's URIs are not {vf.uris[0]}...; `cfflock fly` will not find these drones",
+              file=sys.stderr)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -949,7 +972,8 @@ def register(sub: Any) -> None:
     """Add `cfflock vcf` to the CLI's subparsers."""
     v = sub.add_parser("vcf", help="run virtual Crazyflies that real cflib connects to over udp://")
     v.add_argument("--count", type=int, help="number of drones (default: the mission's, else 9)")
-    v.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, help="drone i listens on base+i (19850)")
+    v.add_argument("--base-port", type=int,
+                   help="drone i listens on base+i (default: the mission's udp:// ports, else 19850)")
     v.add_argument("--host", default="127.0.0.1", help="bind address (loopback unless --allow-remote)")
     v.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host")
     v.add_argument("--mission", help="spawn at this mission's initial positions with its sim settings")
