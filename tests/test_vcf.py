@@ -1,0 +1,396 @@
+"""Virtual Crazyflie fleet: CRTP conformance against cflib's own decoders, and end to end through real cflib.
+
+The end-to-end tests run `cfflock vcf` in a subprocess (the GIL halves log rates in-process) and read the
+ground truth over its truth channel. cflib is never mocked.
+"""
+
+from __future__ import annotations
+
+import struct
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import cflib.crtp
+import numpy as np
+import pytest
+from cflib.crazyflie import Crazyflie
+from cflib.crazyflie.log import LogConfig, LogTocElement
+from cflib.crazyflie.param import ParamTocElement
+from cflib.crazyflie.swarm import CachedCfFactory, Swarm
+from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+from cfflock.mock import crtp
+from cfflock.mock.fleet import SimFleet
+from cfflock.mock.llc import LLC_MODELS
+from cfflock.mock.vcf import (
+    VAR_BASE,
+    VirtualFleet,
+    grid_starts,
+    inject_remote,
+    parse_fault,
+    query_truth,
+    spawn_fleet,
+    stop_fleet,
+)
+
+cflib.crtp.init_drivers()
+
+
+# ---------------------------------------------------------------------- helpers
+def wait_until(pred: Callable[[], bool], timeout: float, step: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return pred()
+
+
+def open_with_timeout(scf: SyncCrazyflie, timeout: float = 5.0) -> None:
+    """SyncCrazyflie.open_link blocks forever towards a mute peer: bound it."""
+    err: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            scf.open_link()
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+            err.append(exc)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(timeout)
+    if t.is_alive():
+        raise TimeoutError(f"open_link({scf._link_uri}) did not return in {timeout} s")
+    if err:
+        raise err[0]
+
+
+def connect(uri: str, cache: str, timeout: float = 5.0) -> SyncCrazyflie:
+    scf = SyncCrazyflie(uri, cf=Crazyflie(rw_cache=cache))
+    open_with_timeout(scf, timeout)
+    assert wait_until(scf.is_params_updated, timeout), "param values never all arrived"
+    return scf
+
+
+def truth(proc) -> dict:
+    return query_truth(proc.base_port)
+
+
+def unstarted(n: int = 1) -> tuple[VirtualFleet, object]:
+    """A VirtualFleet without sockets: drive `handle` directly."""
+    vf = VirtualFleet(n, 30000, fleet=SimFleet(grid_starts(n), LLC_MODELS["A"].without_noise(),
+                                               np.random.default_rng(0)))
+    return vf, vf.drones[0]
+
+
+def log_reply(vf: VirtualFleet, d, payload: bytes) -> bytes:
+    (r,) = vf.handle(d, crtp.packet(5, 1, payload), time.monotonic())
+    return r[1:]
+
+
+# ---------------------------------------------------------------------- packets (fast)
+def test_tocs_decode_with_cflib_and_crcs_are_distinct_and_sensitive():
+    for i, v in enumerate(crtp.LOG_TOC):
+        item = crtp.toc_item_v2("log", i)
+        assert struct.unpack_from("<BH", item) == (crtp.TOC_ITEM_V2, i)
+        el = LogTocElement(i, item[3:])
+        assert (el.group, el.name) == (v.group, v.name)
+    for i, v in enumerate(crtp.PARAM_TOC):
+        el = ParamTocElement(i, crtp.toc_item_v2("param", i)[3:])
+        assert (el.group, el.name, el.pytype) == (v.group, v.name, "<" + v.code)
+        assert el.get_readable_access() == ("RO" if v.readonly else "RW")
+    assert crtp.toc_item_v2("log", len(crtp.LOG_TOC)) is None
+    assert crtp.LOG_CRC != crtp.PARAM_CRC
+    assert crtp.toc_crc("log", crtp.LOG_TOC) == crtp.LOG_CRC  # stable
+    changed = (*crtp.LOG_TOC[:-1], crtp.LogVar("radio", "isConnected", crtp.LOG_UINT16))
+    assert crtp.toc_crc("log", changed) != crtp.LOG_CRC
+    names = {v.full for v in crtp.LOG_TOC}
+    for required in ("stateEstimate.x", "stateEstimate.vz", "stateEstimateZ.z", "pm.vbat", "pm.state",
+                     "pm.batteryLevel", "supervisor.info", "kalman.varPZ", "radio.rssi"):
+        assert required in names
+    assert {"kalman.resetEstimation", "stabilizer.stop", "loco.mode", "hlCommander.groupmask",
+            "supervisor.tmblChckEn", "commander.enHighLevel"} <= {v.full for v in crtp.PARAM_TOC}
+
+
+@pytest.mark.parametrize("fetch", sorted(crtp.LOG_TYPES))
+def test_log_values_pack_as_cflib_unpacks(fetch):
+    code = LogTocElement.get_unpack_string_from_id(fetch)
+    raw = crtp.pack_log_value(fetch, 1.75)
+    assert len(raw) == LogTocElement.get_size_from_id(fetch)
+    assert struct.unpack(code, raw)[0] == (1.75 if code in ("<f", "<e") else 1)
+    if code in ("<B", "<H", "<L"):
+        assert struct.unpack(code, crtp.pack_log_value(fetch, -3.0))[0] == 0  # saturates, no wrap
+    data = crtp.log_data(5, 0x1234567, [fetch, crtp.LOG_FLOAT], [1.75, -2.5])
+    assert data[0] == 5 and data[1:4] == bytes([0x67, 0x45, 0x23])  # 24-bit ms timestamp
+
+
+def test_sample_covers_the_whole_log_toc():
+    vf, d = unstarted()
+    vals = vf._sample(d, time.monotonic(), time.monotonic())
+    assert len(vals) == len(crtp.LOG_TOC)
+    assert vals[crtp.LOG_INDEX["pm.vbat"]] > 3.9 and int(vals[crtp.LOG_INDEX["supervisor.info"]]) & (1 << 3)
+
+
+def test_log_block_error_codes():
+    vf, d = unstarted()
+    x, z = crtp.LOG_INDEX["stateEstimate.x"], crtp.LOG_INDEX["stateEstimate.z"]
+    op = lambda t, i: struct.pack("<BH", t, i)  # noqa: E731
+    assert log_reply(vf, d, bytes([crtp.LOG_CREATE_V2, 1]) + op(7, x) + op(7, z)) == bytes([6, 1, 0])
+    assert log_reply(vf, d, bytes([crtp.LOG_CREATE_V2, 1]) + op(7, x)) == bytes([6, 1, crtp.EEXIST])
+    assert log_reply(vf, d, bytes([crtp.LOG_CREATE_V2, 2]) + op(7, 999)) == bytes([6, 2, crtp.ENOENT])
+    assert log_reply(vf, d, bytes([crtp.LOG_CREATE_V2, 3]) + op(7, x) * 7) == bytes([6, 3, crtp.E2BIG])
+    assert log_reply(vf, d, bytes([crtp.LOG_APPEND_V2, 1]) + op(0x78, x)) == bytes([7, 1, 0])
+    assert log_reply(vf, d, bytes([crtp.LOG_APPEND_V2, 9]) + op(7, x)) == bytes([7, 9, crtp.ENOENT])
+    assert log_reply(vf, d, bytes([crtp.LOG_START, 1, 2])) == bytes([3, 1, 0])
+    assert d.blocks[1].ops[-1] == (8, x) and d.blocks[1].period == pytest.approx(0.02)
+    assert log_reply(vf, d, bytes([crtp.LOG_START, 4, 2])) == bytes([3, 4, crtp.ENOENT])
+    assert log_reply(vf, d, bytes([crtp.LOG_STOP, 1])) == bytes([4, 1, 0])
+    assert log_reply(vf, d, bytes([crtp.LOG_DELETE, 1])) == bytes([2, 1, 0])
+    assert log_reply(vf, d, bytes([crtp.LOG_DELETE, 1])) == bytes([2, 1, crtp.ENOENT])
+    for b in range(crtp.LOG_MAX_BLOCKS):
+        log_reply(vf, d, bytes([crtp.LOG_CREATE_V2, 100 + b]) + op(1, x))
+    assert log_reply(vf, d, bytes([crtp.LOG_CREATE_V2, 50]) + op(1, x)) == bytes([6, 50, crtp.ENOMEM])
+    assert log_reply(vf, d, bytes([crtp.LOG_RESET])) == bytes([5, 0, 0]) and not d.blocks
+    assert log_reply(vf, d, bytes([0, 1, 7, 0])) == bytes([0, 1, crtp.ENOEXEC])  # v1 create
+
+
+def test_kalman_reset_raises_then_decays_variance():
+    vf, d = unstarted()
+    now = time.monotonic()
+    pid = crtp.PARAM_INDEX["kalman.resetEstimation"]
+    (echo,) = vf.handle(d, crtp.packet(2, 2, struct.pack("<HB", pid, 1)), now)
+    assert echo == crtp.packet(2, 2, struct.pack("<HB", pid, 1))
+    assert vf._variance(d, now + 0.05) > 0.5
+    assert vf._variance(d, now + 1.6) < 1e-3 and vf._variance(d, now + 10) == VAR_BASE
+
+
+def test_parse_fault_and_cli_usage_errors(capsys):
+    assert parse_fault("close@10:cf03") == (10.0, "cf03", "close", {})
+    assert parse_fault("drop@2.5:rate=0.3,duration=2") == (2.5, None, "drop", {"rate": 0.3, "duration": 2.0})
+    with pytest.raises(ValueError, match="expected kind@t"):
+        parse_fault("explode@1")
+    from cfflock.cli import main
+
+    assert main(["vcf", "--host", "192.0.2.1"]) == 2
+    assert "not loopback" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="loopback"):
+        VirtualFleet(1, 30000, host="192.0.2.1")
+
+
+# ---------------------------------------------------------------------- end to end (subprocess + real cflib)
+@pytest.fixture(scope="module")
+def fleet9() -> Iterator:
+    """One 9-drone fleet for the single-drone tests; each test uses its own drone."""
+    proc, uris = spawn_fleet(9, extra_args=["--noise", "none"])
+    proc.uris = uris
+    yield proc
+    stop_fleet(proc)
+
+
+@pytest.fixture()
+def cache() -> Iterator[str]:
+    with tempfile.TemporaryDirectory() as d:
+        yield d
+
+
+def takeoff(scf: SyncCrazyflie, proc, i: int, z: float = 1.0, duration: float = 1.0) -> None:
+    scf.cf.high_level_commander.takeoff(z, duration)
+    assert wait_until(lambda: abs(truth(proc)["pos"][i][2] - z) < 0.05, duration + 2.0)
+
+
+@pytest.mark.slow
+def test_connect_tocs_log_rate_params_and_stop(fleet9, cache):
+    t0 = time.monotonic()
+    scf = connect(fleet9.uris[0], cache)
+    connect_s = time.monotonic() - t0
+    cf = scf.cf
+    try:
+        assert cf.platform.get_protocol_version() == 12
+        assert cf.log.toc.get_element("stateEstimateZ", "z").ctype == "int16_t"
+        assert cf.log.toc.get_element("supervisor", "info").ctype == "uint16_t"
+        assert cf.param.get_value("loco.mode") == "3" and cf.param.get_value("stabilizer.estimator") == "2"
+        assert connect_s < 3.0
+
+        lc = LogConfig("state", 20)  # 50 Hz
+        for v in ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw", "pm.vbat",
+                  "supervisor.info"):
+            lc.add_variable(v)
+        got: list[tuple[float, int, dict]] = []
+        lc.data_received_cb.add_callback(lambda ts, data, _: got.append((time.monotonic(), ts, data)))
+        cf.log.add_config(lc)
+        lc.start()
+        assert wait_until(lambda: len(got) > 0, 2.0)
+        time.sleep(2.0)
+        window = [g for g in got if g[0] >= got[0][0] + 0.2 and g[0] < got[0][0] + 2.2]
+        assert len(window) >= 90, f"{len(window) / 2:.1f} Hz delivered"  # >= 45 Hz
+        ts = np.diff([g[1] for g in window])
+        assert np.median(ts) == pytest.approx(20, abs=1)  # drone timestamps 20 ms apart
+        _, _, sample = got[-1]
+        start = grid_starts(9)[0]
+        assert sample["stateEstimate.x"] == pytest.approx(start[0], abs=1e-6)  # --noise none
+        assert 3.9 < sample["pm.vbat"] < 4.2 and sample["supervisor.info"] & (1 << 3)  # can fly
+
+        # param write round trip: the update callback fires on the echo
+        echoed = threading.Event()
+        cf.param.add_update_callback(group="supervisor", name="tmblChckEn", cb=lambda n, v: echoed.set())
+        cf.param.set_value("supervisor.tmblChckEn", 0)
+        assert echoed.wait(2.0) and cf.param.get_value("supervisor.tmblChckEn") == "0"
+
+        cf.param.set_value("stabilizer.stop", 1)
+        assert wait_until(lambda: truth(fleet9)["locked"][0], 2.0)
+        assert wait_until(lambda: got[-1][2]["supervisor.info"] & (1 << 6), 1.0)  # locked bit in the log
+    finally:
+        scf.close_link()
+
+
+@pytest.mark.slow
+def test_hl_then_stream_then_watchdog_level_out_and_lock(fleet9, cache):
+    i = 1
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
+    try:
+        x0, y0, _ = truth(fleet9)["pos"][i]
+        takeoff(scf, fleet9, i)
+        cf.high_level_commander.go_to(x0 + 0.5, y0, 1.0, 0.0, 1.0)
+        assert wait_until(lambda: abs(truth(fleet9)["pos"][i][0] - (x0 + 0.5)) < 0.05, 3.0)
+        assert truth(fleet9)["mode"][i] == "HL"
+
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            cf.commander.send_position_setpoint(x0, y0 + 0.4, 1.2, 0.0)
+            time.sleep(0.05)
+        t = truth(fleet9)
+        assert t["mode"][i] == "STREAM"
+        assert np.allclose(t["pos"][i], [x0, y0 + 0.4, 1.2], atol=0.1)
+        t_stop = time.monotonic()
+        time.sleep(0.3)
+        assert truth(fleet9)["mode"][i] == "STREAM"
+        assert wait_until(lambda: truth(fleet9)["mode"][i] == "LEVEL_OUT", 0.6)
+        assert time.monotonic() - t_stop < 0.9
+        assert abs(truth(fleet9)["pos"][i][2] - 1.2) < 0.1  # z held while levelling out
+        assert wait_until(lambda: truth(fleet9)["mode"][i] in ("FALLING", "LOCKED"), 2.0)
+        assert time.monotonic() - t_stop > 1.9
+        assert wait_until(lambda: truth(fleet9)["locked"][i], 2.0)
+    finally:
+        scf.close_link()
+
+
+@pytest.mark.slow
+def test_notify_stop_then_land_is_soft(fleet9, cache):
+    i = 2
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
+    try:
+        takeoff(scf, fleet9, i)
+        x, y, _ = truth(fleet9)["pos"][i]
+        for _ in range(20):
+            cf.commander.send_position_setpoint(x, y, 1.0, 0.0)
+            time.sleep(0.05)
+        cf.commander.send_notify_setpoint_stop()
+        cf.high_level_commander.land(0.0, 1.5)
+        assert wait_until(lambda: truth(fleet9)["mode"][i] == "LANDED", 4.0)
+        t = truth(fleet9)
+        assert not t["locked"][i] and t["crashes"][i] == 0
+    finally:
+        scf.close_link()
+
+
+@pytest.mark.slow
+def test_supervisor_estop_latches(fleet9, cache):
+    i = 3
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
+    try:
+        takeoff(scf, fleet9, i)
+        assert cf.supervisor.is_flying and not cf.supervisor.is_locked
+        cf.supervisor.send_emergency_stop()
+        assert wait_until(lambda: truth(fleet9)["locked"][i], 2.0)
+        cf.high_level_commander.takeoff(1.0, 1.0)  # ignored: latched until reboot
+        cf.commander.send_position_setpoint(0.0, 0.0, 1.0, 0.0)
+        time.sleep(0.5)
+        t = truth(fleet9)
+        assert t["locked"][i] and t["pos"][i][2] == 0.0
+        time.sleep(0.15)  # past the supervisor's 0.1 s property cache
+        assert cf.supervisor.is_locked and not cf.supervisor.can_fly
+    finally:
+        scf.close_link()
+
+
+@pytest.mark.slow
+def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
+    i = 4
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
+    try:
+        takeoff(scf, fleet9, i)
+        for _ in range(6):
+            cf.supervisor.send_emergency_stop_watchdog()
+            time.sleep(0.2)
+        t_last = time.monotonic()
+        cf.supervisor.send_emergency_stop_watchdog()
+        time.sleep(0.7)
+        assert truth(fleet9)["mode"][i] == "HL"  # HL flight alone keeps it up for < 1 s
+        assert wait_until(lambda: truth(fleet9)["mode"][i] in ("FALLING", "LOCKED"), 1.0)
+        assert 0.9 < time.monotonic() - t_last < 1.6
+        assert wait_until(lambda: truth(fleet9)["locked"][i], 2.0)
+    finally:
+        scf.close_link()
+
+
+@pytest.mark.slow
+def test_swarm_of_nine_opens_in_parallel(cache):
+    proc, uris = spawn_fleet(9)
+    try:
+        swarm = Swarm(uris, factory=CachedCfFactory(rw_cache=cache))
+        done = threading.Event()
+        t0 = time.monotonic()
+        th = threading.Thread(target=lambda: (swarm.open_links(), done.set()), daemon=True)
+        th.start()
+        assert done.wait(10.0), "Swarm.open_links did not finish"
+        opened_s = time.monotonic() - t0
+        try:
+            assert opened_s < 5.0
+            pos = swarm.get_estimated_positions()
+            grid = grid_starts(9)
+            for k, uri in enumerate(uris):
+                assert abs(pos[uri].x - grid[k][0]) < 0.6 and abs(pos[uri].y - grid[k][1]) < 0.6  # LPS noise
+            assert all(truth(proc)["client"])
+        finally:
+            swarm.close_links()
+    finally:
+        stop_fleet(proc)
+
+
+@pytest.mark.slow
+def test_fault_close_is_noticed_but_silent_is_not(cache):
+    proc, uris = spawn_fleet(2, extra_args=["--noise", "none"])
+    try:
+        scfs = [connect(u, cache) for u in uris]
+        lost = [threading.Event(), threading.Event()]
+        data_t = [[], []]
+        for k, scf in enumerate(scfs):
+            scf.cf.connection_lost.add_callback(lambda uri, msg, k=k: lost[k].set())
+            lc = LogConfig(f"z{k}", 50)
+            lc.add_variable("stateEstimate.z")
+            lc.data_received_cb.add_callback(lambda ts, d, _, k=k: data_t[k].append(time.monotonic()))
+            scf.cf.log.add_config(lc)
+            lc.start()
+        assert wait_until(lambda: all(len(x) > 3 for x in data_t), 2.0)
+
+        t0 = time.monotonic()
+        assert inject_remote(proc.base_port, 0, "close") == {"ok": True}
+        assert lost[0].wait(1.0), "connection_lost did not fire within 1 s"
+        assert time.monotonic() - t0 < 1.0 and truth(proc)["link"][0] == "closed"
+
+        assert inject_remote(proc.base_port, "cf02", "silent") == {"ok": True}
+        time.sleep(0.2)
+        n = len(data_t[1])
+        time.sleep(2.0)
+        assert len(data_t[1]) == n, "a silent drone sent log data"
+        assert scfs[1].is_link_open() and not lost[1].is_set()  # cflib never notices: needs a freshness watchdog
+    finally:
+        for scf in scfs:
+            scf.close_link()
+        stop_fleet(proc)
