@@ -41,13 +41,17 @@ GOALS = {9: 100.0, 30: 20.0}
 CRAZYSWARM2_RTF = 0.15
 
 
-def rtf(mission, reps: int, log_dir: str | None = None) -> tuple[float, object]:
-    best = math.inf
+def rtf(mission, reps: int, log_dir: str | None = None) -> tuple[float, float, object]:
+    """(wall-clock RTF, CPU-time RTF, last result), best of reps. CPU time (process_time) is much less
+    disturbed by other jobs on a shared machine; without the recorder the sim is single-threaded."""
+    best = best_cpu = math.inf
     res = None
     for _ in range(reps):
+        c0 = time.process_time()
         res = run_mission(mission, RunOptions(log_dir=log_dir))
+        best_cpu = min(best_cpu, time.process_time() - c0)
         best = min(best, res.wall_time)
-    return res.mission_time / best, res
+    return res.mission_time / best, res.mission_time / best_cpu, res
 
 
 def with_python_controller(mission) -> float:
@@ -127,17 +131,17 @@ def main() -> None:
     rows = []
     for n in (9, 30):
         m = load_mission(ROOT / "missions/paper_obs3.yaml", drones=n)
-        f, res = rtf(m, reps)
+        f, f_cpu, res = rtf(m, reps)
         with tempfile.TemporaryDirectory() as tmp:
-            f_rec, _ = rtf(m, 1, log_dir=tmp)
+            f_rec, _, _ = rtf(m, 1, log_dir=tmp)
         f_base = math.nan if (args.quick or args.no_baseline) else with_python_controller(m)
-        rows.append((n, f, f_rec, f_base, res))
+        rows.append((n, f, f_cpu, f_rec, f_base, res))
     print(f"paper_obs3 (`cfflock sim`), seed 0, 50 Hz, {rows[0][4].mission_time:.1f} s simulated; "
           f"best of {reps}, wall clock")
-    print(f"{'drones':>6} {'RTF':>7} {'goal':>6} {'met':>4} {'RTF rec':>8} {'RTF py-ctl':>10} "
+    print(f"{'drones':>6} {'RTF':>7} {'RTF cpu':>8} {'goal':>6} {'met':>4} {'RTF rec':>8} {'RTF py-ctl':>10} "
           f"{'x py-ctl':>8} {'x CS2 0.15':>10}")
-    for n, f, f_rec, f_base, res in rows:
-        print(f"{n:>6} {f:>7.1f} {GOALS[n]:>6.0f} {'yes' if f >= GOALS[n] else 'no':>4} {f_rec:>8.1f} "
+    for n, f, f_cpu, f_rec, f_base, res in rows:
+        print(f"{n:>6} {f:>7.1f} {f_cpu:>8.1f} {GOALS[n]:>6.0f} {'yes' if f >= GOALS[n] else 'no':>4} {f_rec:>8.1f} "
               f"{f_base:>10.1f} {f / f_base:>8.1f} {f / CRAZYSWARM2_RTF:>10.0f}")
         print(f"{'':>6} outcome {res.outcome}, ticks {res.ticks}, min dist_min {res.worst['dist_min']:.6f}, "
               f"max comp_max {res.worst['comp_max']:.6f}")
