@@ -136,7 +136,7 @@ def main() -> None:
             f_rec, _, _ = rtf(m, 1, log_dir=tmp)
         f_base = math.nan if (args.quick or args.no_baseline) else with_python_controller(m)
         rows.append((n, f, f_cpu, f_rec, f_base, res))
-    print(f"paper_obs3 (`cfflock sim`), seed 0, 50 Hz, {rows[0][4].mission_time:.1f} s simulated; "
+    print(f"paper_obs3 (`cfflock sim`), seed 0, 50 Hz, {rows[0][-1].mission_time:.1f} s simulated; "
           f"best of {reps}, wall clock")
     print(f"{'drones':>6} {'RTF':>7} {'RTF cpu':>8} {'goal':>6} {'met':>4} {'RTF rec':>8} {'RTF py-ctl':>10} "
           f"{'x py-ctl':>8} {'x CS2 0.15':>10}")
