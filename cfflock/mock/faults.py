@@ -109,7 +109,8 @@ class FaultInjector:
             elif not dead and state is LinkState.LOST and self.t0 is not None:
                 radio.set_link(i, LinkInfo(LinkState.UP, "link back"))
             f = self._active("battery_sag", i, t)
-            radio.fleet.battery_offset[i] = -(f[0].magnitude or 0.5) if f else 0.0
+            # BatteryModel.voltage subtracts the offset: a positive offset reads lower
+            radio.fleet.battery_offset[i] = (f[0].magnitude or 0.5) if f else 0.0
 
     def on_estimate(self, i: int, t: float, pos: np.ndarray) -> tuple[np.ndarray, float, bool]:
         if self._active("silent_link", i, t):
