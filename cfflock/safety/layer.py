@@ -26,8 +26,8 @@ if TYPE_CHECKING:
 INVALID_HOLD_S = 0.3  # estimates rejected for this long → the drone is landed
 JUMP_MARGIN_M = 0.35  # noise allowance on top of max_speed·dt before an estimate counts as a jump
 FENCE_HOLD_S = 0.15  # outside the fence for this long (a few estimates) → land; one outlier is not a breach
-AIRBORNE = ("takeoff", "hover", "flock", "landing", "lost")
-CONTROLLED = ("takeoff", "hover", "flock")
+AIRBORNE = ("takeoff", "hover", "flock", "queued", "landing", "lost")
+CONTROLLED = ("takeoff", "hover", "flock", "queued")
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,9 @@ class SafetyLayer:
         self._clamp = np.zeros(n, bool)
         self.counts = {"held": 0, "shortened": 0, "clamped": 0}
         self._rejected = np.zeros(n, dtype=np.int64)
+        self._heard_t = np.full(n, -np.inf)  # last packet of any kind: the link is judged on this
+        self._last_raw = np.full((n, 3), np.nan)  # last position received, accepted or not
+        self._frozen_since = np.full(n, np.inf)
         self._reason = [""] * n
         self._overrun_s = 0.0
         self._next_keepalive = 0.0
@@ -84,6 +87,15 @@ class SafetyLayer:
         jump, dist = rules.implausible_jump(prev, pos, dt, self.cfg.max_speed, JUMP_MARGIN_M)
         var_bad = np.array([v is not None and bool(np.any(np.asarray(v) > self.cfg.max_variance)) for v in var],
                            dtype=bool) if any(v is not None for v in var) else np.zeros(len(idx), bool)
+        # a live estimator in flight never repeats a position bit for bit: a repeat means a frozen estimate.
+        # Frozen estimates are still accepted (a drone resting on the ground in a noise-free simulation
+        # repeats too); check() lands a controlled drone whose estimate stays frozen for INVALID_HOLD_S.
+        frozen = np.all(pos == self._last_raw[idx], axis=1)
+        self._last_raw[idx] = pos
+        self._heard_t[idx] = np.maximum(self._heard_t[idx], t_recv)
+        self._frozen_since[idx[~frozen]] = np.inf
+        fz = idx[frozen & ~np.isfinite(self._frozen_since[idx])]
+        self._frozen_since[fz] = t_recv[frozen & ~np.isfinite(self._frozen_since[idx])]
         bad = ~finite | jump | var_bad
         if bad.any():
             for k in np.flatnonzero(bad):
@@ -122,7 +134,8 @@ class SafetyLayer:
                  f"(limit {self.cfg.loop_overrun_s} s)", "overrun")
         self._overrun_s = 0.0
 
-        age = now - s.est_t
+        # the link is judged on the last packet heard, so rejected estimates count as "estimate", not "link"
+        age = now - np.maximum(s.est_t, self._heard_t)
         lost = (rules.stale(age, self.cfg.link_timeout_s) |
                 np.array([ln in (LinkState.LOST, LinkState.FAILED, LinkState.CLOSED) for ln in s.links])) & ctrl
         for i in np.flatnonzero(lost):
@@ -131,9 +144,20 @@ class SafetyLayer:
                 f"no estimate for {age[i]:.2f} s (timeout {self.cfg.link_timeout_s} s)")
             once("lost", int(i), why, "link")
 
+        # a lost drone that is heard again is landed through the HL commander (it held its last set-point)
+        back = np.array([st == "lost" for st in s.states]) & ~rules.stale(age, self.cfg.link_timeout_s) & np.array(
+            [ln is LinkState.UP for ln in s.links])
+        for i in np.flatnonzero(back):
+            once("land", int(i), f"link back after a loss; landing (last packet {age[i]:.2f} s ago)", "link_back")
+
         invalid = ctrl & np.isfinite(self._invalid_since) & (now - self._invalid_since >= INVALID_HOLD_S)
         for i in np.flatnonzero(invalid & ~lost):
             once("land", int(i), f"{self._reason[i]} for {now - self._invalid_since[i]:.2f} s", "estimate")
+
+        frozen = ctrl & np.isfinite(self._frozen_since) & (now - self._frozen_since >= INVALID_HOLD_S)
+        for i in np.flatnonzero(frozen & ~lost & ~invalid):
+            once("land", int(i), f"estimate frozen (repeated bit for bit) for {now - self._frozen_since[i]:.2f} s",
+                 "estimate")
 
         breach = rules.outside_fence(s.est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
         out_mask, self._out_since = rules.sustained(breach, self._out_since, now, FENCE_HOLD_S)
@@ -184,7 +208,8 @@ class SafetyLayer:
         if not self.cfg.watchdog or t < self._next_keepalive:
             return []
         self._next_keepalive = t + 1.0 / self.cfg.keepalive_hz
-        return [i for i, st in enumerate(states) if st in AIRBORNE]
+        # landed drones too: once armed, the firmware watchdog would lock them on the ground 1 s after landing
+        return [i for i, st in enumerate(states) if st in AIRBORNE or st == "landed"]
 
     def obstacles_with_gaps(self, obstacles: np.ndarray, states: list[str], est: np.ndarray) -> np.ndarray:
         gone = [i for i, st in enumerate(states) if st in ("landing", "lost")]

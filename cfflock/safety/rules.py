@@ -21,10 +21,10 @@ def sanitize(
     fallback = np.where(np.all(np.isfinite(last_safe), axis=-1, keepdims=True), last_safe, est)
     out = np.where(finite[:, None], raw, fallback)
     base = np.where(np.all(np.isfinite(est), axis=-1, keepdims=True), est, out)
-    step = out - base
-    norm = np.linalg.norm(step, axis=-1)
-    long = norm > max_step
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # huge steps overflow to inf: scale 0
+        step = out - base
+        norm = np.linalg.norm(step, axis=-1)
+        long = norm > max_step
         scale = np.where(long, max_step / np.where(norm > 0, norm, 1.0), 1.0)
     out = base + step * scale[:, None]
     out = np.where(np.all(np.isfinite(out), axis=-1, keepdims=True), out, fallback)
