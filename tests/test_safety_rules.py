@@ -1,0 +1,269 @@
+"""The safety rules one by one, and the SafetyLayer's decisions on hand-made flock states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cfflock.mission import load_mission
+from cfflock.radio.base import SUP_CAN_FLY, SUP_LOCKED, LinkState
+from cfflock.safety import rules
+from cfflock.safety.layer import FENCE_HOLD_S, INVALID_HOLD_S, SafetyLayer, Snapshot
+from cfflock.safety.matrix import HOVER9
+
+LO, HI = np.array([-2.5, -2.5, 0.0]), np.array([2.5, 2.5, 2.8])
+
+
+# ----------------------------------------------------------------------------------------------- rules
+def test_sanitize_holds_non_finite_and_shortens_long_steps():
+    est = np.array([[0, 0, 1.0], [0, 0, 0], [0, 0, 0]])
+    last = np.array([[0.1, 0, 1], [0.2, 0, 1], [0.3, 0, 1]])
+    raw = np.array([[np.nan, 0, 1], [0.2, 0, 0.1], [5.0, 0, 0]])
+    sp, held, short = rules.sanitize(raw, est, last, max_step=0.5)
+    assert held.tolist() == [True, False, False]
+    np.testing.assert_allclose(sp[0], last[0])  # held at the last safe set-point
+    np.testing.assert_allclose(sp[1], raw[1])  # short step untouched
+    np.testing.assert_allclose(sp[2], [0.5, 0, 0])  # shortened to max_step along the step
+    assert short.tolist() == [False, False, True]
+
+
+def test_sanitize_falls_back_to_estimate_without_a_safe_setpoint():
+    sp, held, _ = rules.sanitize(np.full((1, 3), np.inf), np.array([[1.0, 2.0, 1.0]]), np.full((1, 3), np.nan), 1.0)
+    assert held[0]
+    np.testing.assert_allclose(sp[0], [1, 2, 1])
+
+
+def test_clamp_to_fence_uses_the_margin():
+    sp, changed = rules.clamp_to_fence(np.array([[3.0, 0, 1], [0, 0, 1]]), LO, HI, 0.2)
+    np.testing.assert_allclose(sp[0], [2.3, 0, 1])
+    assert changed.tolist() == [True, False]
+
+
+def test_outside_fence_tolerance_and_non_finite():
+    est = np.array([[2.7, 0, 1], [2.9, 0, 1], [np.nan, 0, 1], [0, 0, -0.4]])
+    assert rules.outside_fence(est, LO, HI, 0.3).tolist() == [False, True, True, True]
+
+
+def test_stale_counts_never_heard():
+    assert rules.stale(np.array([0.1, 0.31, np.inf, np.nan]), 0.3).tolist() == [False, True, True, True]
+
+
+def test_implausible_jump():
+    prev = np.array([[0, 0, 1], [0, 0, 1], [np.nan, np.nan, np.nan], [0, 0, 1]], float)
+    new = np.array([[0.3, 0, 1], [1.5, 0, 1], [9, 9, 9], [np.nan, 0, 1]], float)
+    jump, dist = rules.implausible_jump(prev, new, np.array([0.05, 0.05, 0.05, 0.05]), 4.0, 0.35)
+    assert jump.tolist() == [False, True, False, True]  # 0.3 < 4·0.05 + 0.35; no previous: never a jump
+    assert dist[1] == pytest.approx(1.5)
+
+
+def test_sustained_debounces():
+    since = np.full(2, np.inf)
+    fired, since = rules.sustained(np.array([True, False]), since, 1.0, 0.5)
+    assert not fired.any()
+    fired, since = rules.sustained(np.array([True, True]), since, 1.5, 0.5)
+    assert fired.tolist() == [True, False]
+    fired, since = rules.sustained(np.array([False, True]), since, 2.0, 0.5)  # a gap resets the timer
+    assert fired.tolist() == [False, True] and since[0] == np.inf
+
+
+def test_gap_obstacles_skip_unknown_positions():
+    obs = rules.gap_obstacles(np.array([[1.0, 2.0, 1.4], [np.nan, 0, 0]]), 0.25)
+    np.testing.assert_allclose(obs, [[1.0, 2.0, 0.25]])
+    assert rules.gap_obstacles(np.zeros((0, 3)), 0.25).shape == (0, 3)
+
+
+# ----------------------------------------------------------------------------------------------- layer
+@pytest.fixture(scope="module")
+def mission():
+    return load_mission(HOVER9)
+
+
+def snap(m, t, *, states=None, est=None, est_t=None, vbat=None, links=None) -> Snapshot:
+    n = m.n
+    return Snapshot(t=t, est=np.array([d.hover for d in m.drones]) if est is None else est,
+                    est_t=np.full(n, t) if est_t is None else est_t, vbat=np.full(n, 3.9) if vbat is None else vbat,
+                    sup=np.full(n, SUP_CAN_FLY), states=states or ["flock"] * n, links=links or [LinkState.UP] * n)
+
+
+def kinds(actions):
+    return [(a.kind, a.drone, a.cause) for a in actions]
+
+
+def test_link_lost_after_the_timeout(mission):
+    s = SafetyLayer(mission)
+    est_t = np.full(mission.n, 10.0)
+    est_t[2] = 10.0 - mission.spec.safety.link_timeout_s + 0.01
+    assert s.check(snap(mission, 10.0, est_t=est_t)) == []
+    est_t[2] = 10.0 - mission.spec.safety.link_timeout_s - 0.01
+    assert kinds(s.check(snap(mission, 10.0, est_t=est_t))) == [("lost", 2, "link")]
+    links = [LinkState.UP] * mission.n
+    links[4] = LinkState.LOST
+    assert ("lost", 4, "link") in kinds(s.check(snap(mission, 10.1, est_t=np.full(mission.n, 10.1), links=links)))
+
+
+def test_lost_drone_heard_again_is_landed(mission):
+    s = SafetyLayer(mission)
+    states = ["flock"] * mission.n
+    states[1] = "lost"
+    assert kinds(s.check(snap(mission, 5.0, states=states))) == [("land", 1, "link_back")]
+
+
+@pytest.mark.parametrize("on_breach,drone", [("land_drone", 3), ("land_all", None)])
+def test_fence_breach_is_debounced(on_breach, drone):
+    m = load_mission(HOVER9, overrides={"geofence.on_breach": on_breach})
+    s = SafetyLayer(m)
+    est = np.array([d.hover for d in m.drones])
+    est[3] = [2.5 + m.spec.geofence.outside_tolerance + 0.1, 0, 1.2]
+    assert s.check(snap(m, 1.0, est=est)) == []  # one estimate outside is not a breach
+    assert s.check(snap(m, 1.0 + FENCE_HOLD_S / 2, est=est)) == []
+    assert kinds(s.check(snap(m, 1.0 + FENCE_HOLD_S + 1e-6, est=est))) == [("land", drone, "geofence")]
+    assert s.check(snap(m, 1.0 + 2 * FENCE_HOLD_S, est=est)) == []  # decided once
+
+
+def test_fence_outlier_then_back_inside_is_no_breach(mission):
+    s = SafetyLayer(mission)
+    est = np.array([d.hover for d in mission.drones])
+    out = est.copy()
+    out[0] = [9, 9, 9]
+    assert s.check(snap(mission, 1.0, est=out)) == []
+    assert s.check(snap(mission, 1.05, est=est)) == []
+    assert s.check(snap(mission, 1.0 + FENCE_HOLD_S + 0.01, est=out)) == []
+
+
+def test_battery_low_must_be_sustained(mission):
+    cfg = mission.spec.safety
+    s = SafetyLayer(mission)
+    vb = np.full(mission.n, 3.9)
+    vb[5] = cfg.battery_land_v - 0.05
+    assert s.check(snap(mission, 1.0, vbat=vb)) == []
+    assert s.check(snap(mission, 1.0 + cfg.battery_sustain_s - 0.1, vbat=vb)) == []
+    assert kinds(s.check(snap(mission, 1.0 + cfg.battery_sustain_s, vbat=vb))) == [("land", 5, "battery")]
+
+
+def test_battery_critical_lands_everyone(mission):
+    cfg = mission.spec.safety
+    s = SafetyLayer(mission)
+    vb = np.full(mission.n, 3.9)
+    vb[0] = cfg.battery_critical_v - 0.05
+    s.check(snap(mission, 1.0, vbat=vb))
+    acts = kinds(s.check(snap(mission, 1.0 + min(1.0, cfg.battery_sustain_s), vbat=vb)))
+    assert ("land", None, "battery_critical") in acts
+
+
+def test_loop_overrun_lands_everyone(mission):
+    s = SafetyLayer(mission)
+    s.on_missed_ticks(mission.spec.safety.loop_overrun_s / 2)
+    assert s.check(snap(mission, 1.0)) == []
+    s.on_missed_ticks(mission.spec.safety.loop_overrun_s + 0.05)
+    assert kinds(s.check(snap(mission, 1.1))) == [("land", None, "overrun")]
+    s.on_missed_ticks(5.0)  # on the ground nothing is left to land
+    assert SafetyLayer(mission).check(snap(mission, 2.0, states=["landed"] * mission.n)) == []
+
+
+def _feed(s, i, t, pos, prev, prev_t):
+    ok = s.on_estimates(np.array([i]), np.array([pos], float), np.array([t]), [None], np.array([prev], float),
+                        np.array([prev_t]))
+    return bool(ok[0])
+
+
+def test_one_outlier_is_rejected_without_action(mission):
+    s = SafetyLayer(mission)
+    p = np.array(mission.drones[0].hover, float)
+    assert _feed(s, 0, 1.00, p, p, 0.95)
+    assert not _feed(s, 0, 1.05, p + [2.0, 0, 0], p, 1.00)  # 2 m in 50 ms: rejected
+    assert _feed(s, 0, 1.10, p + [0.01, 0, 0], p, 1.00)  # the next good one clears it
+    for t in (1.1, 1.5, 2.0):
+        assert s.check(snap(mission, t)) == []
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan, 0, 1]), np.array([5.0, 5.0, 1.0])])
+def test_invalid_estimates_sustained_land_the_drone(mission, bad):
+    s = SafetyLayer(mission)
+    p = np.array(mission.drones[0].hover, float)
+    _feed(s, 0, 1.0, p, p, 0.95)
+    fired = []
+    for k in range(1, 12):
+        t = 1.0 + 0.05 * k
+        assert not _feed(s, 0, t, bad + 0.001 * k, p, 1.0)
+        est_t = np.full(mission.n, t)
+        est_t[0] = 1.0  # rejected: the last accepted estimate ages, but packets still arrive (not "lost")
+        fired += [(round(t, 2), *a) for a in kinds(s.check(snap(mission, t, est_t=est_t)))]
+    assert fired and fired[0][1:] == ("land", 0, "estimate") and len(fired) == 1
+    assert fired[0][0] >= 1.05 + INVALID_HOLD_S - 1e-9
+
+
+def test_frozen_estimate_lands_the_drone(mission):
+    s = SafetyLayer(mission)
+    p = np.array(mission.drones[0].hover, float)
+    acts = []
+    for k in range(12):
+        t = 1.0 + 0.05 * k
+        assert _feed(s, 0, t, p, p, t - 0.05)  # accepted (the position may be right), but repeated
+        acts += kinds(s.check(snap(mission, t)))
+    assert acts == [("land", 0, "estimate")]
+
+
+def test_keepalives_at_keepalive_hz_only_for_drones_that_flew(mission):
+    s = SafetyLayer(mission)
+    hz = mission.spec.safety.keepalive_hz
+    states = ["flock", "ground", "landing", "lost", "landed", "estop", "takeoff", "hover", "flock"]
+    sent = {}
+    for k in range(int(10 * mission.rate_hz)):  # 10 s of ticks
+        for i in s.keepalives_due(k / mission.rate_hz, states):
+            sent[i] = sent.get(i, 0) + 1
+    assert set(sent) == {0, 2, 3, 4, 6, 7, 8}  # not on the ground before take-off, not after an e-stop
+    assert all(abs(c - 10 * hz) <= 1 for c in sent.values())
+
+
+def test_keepalives_off_without_watchdog():
+    m = load_mission(HOVER9, overrides={"safety.watchdog": False})
+    assert SafetyLayer(m).keepalives_due(0.0, ["flock"] * m.n) == []
+
+
+def test_obstacles_with_gaps(mission):
+    s = SafetyLayer(mission)
+    est = np.array([d.hover for d in mission.drones])
+    states = ["flock"] * mission.n
+    states[2], states[7] = "landing", "lost"
+    obs = s.obstacles_with_gaps(np.zeros((0, 3)), states, est)
+    np.testing.assert_allclose(obs[:, :2], est[[2, 7], :2])
+    assert np.all(obs[:, 2] == mission.spec.safety.lost_drone_radius)
+
+
+def test_preflight_reasons(mission):
+    s = SafetyLayer(mission)
+    n = mission.n
+    ids = [d.id for d in mission.drones]
+    est = np.array([d.spawn for d in mission.drones])
+    sup = np.full(n, SUP_CAN_FLY)
+    assert s.preflight(est, np.full(n, 4.1), sup, ids) is None
+    vb = np.full(n, 4.1)
+    vb[0], vb[1] = 3.7, np.nan
+    sup[2], sup[3] = SUP_LOCKED, 0
+    est[4] = [9, 0, 0]
+    why = s.preflight(est, vb, sup, ids)
+    for part in ("cf01 battery 3.70 V", "cf02 battery nan", "cf03 supervisor locked", "cf04 supervisor says it cannot",
+                 "cf05 estimate"):
+        assert part in why
+
+
+# ----------------------------------------------------------------------------------------------- property
+coord = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e6, 1e6))
+
+
+@settings(max_examples=300, deadline=None)
+@given(raw=st.lists(st.tuples(coord, coord, coord), min_size=9, max_size=9),
+       est=st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(0, 3.2)), min_size=9, max_size=9))
+def test_filter_output_is_finite_inside_the_fence_and_near_the_estimate(mission, raw, est):
+    s = SafetyLayer(mission)
+    raw, est = np.array(raw, float), np.array(est, float)
+    last = np.clip(est, mission.fence_min + 0.2, mission.fence_max - 0.2)
+    sp, _ = s.filter(0.0, np.arange(9), raw, est, last)
+    margin, step = mission.spec.geofence.margin, mission.spec.safety.max_step
+    assert np.all(np.isfinite(sp))
+    assert np.all(sp >= mission.fence_min + margin - 1e-9) and np.all(sp <= mission.fence_max - margin + 1e-9)
+    inside = np.all((est >= mission.fence_min + margin) & (est <= mission.fence_max - margin), axis=1)
+    dist = np.linalg.norm(sp - est, axis=1)
+    assert np.all(dist[inside] <= step + 1e-9)
