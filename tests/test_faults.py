@@ -1,0 +1,127 @@
+"""Every fault kind, in hover, in transit and passing obstacles, over several seeds, judged on ground truth.
+
+The scenarios and the promises live in cfflock.safety.matrix (shared with scripts/fault_matrix.py, which
+writes the table in docs/safety.md): no pair of flying drones closer than 2 r_drone, no drone beyond the
+fence tolerance, every drone on the ground at the end (LOCKED only where an emergency stop is the rule),
+the right safety event, and the other drones fly on or land as the rule says.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cfflock.mission import load_mission
+from cfflock.mock.faults import FAULT_KINDS, parse_fault_option
+from cfflock.safety import matrix as M
+from cfflock.session import RunOptions, run_mission
+
+KINDS = M.FAULT_KINDS + M.EXTRA_KINDS + ("none",)
+# known bug outside the safety layer: MockRadio adds a fault's extra latency after clamping arrival times to
+# the previous packet, so a latency spike piles up (0.6 s per packet) and the drone's estimates never catch up
+RADIO_LATENCY_BUG = {("latency_spike", "obstacles")}
+
+
+# open findings (docs/safety.md), seen on these seeds: 30 % loss drops 3+ keep-alives in a row and the
+# drone's dead-man switch stops it; the gap cylinder is a no-op for hover9 (hardware preset has w_obs = 0)
+OPEN_FINDINGS = {
+    ("packet_loss", "transit", 2): "4 Hz keep-alives have no margin against 30 % packet loss",
+    ("latency_spike", "transit", 2): "hover9's controller has no obstacle term: the flock ignores the gap cylinder",
+}
+
+
+def _case(kind: str, phase: str, seed: int):
+    if (kind, phase) in RADIO_LATENCY_BUG:
+        pytest.xfail("MockRadio accumulates injected latency (docs/safety.md, open findings)")
+    if (kind, phase, seed) in OPEN_FINDINGS:
+        r = M.run_case(kind, phase, seed)
+        if not r.ok:
+            pytest.xfail(OPEN_FINDINGS[kind, phase, seed] + ": " + "; ".join(r.problems))
+        return r
+    r = M.run_case(kind, phase, seed)
+    assert r.ok, f"{kind} in {phase}, seed {seed}: " + "; ".join(r.problems)
+    return r
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("phase", ["hover", "transit"])
+@pytest.mark.parametrize("kind", KINDS)
+def test_fault_hover9(kind, phase, seed):
+    _case(kind, phase, seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("kind", KINDS)
+def test_fault_passing_obstacles(kind, seed):
+    _case(kind, "obstacles", seed)
+
+
+def test_every_injector_kind_is_covered():
+    assert set(FAULT_KINDS) <= set(KINDS)
+    for k in FAULT_KINDS:
+        M.expect(k)
+
+
+def test_dead_man_switch_stops_drones_when_the_ground_station_hangs():
+    r = _case("dead_man", "hover", 0)
+    assert r.truth_modes == ["LOCKED"] * 9  # the firmware stopped them: no keep-alive for 3 s
+    assert not any(e["kind"] == "estop" for e in r.events)  # ...not the ground station
+
+
+def test_operator_abort_once_lands_twice_estops():
+    once = _case("operator_abort", "transit", 0)
+    assert set(once.truth_modes) == {"LANDED"} and once.reason == "operator abort"
+    twice = _case("operator_abort_twice", "transit", 0)
+    assert set(twice.truth_modes) == {"LOCKED"}
+    assert [e["action"] for e in twice.events].count("emergency_stop") >= 1
+
+
+def test_controller_exception_lands_all():
+    r = _case("controller_exception", "hover", 0)
+    assert r.outcome == "aborted" and "InjectedFault" in r.reason
+    assert any(e["kind"] == "exception" and e["drone"] is None for e in r.events)
+
+
+def test_nonfinite_controller_output_is_held():
+    r = _case("nonfinite_controller", "hover", 1)
+    held = [e for e in r.events if e["kind"] == "setpoint"]
+    assert held and all(e["drone"] == M.PHASES["hover"].drone for e in held)
+    assert r.outcome == "completed" and set(r.truth_modes) == {"LANDED"}
+
+
+def test_lost_drone_becomes_a_cylinder_for_the_others():
+    seen = []
+
+    def tweak(loop):
+        real = loop.safety.obstacles_with_gaps
+
+        def spy(obstacles, states, est):
+            out = real(obstacles, states, est)
+            seen.append(len(out) - len(obstacles))
+            return out
+
+        loop.safety.obstacles_with_gaps = spy
+
+    r = M.run_case("link_drop", "hover", 0, tweak=tweak)
+    assert r.ok and max(seen) == 1
+
+
+def test_battery_sag_reads_lower():
+    # regression: the injector used to set a negative offset, so a sag read as a higher voltage
+    m = load_mission(M.HOVER9)
+    loop, radio, clock = M.build(m, [parse_fault_option("battery_sag@0:cf01:magnitude=0.5")])
+    loop.injector.t0 = 0.0
+    radio.open(1.0)
+    radio.poll()
+    v = radio.fleet.vbats()
+    assert v[0] == pytest.approx(v[1] - 0.5)
+
+
+def test_cli_fault_option_runs_through_run_mission():
+    m = load_mission(M.HOVER9, overrides={"timeline": M.HOVER9_TIMELINE})
+    fault = parse_fault_option("nonfinite_estimate@8:cf03:duration=1")
+    res = run_mission(m, RunOptions(mode="sim", log_dir=None, faults=[fault]))
+    assert res.outcome == "completed"
+    assert any(e["kind"] == "estimate" and e["drone"] == "cf03" for e in res.events)
+    assert np.all(np.array(res.final_states) == "landed")
