@@ -394,3 +394,44 @@ def test_fault_close_is_noticed_but_silent_is_not(cache):
         for scf in scfs:
             scf.close_link()
         stop_fleet(proc)
+
+
+@pytest.mark.slow
+def test_delay_drop_and_scheduled_faults_over_raw_udp():
+    """Faults at the CRTP level, seen by a bare UDP client (in-process fleet: no rate is measured here)."""
+    import socket
+
+    from cfflock.mock.vcf import free_base_port
+
+    base = free_base_port(2)
+    with VirtualFleet(2, base) as vf, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(1.0)
+        ping = crtp.packet(15, 0, b"\0" + struct.pack("<d", 1.0))
+
+        def rtt(port: int) -> float | None:
+            t = time.monotonic()
+            s.sendto(ping, ("127.0.0.1", port))
+            try:
+                assert s.recvfrom(64)[0] == ping
+            except TimeoutError:
+                return None
+            return time.monotonic() - t
+
+        assert rtt(base) < 0.1
+        vf.inject(0, "delay", magnitude=0.3, duration=1.0)
+        time.sleep(0.05)
+        assert 0.28 < rtt(base) < 0.5
+        vf.inject(1, "drop", rate=1.0)
+        time.sleep(0.05)
+        assert rtt(base + 1) is None
+        s.sendto(crtp.packet(15, 3), ("127.0.0.1", base))  # null packet: scan_interfaces gets an answer
+        assert s.recvfrom(64)[0] == bytes([0xFF])
+        assert vf.truth()["link"] == ["open", "open"]
+
+    proc, _ = spawn_fleet(2, extra_args=["--fault", "close@0.3:cf02:duration=1"])
+    try:
+        assert truth(proc)["link"] == ["open", "open"]
+        assert wait_until(lambda: truth(proc)["link"][1] == "closed", 1.0)
+        assert wait_until(lambda: truth(proc)["link"][1] == "open", 1.5)  # reopened after the duration
+    finally:
+        stop_fleet(proc)

@@ -30,6 +30,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -131,6 +132,7 @@ class VirtualFleet:
         sim_rate_hz: float = 200.0,
         link_timeout_s: float | None = LINK_TIMEOUT_S,
         seed: int = 0,
+        verbose: bool = False,
     ) -> None:
         if count < 1:
             raise ValueError("count must be >= 1")
@@ -143,6 +145,7 @@ class VirtualFleet:
         self.truth_port = self.base_port - 1 if truth_port == "auto" else truth_port
         names = list(names) if names is not None else [f"cf{i + 1:02d}" for i in range(count)]
         self.drones = [_Drone(i, names[i], self.base_port + i) for i in range(count)]
+        self.verbose = verbose  # print events (faults, mode changes) on stderr
         self.sim_rate_hz = float(sim_rate_hz)
         self.link_timeout_s = link_timeout_s
         self._rng = random.Random(seed)
@@ -159,7 +162,8 @@ class VirtualFleet:
         self._seq = itertools.count()
         self._est_t = -math.inf
         self._est = self.fleet.pos.copy()
-        self.events: list[str] = []  # fault log, also printed by the CLI
+        self.events: deque[str] = deque(maxlen=1000)  # faults and mode changes, also printed on stderr
+        self._modes = self.fleet.mode.copy()
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -254,6 +258,14 @@ class VirtualFleet:
             now = time.monotonic()
             with self._lock:
                 self._advance(now)
+                changed = np.flatnonzero(self.fleet.mode != self._modes)
+                if changed.size:
+                    moves = [(int(i), DroneMode(int(self._modes[i])).name, DroneMode(int(self.fleet.mode[i])).name)
+                             for i in changed]
+                    self._modes = self.fleet.mode.copy()
+            if changed.size:
+                for i, a, b in moves:
+                    self._note(f"{self.drones[i].name} {a} -> {b}")
             nxt += period
             if nxt < now - 0.1:  # fell far behind (suspended): do not spin to catch up
                 nxt = now + period
@@ -354,8 +366,10 @@ class VirtualFleet:
             heapq.heappush(self._actions, (t, next(self._seq), fn))
 
     def _note(self, msg: str) -> None:
-        self.events.append(f"{time.monotonic() - self._t0:8.3f} {msg}")
-        print(f"vcf: {msg}", file=sys.stderr, flush=True)
+        line = f"{time.monotonic() - self._t0:8.3f} {msg}"
+        self.events.append(line)
+        if self.verbose:
+            print(f"vcf: {line}", file=sys.stderr, flush=True)
 
     def _begin(self, d: _Drone, w: _Window) -> None:
         d.windows.append(w)
@@ -937,7 +951,8 @@ def _run_vcf(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     try:
         vf = VirtualFleet(count, args.base_port, args.host, fleet, names=names, allow_remote=args.allow_remote,
-                          seed=seed, link_timeout_s=None if args.link_timeout <= 0 else args.link_timeout)
+                          seed=seed, link_timeout_s=None if args.link_timeout <= 0 else args.link_timeout,
+                          verbose=not args.quiet)
         for _, drone, _, _ in faults:
             if drone is not None:
                 vf._drone_index(drone)
@@ -986,4 +1001,5 @@ def register(sub: Any) -> None:
     v.add_argument("--duration", type=float, help="exit after this many seconds (default: until SIGINT/SIGTERM)")
     v.add_argument("--link-timeout", type=float, default=LINK_TIMEOUT_S,
                    help="reset a drone's log blocks after this long without packets (firmware: 1 s; 0 = never)")
+    v.add_argument("--quiet", action="store_true", help="do not print faults and mode changes on stderr")
     v.set_defaults(func=cmd_vcf)
