@@ -11,7 +11,7 @@ Baseline, measured in the same run: the same mission with the controller replace
 Python translation of SPC from benchmarks/controller.py (`baseline_views_tick`: loops over observers,
 neighbours and candidates, `math` only, on the same (n,n,3) per-observer views). It flies the same
 scenario (set-points agree with `spc_batch` to ~1e-12; the trajectory is chaotic, so the run is not
-bit-identical). The ratio RTF / baseline RTF is the end-to-end gain of the vectorised controller.
+bit-identical). The ratio "RTF cpu" / baseline CPU-time RTF is the end-to-end gain of the vectorised controller.
 The fixed reference points are 1x (real time) and Crazyswarm2's simulation figure of 0.15x real time.
 
 Lateness: missions/hover9.yaml through the wall-clock loop (RunOptions(mode="mock")) at 50 Hz control and
@@ -74,10 +74,12 @@ def with_python_controller(mission) -> float:
 
     loop_mod.controller_batch = python_controller
     try:
+        c0 = time.process_time()
         res = run_mission(mission, RunOptions(log_dir=None))
+        cpu = time.process_time() - c0
     finally:
         loop_mod.controller_batch = real
-    return res.mission_time / res.wall_time
+    return res.mission_time / cpu  # CPU-time RTF: compared with "RTF cpu"
 
 
 def lateness_run(full: bool) -> dict[str, float]:
@@ -142,7 +144,7 @@ def main() -> None:
           f"{'x py-ctl':>8} {'x CS2 0.15':>10}")
     for n, f, f_cpu, f_rec, f_base, res in rows:
         print(f"{n:>6} {f:>7.1f} {f_cpu:>8.1f} {GOALS[n]:>6.0f} {'yes' if f >= GOALS[n] else 'no':>4} {f_rec:>8.1f} "
-              f"{f_base:>10.1f} {f / f_base:>8.1f} {f / CRAZYSWARM2_RTF:>10.0f}")
+              f"{f_base:>10.1f} {f_cpu / f_base:>8.1f} {f / CRAZYSWARM2_RTF:>10.0f}")
         print(f"{'':>6} outcome {res.outcome}, ticks {res.ticks}, min dist_min {res.worst['dist_min']:.6f}, "
               f"max comp_max {res.worst['comp_max']:.6f}")
     if not args.no_lateness:
