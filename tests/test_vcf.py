@@ -435,3 +435,20 @@ def test_delay_drop_and_scheduled_faults_over_raw_udp():
         assert wait_until(lambda: truth(proc)["link"][1] == "open", 1.5)  # reopened after the duration
     finally:
         stop_fleet(proc)
+
+
+def test_hover9_vcf_mission_is_hover9_with_udp_uris():
+    """missions/hover9-vcf.yaml must track missions/hover9.yaml: only the name and the URIs differ."""
+    from pathlib import Path
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[1] / "missions"
+    base, vcf = (yaml.safe_load((root / f).read_text()) for f in ("hover9.yaml", "hover9-vcf.yaml"))
+    assert vcf["mission"]["name"] == "hover9-vcf"
+    assert [d["uri"] for d in vcf["drones"]] == [f"udp://127.0.0.1:{19850 + i}" for i in range(9)]
+    for m in (base, vcf):
+        m["mission"].pop("name")
+        for d in m["drones"]:
+            d.pop("uri")
+    assert vcf == base, "copy the change in missions/hover9.yaml into missions/hover9-vcf.yaml"
