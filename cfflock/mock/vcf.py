@@ -413,7 +413,7 @@ class VirtualFleet:
         out["link"] = [("closed" if d.sock is None else "silent" if self._active(d, "silent") else "open")
                        for d in self.drones]
         out["client"] = [d.client is not None and now - d.last_rx < LINK_TIMEOUT_S for d in self.drones]
-        out["blocks"] = [sorted(b for b, blk in d.blocks.items() if blk.running) for d in self.drones]
+        out["blocks"] = [sorted(b for b, blk in list(d.blocks.items()) if blk.running) for d in self.drones]
         out["names"] = [d.name for d in self.drones]
         return out
 
