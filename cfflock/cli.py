@@ -10,12 +10,9 @@ from typing import Any
 import yaml
 
 from cfflock import __version__
+from cfflock.errors import UsageError
 
 EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    pass
 
 
 def _die(msg: str) -> int:
@@ -247,5 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # `python -m cfflock.cli`: run the imported module's main so exceptions match
+    from cfflock.cli import main as _main
+
+    sys.exit(_main())

@@ -21,7 +21,7 @@ import numpy as np
 from cfflock import metrics as flock_metrics
 from cfflock.clock import Clock
 from cfflock.controller import controller_batch
-from cfflock.landing import may_descend
+from cfflock.landing import SPOT_TOLERANCE_M, landing_spots, may_descend
 from cfflock.mission import Mission
 from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, Estimate, LinkState, Radio
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
@@ -192,11 +192,19 @@ class FlightLoop:
         self._release_landings()
 
     def _release_landings(self) -> None:
+        """Queued drones first move clear of drones already on the ground, then land column by column."""
         waiting = np.array([s == QUEUED for s in self.state])
         if not waiting.any():
             return
         airborne = np.array([s in AIRBORNE_STATES for s in self.state])
-        for i in np.flatnonzero(may_descend(self.est, waiting, airborne)):
+        grounded = np.array([s in (LANDED, ESTOP) for s in self.state])
+        spots = landing_spots(self.est[:, :2], waiting, self.est[grounded, :2])
+        off = np.linalg.norm(spots - self.est[:, :2], axis=1)
+        at_spot = ~(off > SPOT_TOLERANCE_M)  # NaN estimates do not hold a drone up
+        for i in np.flatnonzero(waiting & ~at_spot):
+            if np.all(np.isfinite(self.last_sent[i])):
+                self.last_sent[i, :2] = spots[i]  # streamed by _stream_holds at the held altitude
+        for i in np.flatnonzero(may_descend(self.est, waiting & at_spot, airborne)):
             self.state[i] = FLOCK  # streaming until the handover below
             self.land_drone(int(i), self._queue_reason, kind=self._queue_kind)
 

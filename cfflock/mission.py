@@ -157,7 +157,7 @@ class SafetyConfig(_Model):
     battery_critical_v: Annotated[float, Field(gt=0)] = 3.1
     battery_sustain_s: Annotated[float, Field(ge=0)] = 2.0
     loop_overrun_s: Annotated[float, Field(gt=0)] = 0.3
-    keepalive_hz: Annotated[float, Field(gt=1, le=20)] = 4.0
+    keepalive_hz: Annotated[float, Field(gt=1, le=20)] = 10.0  # 1 s firmware timeout: ~9 losses in a row
     land_duration_s: Annotated[float, Field(gt=0)] = 3.0
     lost_drone_radius: Annotated[float, Field(gt=0)] = 0.25
     watchdog: bool = True

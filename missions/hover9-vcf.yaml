@@ -20,8 +20,10 @@ drones:                       # Crazyswarm2 crazyflies.yaml convention: uri + in
 
 controller:
   type: spc
-  preset: hardware            # eps 0.025, N* 3, global neighbourhood, no obstacle term
-  rate_hz: 20                 # radio budget: 3 drones/radio x (20 set-points + 20 log + 10 ping) = 150 pkt/s
+  preset: hardware            # eps 0.025, N* 3, global neighbourhood
+  params:
+    w_obs: 12.0               # the paper's obstacle weight: the flock avoids landing or lost drones
+  rate_hz: 20                 # radio budget (docs/hardware.md): 3 drones/radio x 40 packets/s each way
 
 radio:
   log_rate_hz: 20

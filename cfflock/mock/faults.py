@@ -40,7 +40,7 @@ class InjectedFault(RuntimeError):
 
 def parse_fault_option(spec: str) -> FaultSpec:
     """`kind@t[:drone][:key=value,...]`, e.g. `link_drop@20:cf03:duration=2`. Raises UsageError."""
-    from cfflock.cli import UsageError
+    from cfflock.errors import UsageError
     from cfflock.mission import FaultSpec
 
     try:

@@ -106,7 +106,8 @@ class MockRadio:
                 pos, extra, drop = self.faults.on_estimate(i, t, pos)
                 if drop:
                     continue
-                t_recv = max(t_recv + extra, self._last_obs_t[i])
+                if extra:  # the spike delays this packet; it must not accumulate over the packets behind it
+                    t_recv = max(t + delay[i] + extra, self._last_obs_t[i])
             if lost[i]:
                 self.sent["lost"] += 1
                 continue

@@ -205,9 +205,10 @@ class SafetyLayer:
 
     def keepalives_due(self, t: float, states: list[str]) -> list[int]:
         """The emergency-stop watchdog keep-alive, sent by the safety layer, not the controller."""
-        if not self.cfg.watchdog or t < self._next_keepalive:
+        if not self.cfg.watchdog or t + 1e-9 < self._next_keepalive:
             return []
-        self._next_keepalive = t + 1.0 / self.cfg.keepalive_hz
+        period = 1.0 / self.cfg.keepalive_hz  # a fixed schedule: no drift from float steps or late ticks
+        self._next_keepalive = max(self._next_keepalive + period, t + 0.5 * period)
         # landed drones too: once armed, the firmware watchdog would lock them on the ground 1 s after landing
         return [i for i, st in enumerate(states) if st in AIRBORNE or st == "landed"]
 
