@@ -17,27 +17,7 @@ from cfflock.safety import matrix as M
 from cfflock.session import RunOptions, run_mission
 
 KINDS = M.FAULT_KINDS + M.EXTRA_KINDS + ("none",)
-# known bug outside the safety layer: MockRadio adds a fault's extra latency after clamping arrival times to
-# the previous packet, so a latency spike piles up (0.6 s per packet) and the drone's estimates never catch up
-RADIO_LATENCY_BUG = {("latency_spike", "obstacles")}
-
-
-# open findings (docs/safety.md), seen on these seeds: 30 % loss drops 3+ keep-alives in a row and the
-# drone's dead-man switch stops it; the gap cylinder is a no-op for hover9 (hardware preset has w_obs = 0)
-OPEN_FINDINGS = {
-    ("packet_loss", "transit", 2): "4 Hz keep-alives have no margin against 30 % packet loss",
-    ("latency_spike", "transit", 2): "hover9's controller has no obstacle term: the flock ignores the gap cylinder",
-}
-
-
 def _case(kind: str, phase: str, seed: int):
-    if (kind, phase) in RADIO_LATENCY_BUG:
-        pytest.xfail("MockRadio accumulates injected latency (docs/safety.md, open findings)")
-    if (kind, phase, seed) in OPEN_FINDINGS:
-        r = M.run_case(kind, phase, seed)
-        if not r.ok:
-            pytest.xfail(OPEN_FINDINGS[kind, phase, seed] + ": " + "; ".join(r.problems))
-        return r
     r = M.run_case(kind, phase, seed)
     assert r.ok, f"{kind} in {phase}, seed {seed}: " + "; ".join(r.problems)
     return r
