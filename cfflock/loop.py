@@ -337,7 +337,8 @@ class FlightLoop:
                 if self.injector is not None:
                     self.injector.before_controller(t)
                 views = self.observer.views(self.est, t)
-                views = views[idx][:, idx] if views.ndim == 3 else views[idx]
+                if len(idx) < self.n:
+                    views = views[np.ix_(idx, idx)] if views.ndim == 3 else views[idx]
                 self.raw[idx] = controller_batch(self.m.controller, views, self.target, obstacles, self.m.params)
             except Exception as exc:  # any controller failure lands the flock, it never crashes the loop
                 self._apply([Action("land", None, f"controller raised {type(exc).__name__}: {exc}", "exception")])
@@ -348,8 +349,7 @@ class FlightLoop:
         self.sent[:] = np.nan
         self.sent[idx] = sent
         self.last_sent[idx] = sent
-        for k, i in enumerate(idx):
-            self.radio.send_position(int(i), sent[k], 0.0)
+        self.radio.send_positions(idx, sent)
 
     def _stream_holds(self) -> None:
         """Streaming drones outside the flock (lost, waiting to land) keep receiving their last set-point:
@@ -551,21 +551,22 @@ class FlightLoop:
 
     # ------------------------------------------------------------------ recording and display
     def drone_payloads(self, t: float, truth: np.ndarray | None) -> list[dict[str, Any]]:
+        t4 = round(t, 4)
+        est = np.round(self.est, 4).tolist()
+        tru = np.round(truth, 4).tolist() if truth is not None else [None] * self.n
+        sent_ok = np.all(np.isfinite(self.sent), axis=1).tolist()
+        sent = np.round(self.sent, 4).tolist()
+        age = t + self.t_start - self.est_t
+        ages = [None if not np.isfinite(a) else a for a in np.round(age, 4).tolist()]
+        vbat = [None if not np.isfinite(v) else v for v in np.round(self.vbat, 3).tolist()]
+        speed = np.round(self.speed, 3).tolist()
         out = []
         for i in range(self.n):
-            age = t + self.t_start - self.est_t[i]
-            sp = self.sent[i] if self.state[i] == FLOCK else None
+            member = self.state[i] == FLOCK
             out.append({
-                "t": round(t, 4), "drone": self.ids[i], "index": i,
-                "pos": [round(float(v), 4) for v in self.est[i]],
-                "truth": None if truth is None else [round(float(v), 4) for v in truth[i]],
-                "setpoint": None if sp is None or not np.all(np.isfinite(sp)) else [round(float(v), 4) for v in sp],
-                "speed": round(float(self.speed[i]), 3),
-                "vbat": None if not np.isfinite(self.vbat[i]) else round(float(self.vbat[i]), 3),
-                "state": self.state[i],
-                "link": self.radio.link(i).state.value,
-                "age_s": None if not np.isfinite(age) else round(float(age), 4),
-                "member": self.state[i] == FLOCK,
+                "t": t4, "drone": self.ids[i], "index": i, "pos": est[i], "truth": tru[i],
+                "setpoint": sent[i] if member and sent_ok[i] else None, "speed": speed[i], "vbat": vbat[i],
+                "state": self.state[i], "link": self.radio.link(i).state.value, "age_s": ages[i], "member": member,
             })
         return out
 
@@ -587,7 +588,8 @@ class FlightLoop:
             rec.log("/truth", t, {"t": round(t, 4), "pos": np.round(truth, 4).tolist()})
 
         def rows(a: np.ndarray) -> list[Any]:
-            return [None if not np.all(np.isfinite(r)) else [round(float(v), 4) for v in r] for r in a]
+            ok = np.all(np.isfinite(a), axis=1)
+            return [r if k else None for r, k in zip(np.round(a, 4).tolist(), ok.tolist(), strict=True)]
 
         rec.log("/setpoint/raw", t, {"t": round(t, 4), "setpoints": rows(self.raw)})
         rec.log("/setpoint/sent", t, {"t": round(t, 4), "setpoints": rows(self.sent)})

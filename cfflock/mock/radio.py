@@ -93,6 +93,7 @@ class MockRadio:
         fleet, n = self.fleet, self.n
         est = fleet.estimates()
         vbat = fleet.vbats().tolist()
+        sup = fleet.supervisor_infos().tolist()
         lost = (self._rng.random(n) < self._loss).tolist() if self._loss else [False] * n
         delay = self._obs_lat + self._rng.uniform(0.0, self._jitter, n) if self._jitter else np.full(n, self._obs_lat)
         t_recv_all = np.maximum(t + delay, self._last_obs_t)  # a link delivers in order
@@ -112,7 +113,7 @@ class MockRadio:
                 self.sent["lost"] += 1
                 continue
             self._last_obs_t[i] = t_recv
-            e = Estimate(i, float(t_recv), t, pos, 0.0, vbat[i], fleet.supervisor_info(i))
+            e = Estimate(i, float(t_recv), t, pos, 0.0, vbat[i], sup[i])
             heapq.heappush(self._inbox, (t_recv, next(self._seq), e))
 
     def _schedule(self, i: int, fn: Callable[[], None], lossy: bool = False) -> None:
@@ -154,6 +155,22 @@ class MockRadio:
         self.sent["position"] += 1
         p = np.array(xyz, float)
         self._schedule(i, lambda: self.fleet.position_setpoint(i, p, yaw_deg), lossy=True)
+
+    def send_positions(self, idx: np.ndarray, xyz: np.ndarray) -> None:
+        """With no jitter, loss or faults every set-point of a tick arrives together: one event, not n."""
+        idx = np.asarray(idx, dtype=np.intp)
+        if self._jitter or self._loss or self.faults is not None or not len(idx):
+            for k, i in enumerate(idx):
+                self.send_position(int(i), xyz[k], 0.0)
+            return
+        up = np.array([self._links[i].state is LinkState.UP for i in idx])
+        idx, sp = idx[up], np.array(xyz, float)[up]
+        if not len(idx):
+            return
+        self.sent["position"] += len(idx)
+        t = max(self.clock.now() + self._sp_lat, float(self._last_cmd_t[idx].max()))
+        self._last_cmd_t[idx] = t
+        heapq.heappush(self._events, (t, next(self._seq), lambda: self.fleet.position_setpoints(idx, sp)))
 
     def takeoff(self, i: int, height: float, duration_s: float) -> None:
         self.sent["hl"] += 1

@@ -498,6 +498,10 @@ class CflibRadio:
         lk.sp_seq += 1
         lk.sender.put(job)
 
+    def send_positions(self, idx: np.ndarray, xyz: np.ndarray) -> None:
+        for k, i in enumerate(idx):
+            self.send_position(int(i), xyz[k], 0.0)
+
     def takeoff(self, i: int, height: float, duration_s: float) -> None:
         h, d = float(height), float(duration_s)
         self._cmd(i, lambda cf: cf.high_level_commander.takeoff(h, d, yaw=0.0))  # yaw in radians
