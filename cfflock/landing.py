@@ -11,7 +11,7 @@ import numpy as np
 
 COLUMN_RADIUS_M = 0.5  # xy distance within which drones share a column (2 r_drone + downwash margin)
 Z_MARGIN_M = 0.05
-SPOT_CLEARANCE_M = 0.35  # a landing spot keeps this xy distance from drones already on the ground
+SPOT_CLEARANCE_M = 0.4  # a landing spot keeps this xy distance from drones already on the ground
 SPOT_TOLERANCE_M = 0.08  # how close to its spot a drone must be before it descends
 
 

@@ -144,6 +144,7 @@ class FlightLoop:
         self._landing_since: float | None = None
         self._metrics_now: dict[str, Any] = {}
         self._next_scene = -np.inf
+        self._ground_xy = np.full((n, 2), np.nan)
         self.speed = np.zeros(n)  # displayed speed: displacement over >= SPEED_WINDOW_S, robust to LPS noise
         self._speed_ref_t = np.full(n, -np.inf)
         self._speed_ref_p = self.est.copy()
@@ -198,7 +199,7 @@ class FlightLoop:
             return
         airborne = np.array([s in AIRBORNE_STATES for s in self.state])
         grounded = np.array([s in (LANDED, ESTOP) for s in self.state])
-        spots = landing_spots(self.est[:, :2], waiting, self.est[grounded, :2])
+        spots = landing_spots(self.est[:, :2], waiting, self._ground_xy[grounded])
         off = np.linalg.norm(spots - self.est[:, :2], axis=1)
         at_spot = ~(off > SPOT_TOLERANCE_M)  # NaN estimates do not hold a drone up
         for i in np.flatnonzero(waiting & ~at_spot):
@@ -289,6 +290,11 @@ class FlightLoop:
         self._speed_ref_p[fresh] = self.est[fresh]
 
     def _update_states(self, t: float) -> None:
+        # drones on the ground sit still: average their estimates so landing spots avoid where they really are
+        for i in range(self.n):
+            if self.state[i] in (LANDED, ESTOP) and np.all(np.isfinite(self.est[i, :2])):
+                g = self._ground_xy[i]
+                self._ground_xy[i] = self.est[i, :2] if not np.all(np.isfinite(g)) else g + 0.05 * (self.est[i, :2] - g)
         for i in range(self.n):
             s = self.state[i]
             if s == LANDING or s == LOST:
