@@ -8,6 +8,7 @@ top-level function, so any `concurrent.futures` executor (a local process pool o
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -15,7 +16,7 @@ import os
 import statistics
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +32,7 @@ METRICS = ("min_dist_min", "max_comp_max", "min_clear_obj")
 THRESHOLD_OF = {"min_dist_min": ("dist_thr", True), "max_comp_max": ("comp_thr", False),
                 "min_clear_obj": ("clear_thr", True)}
 #: fields that measure the machine, not the flock: excluded when comparing executors
-TIMING_FIELDS = ("wall_time_s", "realtime_factor")
+TIMING_FIELDS = ("wall_time_s", "realtime_factor", "cpu_time_s")
 
 #: A 20 s timeline (same phases as the paper's, compressed) for CI and the tests.
 SHORT_TIMELINE: list[dict[str, Any]] = [
@@ -70,6 +71,7 @@ class RunSpec:
     variant: str = "default"
     overrides: tuple[tuple[str, str], ...] = ()  # (dotted key, JSON value), hashable and picklable
     mission_dir: str = str(MISSION_DIR)
+    llc_model: tuple[tuple[str, float], ...] = ()  # diagnostic: replace fields of the mock LLC model
 
     def key(self) -> dict[str, Any]:
         return {"variant": self.variant, "obstacles": self.obstacles, "drones": self.drones, "llc": self.llc,
@@ -91,11 +93,16 @@ class RunSpec:
 def run_one(spec: RunSpec) -> dict[str, Any]:
     """Run one grid point in sim mode without a log and return its flat result row (never raises)."""
     row: dict[str, Any] = {**spec.key(), "overrides": spec.override_dict()}
+    if spec.llc_model:
+        row["llc_model"] = dict(spec.llc_model)
     try:
         from cfflock.session import RunOptions, run_mission
 
         m = spec.load()
-        res = run_mission(m, RunOptions(mode="sim", log_dir=None)).to_json()
+        cpu0 = time.process_time()
+        with _patched_llc(spec.llc, dict(spec.llc_model)):
+            res = run_mission(m, RunOptions(mode="sim", log_dir=None)).to_json()
+        cpu = time.process_time() - cpu0
     except Exception as exc:  # noqa: BLE001 - a crashed run is a result row, not a crashed bench
         row.update({"outcome": "error", "reason": f"{type(exc).__name__}: {exc}"})
         row.update({k: None for k in METRICS})
@@ -109,9 +116,31 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         "viol_clear_thr": int(res["violations"]["clear_thr"]),
         "dist_thr": thr.dist_thr, "comp_thr": thr.comp_thr, "clear_thr": thr.clear_thr,
         "window": res["window"], "ticks": res["ticks"], "mission_time_s": res["mission_time_s"],
-        "wall_time_s": res["wall_time_s"], "realtime_factor": res["realtime_factor"],
+        "wall_time_s": res["wall_time_s"], "realtime_factor": res["realtime_factor"], "cpu_time_s": round(cpu, 3),
     })
     return row
+
+
+@contextlib.contextmanager
+def _patched_llc(name: str, fields: dict[str, float]) -> Iterator[None]:
+    """Swap the mock's LLC model for one run (diagnostics such as "what if LLC A overshot more").
+
+    The mock has no mission key for its LLC dynamics, so this replaces the module-level table entry and puts
+    it back afterwards; it is per process, so use it with process workers, not shared threads.
+    """
+    if not fields:
+        yield
+        return
+    from dataclasses import replace
+
+    from cfflock.mock import llc
+
+    old = llc.LLC_MODELS[name]
+    llc.LLC_MODELS[name] = replace(old, **fields)
+    try:
+        yield
+    finally:
+        llc.LLC_MODELS[name] = old
 
 
 # ----------------------------------------------------------------------------------------------- planning
@@ -127,6 +156,7 @@ class Plan:
     variants: list[tuple[str, dict[str, Any]]] = field(default_factory=lambda: [("default", {})])
     overrides: dict[str, Any] = field(default_factory=dict)  # user --set, applied before the variant's
     mission_dir: str = str(MISSION_DIR)
+    llc_model: dict[str, float] = field(default_factory=dict)
 
     def specs(self) -> list[RunSpec]:
         """Every run, in canonical key order (variant, obstacles, drones, llc, controller, seed)."""
@@ -139,7 +169,8 @@ class Plan:
                     for llc in self.llcs:
                         for c in self.controllers:
                             for s in self.seeds:
-                                out.append(RunSpec(o, n, llc, c, s, label, items, self.mission_dir))
+                                out.append(RunSpec(o, n, llc, c, s, label, items, self.mission_dir,
+                                                   tuple(sorted(self.llc_model.items()))))
         return out
 
     def sort_key(self) -> Callable[[dict[str, Any]], tuple]:
@@ -280,6 +311,91 @@ def rich_table(aggs: list[dict[str, Any]], title: str):
     return t
 
 
+def _scen(a: dict[str, Any]) -> str:
+    return f"{a['obstacles']} obs/{a['drones']} dr/LLC {a['llc']}"
+
+
+def check_claims(aggs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The qualitative claims of spc-notes §6.2 (pass criteria: 1, 3, 4 on the median; 2 as an ordering).
+
+    Evaluated per variant on whatever cells the bench ran, so a reduced sweep grid is judged on its own cells.
+    Returns one dict per (variant, claim): holds (True/False/None = not evaluable), summary, evidence.
+    """
+    out: list[dict[str, Any]] = []
+    variants = list(dict.fromkeys(a["variant"] for a in aggs))
+    for v in variants:
+        cells = [a for a in aggs if a["variant"] == v]
+        spc = [a for a in cells if a["controller"] == "spc"]
+        pfc = [a for a in cells if a["controller"] == "pfc"]
+
+        def add(n: int, holds: bool | None, summary: str, evidence: str, v: str = v) -> None:
+            out.append({"variant": v, "claim": n, "holds": holds, "summary": summary, "evidence": evidence})
+
+        bad = [a for a in spc if _viol("min_dist_min", a["min_dist_min_median"], a["dist_thr"])]
+        worst = [a for a in spc if a["viol_runs_dist_thr"]]
+        add(1, (len(bad) <= 1) if spc else None, "SPC meets dist_thr in every scenario but at most one (median)",
+            f"{len(bad)}/{len(spc)} SPC cells with median min dist_min < dist_thr"
+            + (f" ({', '.join(_scen(a) for a in bad)})" if bad else "")
+            + f"; {sum(a['viol_runs_dist_thr'] for a in spc)}/{sum(a['runs'] for a in spc)} SPC runs violate it"
+            + (f" (in {', '.join(_scen(a) for a in worst)})" if worst else ""))
+
+        parts, ok2 = [], bool(spc and pfc)
+        obst = sorted({a["obstacles"] for a in cells if a["obstacles"] > 0})
+        pfc_by_llc: dict[str, int] = {}
+        for llc in sorted({a["llc"] for a in cells}):
+            counts = {}
+            for ctrl in CONTROLLERS:
+                cs = [a for a in cells if a["llc"] == llc and a["controller"] == ctrl and a["obstacles"] > 0]
+                counts[ctrl] = (sum(a["viol_runs_dist_thr"] for a in cs), sum(a["viol_runs_clear_thr"] for a in cs),
+                                sum(a["runs"] for a in cs))
+            (sd, sc, sn), (pd, pc, pn) = counts["spc"], counts["pfc"]
+            pfc_by_llc[llc] = pd + pc
+            ok2 = ok2 and sn > 0 and pn > 0 and pd + pc > sd + sc
+            parts.append(f"LLC {llc}: runs violating dist_thr / clear_thr — SPC {sd}/{sn}, {sc}/{sn}; "
+                         f"PFC {pd}/{pn}, {pc}/{pn}")
+        b_worse = pfc_by_llc.get("B", 0) > pfc_by_llc.get("A", 0) if {"A", "B"} <= set(pfc_by_llc) else None
+        if b_worse is not None:
+            parts.append(f"PFC with LLC B {'worse' if b_worse else 'NOT worse'} than with LLC A "
+                         f"({pfc_by_llc['B']} vs {pfc_by_llc['A']} violations)")
+        add(2, (ok2 and b_worse is not False) if obst and spc and pfc else None,
+            "in obstacle scenarios PFC violates dist_thr/clear_thr more often than SPC, for both LLCs, worse with B",
+            "; ".join(parts) if obst else "no obstacle scenarios in this bench")
+
+        s3 = [a for a in spc if a["obstacles"] == 3]
+        bad3 = [a for a in s3 if _viol("min_clear_obj", a["min_clear_obj_median"], a["clear_thr"])]
+        s11 = [a for a in spc if a["obstacles"] == 11]
+        bad11 = [a for a in s11 if _viol("min_clear_obj", a["min_clear_obj_median"], a["clear_thr"])]
+        ev = (f"3 obstacles: {len(bad3)}/{len(s3)} SPC cells with median min clear_obj < clear_thr"
+              + (f" ({', '.join(_scen(a) for a in bad3)})" if bad3 else "")
+              + f", {sum(a['viol_runs_clear_thr'] for a in s3)}/{sum(a['runs'] for a in s3)} runs violate it")
+        if s11:
+            ev += (f"; 11 obstacles (violation allowed with LLC A): {len(bad11)}/{len(s11)} cells on the median"
+                   + (f" ({', '.join(_scen(a) for a in bad11)})" if bad11 else "")
+                   + f", {sum(a['viol_runs_clear_thr'] for a in s11)}/{sum(a['runs'] for a in s11)} runs")
+        b11 = [a for a in bad11 if a["llc"] == "B"]
+        add(3, (not bad3 and not b11) if s3 or s11 else None,
+            "SPC keeps clear_thr with 3 obstacles (median); with 11 only LLC A may violate it", ev)
+
+        bad4 = [a for a in spc if _viol("max_comp_max", a["max_comp_max_median"], a["comp_thr"])]
+        wmax = max((a["max_comp_max_worst"] for a in spc if a["max_comp_max_worst"] is not None), default=None)
+        pmax = max((a["max_comp_max_worst"] for a in pfc if a["max_comp_max_worst"] is not None), default=None)
+        add(4, (not bad4) if spc else None, "SPC keeps comp_max below comp_thr everywhere (median)",
+            f"{len(bad4)}/{len(spc)} SPC cells with median max comp_max > comp_thr; worst SPC run "
+            + ("—" if wmax is None else f"{wmax:.2f} m") + ", worst PFC run " + ("—" if pmax is None else
+                                                                                  f"{pmax:.2f} m")
+            + f"; {sum(a['viol_runs_comp_thr'] for a in spc)} SPC / {sum(a['viol_runs_comp_thr'] for a in pfc)} "
+              "PFC runs exceed it")
+    return out
+
+
+def claims_markdown(aggs: list[dict[str, Any]]) -> str:
+    lines = ["| variant | claim | holds | evidence |", "|---|---|---|---|"]
+    for c in check_claims(aggs):
+        holds = {True: "yes", False: "**no**", None: "n/a"}[c["holds"]]
+        lines.append(f"| {c['variant']} | ({c['claim']}) {c['summary']} | {holds} | {c['evidence']} |")
+    return "\n".join(lines) + "\n"
+
+
 # ----------------------------------------------------------------------------------------------- CLI
 
 
@@ -319,7 +435,12 @@ def register(sub: Any) -> None:
     b.add_argument("--out", help="output directory (default bench-out/<timestamp>)")
     b.add_argument("--jobs", type=int, default=None, help="local worker processes (default: all cores)")
     b.add_argument("--dask", metavar="ADDRESS", help="run on an existing Dask scheduler, e.g. tcp://host:8786")
+    b.add_argument("--llc-model", action="append", metavar="FIELD=VALUE",
+                   help="diagnostic: change the mock LLC model of the selected LLC(s), e.g. zeta_xy=0.35 "
+                        "(fields of cfflock.mock.llc.LLCModel)")
     b.add_argument("--no-figure", action="store_true", help="skip the PNG figure")
+    b.add_argument("--from", dest="from_runs", metavar="RUNS.jsonl",
+                   help="do not run: re-aggregate the rows of an earlier bench (table, claims, figure)")
     b.set_defaults(func=cmd_bench)
 
 
@@ -338,6 +459,20 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         if bad:
             raise UsageError(f"{name} {','.join(map(str, bad))}: expected a subset of "
                              f"{','.join(map(str, allowed))}")
+    llc_model: dict[str, float] = {}
+    from dataclasses import fields as dc_fields
+
+    from cfflock.mock.llc import LLCModel
+
+    known = {f.name for f in dc_fields(LLCModel)}
+    for item in args.llc_model or []:
+        key, _, value = item.partition("=")
+        try:
+            llc_model[key.strip()] = float(value)
+        except ValueError:
+            raise UsageError(f"--llc-model {item!r}: expected FIELD=NUMBER, e.g. zeta_xy=0.35") from None
+        if key.strip() not in known:
+            raise UsageError(f"--llc-model {item!r}: unknown field; known: {', '.join(sorted(known))}")
     if args.short:
         overrides = {"timeline": SHORT_TIMELINE, **overrides}
     return Plan(
@@ -348,6 +483,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         seeds=seeds,
         variants=SWEEPS[args.sweep] if args.sweep else [("default", {})],
         overrides=overrides,
+        llc_model=llc_model,
     )
 
 
@@ -393,6 +529,7 @@ def write_outputs(out: Path, plan: Plan, rows: list[dict[str, Any]], meta: dict[
     aggs = aggregate(rows)
     write_csv(out / "aggregate.csv", aggs)
     (out / "aggregate.md").write_text(f"<!-- {meta['command']} -->\n\n" + markdown_table(aggs))
+    (out / "claims.md").write_text(f"<!-- {meta['command']} -->\n\n" + claims_markdown(aggs))
     (out / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     if figure:
         from cfflock.bench_plot import plot_metrics
@@ -412,42 +549,78 @@ def cmd_bench(args: argparse.Namespace) -> int:
         TimeRemainingColumn,
     )
 
-    plan = plan_from_args(args)
-    validate(plan)  # MissionError / UsageError -> one line, exit 2 (cli.main)
-    specs = plan.specs()
-    out = Path(args.out or Path("bench-out") / time.strftime("%Y%m%d-%H%M%S"))
     con = Console(stderr=True)
-    executor, close, where = make_executor(args)
-    con.print(f"bench: {len(specs)} runs ({len(specs) // len(plan.seeds)} cells × {len(plan.seeds)} seeds) "
-              f"on {where} → {out}")
-    t0 = time.perf_counter()
-    try:
-        with Progress(TextColumn("[bold]bench"), BarColumn(), MofNCompleteColumn(), TextColumn("elapsed"),
-                      TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.description}"),
-                      console=con, transient=False) as prog:
-            task = prog.add_task("", total=len(specs))
+    out = Path(args.out or Path("bench-out") / time.strftime("%Y%m%d-%H%M%S"))
+    command = "cfflock bench " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["bench"] else "cfflock bench"
+    if args.from_runs:
+        rows, plan = load_rows(Path(args.from_runs))
+        meta = {"command": command, "from": str(args.from_runs), "runs": len(rows)}
+        wall, where = None, f"rows of {args.from_runs}"
+    else:
+        plan = plan_from_args(args)
+        validate(plan)  # MissionError / UsageError -> one line, exit 2 (cli.main)
+        specs = plan.specs()
+        executor, close, where = make_executor(args)
+        con.print(f"bench: {len(specs)} runs ({len(specs) // len(plan.seeds)} cells × {len(plan.seeds)} seeds) "
+                  f"on {where} → {out}")
+        out.mkdir(parents=True, exist_ok=True)
+        partial = out / "runs.partial.jsonl"  # completion order; lets a long grid be watched or salvaged
+        started = time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime())
+        t0 = time.perf_counter()
+        try:
+            with Progress(TextColumn("[bold]bench"), BarColumn(), MofNCompleteColumn(), TextColumn("elapsed"),
+                          TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                          TextColumn("{task.description}"), console=con, transient=False) as prog, \
+                    partial.open("w") as fh:
+                task = prog.add_task("", total=len(specs))
 
-            def on_done(row: dict[str, Any]) -> None:
-                prog.update(task, advance=1, description=f"last: {row['variant']} obs{row['obstacles']} "
-                            f"N{row['drones']} {row['llc']} {row['controller']} s{row['seed']} {row['outcome']}")
+                def on_done(row: dict[str, Any]) -> None:
+                    fh.write(json.dumps(row, sort_keys=True) + "\n")
+                    fh.flush()
+                    prog.update(task, advance=1, description=f"last: {row['variant']} obs{row['obstacles']} "
+                                f"N{row['drones']} {row['llc']} {row['controller']} s{row['seed']} {row['outcome']}")
 
-            rows = run_plan(specs, executor, on_done)
-    finally:
-        close()
-    wall = time.perf_counter() - t0
-    meta = {"command": "cfflock bench " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["bench"] else "cfflock bench",
-            "executor": where, "runs": len(specs), "wall_time_s": round(wall, 2),
-            "cpu_count": os.cpu_count(), "started": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime()),
-            "run_wall_s_by_drones": _cost_by_size(rows), **_git_state()}
+                rows = run_plan(specs, executor, on_done)
+        finally:
+            close()
+        wall = time.perf_counter() - t0
+        partial.unlink(missing_ok=True)
+        meta = {"command": command, "executor": where, "runs": len(specs), "wall_time_s": round(wall, 2),
+                "cpu_count": os.cpu_count(), "started": started, "run_wall_s_by_drones": _cost_by_size(rows),
+                **_git_state()}
     aggs = write_outputs(out, plan, rows, meta, figure=not args.no_figure)
     wide = Console() if sys.stdout.isatty() else Console(width=200)
-    wide.print(rich_table(aggs, f"cfflock bench: {len(specs)} runs in {wall:.1f} s ({where})"))
-    con.print(f"wrote {out}/runs.jsonl, aggregate.csv, aggregate.md" + ("" if args.no_figure else ", metrics.png"))
+    when = f" in {wall:.1f} s" if wall is not None else ""
+    wide.print(rich_table(aggs, f"cfflock bench: {len(rows)} runs{when} ({where})"))
+    wide.print(claims_markdown(aggs))
+    con.print(f"wrote {out}/runs.jsonl, aggregate.csv, aggregate.md, claims.md"
+              + ("" if args.no_figure else ", metrics.png"))
     errors = [r for r in rows if r["outcome"] == "error"]
     if errors:
         con.print(f"[red]{len(errors)} runs raised; first: {errors[0]['reason']}[/red]")
         return 1
     return 0
+
+
+def load_rows(path: Path) -> tuple[list[dict[str, Any]], Plan]:
+    """Rows of an earlier runs.jsonl and a Plan whose variant order is the file's (for --from)."""
+    from cfflock.cli import UsageError
+
+    try:
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--from {path}: cannot read bench rows ({exc})") from None
+    if not rows:
+        raise UsageError(f"--from {path}: no rows")
+    variants: dict[str, None] = {}
+    for r in rows:
+        variants.setdefault(r["variant"], None)
+    uniq = sorted
+    plan = Plan(obstacles=uniq({r["obstacles"] for r in rows}), drones=uniq({r["drones"] for r in rows}),
+                llcs=uniq({r["llc"] for r in rows}), controllers=[c for c in CONTROLLERS if any(
+                    r["controller"] == c for r in rows)], seeds=uniq({r["seed"] for r in rows}),
+                variants=[(v, {}) for v in variants])
+    return rows, plan
 
 
 def _git_state() -> dict[str, Any]:
@@ -470,9 +643,11 @@ def _cost_by_size(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     for n in sorted({r["drones"] for r in rows}):
         w = [r["wall_time_s"] for r in rows if r["drones"] == n and r.get("wall_time_s") is not None]
         rt = [r["realtime_factor"] for r in rows if r["drones"] == n and r.get("realtime_factor") is not None]
+        cpu = [r["cpu_time_s"] for r in rows if r["drones"] == n and r.get("cpu_time_s") is not None]
         if w:
             out[str(n)] = {"runs": len(w), "mean_s": round(statistics.fmean(w), 3), "max_s": round(max(w), 3),
-                           "median_realtime_factor": round(statistics.median(rt), 2) if rt else math.nan}
+                           "median_realtime_factor": round(statistics.median(rt), 2) if rt else math.nan,
+                           "mean_cpu_s": round(statistics.fmean(cpu), 3) if cpu else math.nan}
     return out
 
 

@@ -100,7 +100,8 @@ def test_cli_bad_set_exits_2_with_one_line(capsys: pytest.CaptureFixture[str], t
     from cfflock.cli import main
 
     for bad in (["--set", "controller.rate_hz"], ["--set", "controller.params.epsilon=0.1"],
-                ["--set", "controller.rate_hz=-5"], ["--drones", "7"], ["--seeds", "2", "--seed-list", "1"]):
+                ["--set", "controller.rate_hz=-5"], ["--drones", "7"], ["--seeds", "2", "--seed-list", "1"],
+                ["--llc-model", "zeta=0.3"], ["--llc-model", "zeta_xy=low"]):
         assert main(["bench", "--quick", "--out", str(tmp_path / "x"), *bad]) == 2, bad
         err = capsys.readouterr().err
         assert err.startswith("cfflock: error:") and len(err.strip().splitlines()) == 1, err
@@ -120,3 +121,33 @@ def test_cli_writes_outputs(tmp_path, capsys: pytest.CaptureFixture[str]) -> Non
     assert "| 0 | 4 | A | spc | 1 |" in (out / "aggregate.md").read_text()
     assert (out / "metrics.png").stat().st_size > 10_000
     assert json.loads((out / "meta.json").read_text())["runs"] == 1
+
+
+def test_claims_on_hand_made_rows() -> None:
+    rows = []
+    for llc, pfc_d in (("A", 0.25), ("B", 0.12)):
+        for seed in range(3):
+            rows.append(_row("spc", seed, 0.30, 1.0, 0.35, llc=llc))
+            rows.append(_row("pfc", seed, pfc_d if seed else 0.18, 2.0, 0.26, llc=llc))
+    claims = {c["claim"]: c for c in bench.check_claims(aggregate(rows))}
+    assert all(claims[n]["holds"] for n in (1, 2, 3, 4)), claims
+    assert "PFC with LLC B worse" in claims[2]["evidence"]
+    rows.append(_row("spc", 3, 0.10, 4.2, 0.20, llc="A"))
+    rows.append(_row("spc", 4, 0.10, 4.2, 0.20, llc="A"))
+    rows.append(_row("spc", 5, 0.10, 4.2, 0.20, llc="A"))
+    rows.append(_row("spc", 6, 0.10, 4.2, 0.20, llc="A"))
+    claims = {c["claim"]: c for c in bench.check_claims(aggregate(rows))}
+    assert claims[1]["holds"] is True  # one bad scenario of two is allowed
+    assert claims[3]["holds"] is False and claims[4]["holds"] is False
+    assert "| **no** |" in bench.claims_markdown(aggregate(rows))
+
+
+def test_llc_model_patch_changes_the_run_and_is_restored() -> None:
+    from cfflock.mock.llc import LLC_MODELS
+
+    before = LLC_MODELS["A"]
+    spec = TINY.specs()[0]
+    slow = bench.run_one(bench.RunSpec(**{**spec.__dict__, "llc_model": (("wn_xy", 1.0),)}))
+    assert LLC_MODELS["A"] is before
+    assert slow["llc_model"] == {"wn_xy": 1.0} and slow["outcome"] == "completed"
+    assert slow["max_comp_max"] != bench.run_one(spec)["max_comp_max"]
