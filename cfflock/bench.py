@@ -560,12 +560,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
         plan = plan_from_args(args)
         validate(plan)  # MissionError / UsageError -> one line, exit 2 (cli.main)
         specs = plan.specs()
+        import cfflock.session  # noqa: F401 - forked workers then share the parent's code, not a later edit
+
         executor, close, where = make_executor(args)
         con.print(f"bench: {len(specs)} runs ({len(specs) // len(plan.seeds)} cells × {len(plan.seeds)} seeds) "
                   f"on {where} → {out}")
         out.mkdir(parents=True, exist_ok=True)
         partial = out / "runs.partial.jsonl"  # completion order; lets a long grid be watched or salvaged
         started = time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime())
+        code = _git_state()  # before the runs: workers import the code as it is now
         t0 = time.perf_counter()
         try:
             with Progress(TextColumn("[bold]bench"), BarColumn(), MofNCompleteColumn(), TextColumn("elapsed"),
@@ -587,7 +590,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         partial.unlink(missing_ok=True)
         meta = {"command": command, "executor": where, "runs": len(specs), "wall_time_s": round(wall, 2),
                 "cpu_count": os.cpu_count(), "started": started, "run_wall_s_by_drones": _cost_by_size(rows),
-                **_git_state()}
+                **code}
     aggs = write_outputs(out, plan, rows, meta, figure=not args.no_figure)
     wide = Console() if sys.stdout.isatty() else Console(width=200)
     when = f" in {wall:.1f} s" if wall is not None else ""
