@@ -35,6 +35,7 @@ FINAL_STATES = (LANDED, ESTOP)
 PREFLIGHT_LISTEN_S = 0.5
 SCENE_HZ = 10.0
 SPEED_WINDOW_S = 0.5
+NEAR_GROUND_M = 0.35
 
 
 @dataclass
@@ -197,9 +198,13 @@ class FlightLoop:
         waiting = np.array([s == QUEUED for s in self.state])
         if not waiting.any():
             return
-        airborne = np.array([s in AIRBORNE_STATES for s in self.state])
+        # a drone about to touch down (landing, below NEAR_GROUND_M) no longer blocks its column: the drone
+        # above needs a whole land duration to come down; it does claim its touchdown spot
+        near = np.array([s == LANDING for s in self.state]) & (self.est[:, 2] < NEAR_GROUND_M)
+        airborne = np.array([s in AIRBORNE_STATES for s in self.state]) & ~near
         grounded = np.array([s in (LANDED, ESTOP) for s in self.state])
-        spots = landing_spots(self.est[:, :2], waiting, self._ground_xy[grounded])
+        spots = landing_spots(self.est[:, :2], waiting,
+                              np.vstack([self._ground_xy[grounded], self.est[near, :2]]))
         off = np.linalg.norm(spots - self.est[:, :2], axis=1)
         at_spot = ~(off > SPOT_TOLERANCE_M)  # NaN estimates do not hold a drone up
         for i in np.flatnonzero(waiting & ~at_spot):
@@ -369,7 +374,8 @@ class FlightLoop:
     def _done(self, t: float) -> tuple[bool, str]:
         if all(s in FINAL_STATES or s == GROUND for s in self.state) and self.phase in ("land", "aborted"):
             return True, ""
-        if t > self.m.end_time + 15.0 + 4.0 * self.m.spec.safety.land_duration_s:  # room for landing waves
+        waves = max(4.0, self.n / 3.0)  # room for staggered landing waves
+        if t > self.m.end_time + 15.0 + waves * max(self.m.spec.safety.land_duration_s, self._land_duration):
             return True, "landing timed out: " + ", ".join(
                 f"{self.ids[i]} {s}" for i, s in enumerate(self.state) if s not in FINAL_STATES)
         return False, ""

@@ -28,7 +28,10 @@ if TYPE_CHECKING:
 
 
 def build_fleet(mission: Mission, rng: np.random.Generator) -> SimFleet:
-    """The simulated drones of a mission, on the ground at their spawn points."""
+    """The simulated drones of a mission, on the ground at their spawn points.
+
+    The sensor gets its own generator (spawned from `rng`), so the noise mode never changes the LLC's
+    process-noise draws and paper-vs-lps comparisons stay paired per seed."""
     sim = mission.spec.sim
     llc = LLC_MODELS[sim.llc]
     if sim.accel_noise is not None:
@@ -41,7 +44,7 @@ def build_fleet(mission: Mission, rng: np.random.Generator) -> SimFleet:
     if noise.mode == "lps" and noise.sigma > 0:
         fleet.sensor = LpsNoise(
             mission.n, sigma=noise.sigma, sigma_z=noise.sigma * 1.2, tau=noise.tau,
-            outlier_rate=noise.outlier_rate, bias=noise.bias, rng=rng,
+            outlier_rate=noise.outlier_rate, bias=noise.bias, rng=rng.spawn(1)[0],
         )
     return fleet
 

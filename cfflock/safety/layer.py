@@ -228,7 +228,9 @@ class SafetyLayer:
                 problems.append(f"{name} supervisor locked (reboot needed)")
             elif not sup[i] & SUP_CAN_FLY:
                 problems.append(f"{name} supervisor says it cannot fly")
-        inside = ~rules.outside_fence(est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
+        # drones wait on the floor, which is the fence's lower face: a noisy z below it is not a breach
+        on_floor = np.column_stack([est[:, :2], np.maximum(est[:, 2], self.m.fence_min[2])])
+        inside = ~rules.outside_fence(on_floor, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
         for i in np.flatnonzero(~inside):
             problems.append(f"{ids[i]} estimate {np.round(est[i], 2).tolist()} outside the geofence")
         return "; ".join(problems) or None
