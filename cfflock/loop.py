@@ -36,6 +36,7 @@ PREFLIGHT_LISTEN_S = 0.5
 SCENE_HZ = 10.0
 SPEED_WINDOW_S = 0.5
 NEAR_GROUND_M = 0.35
+SMOOTH_TAU_S = 0.5  # time constant of the smoothed estimates used for landing decisions
 
 
 @dataclass
@@ -145,7 +146,7 @@ class FlightLoop:
         self._landing_since: float | None = None
         self._metrics_now: dict[str, Any] = {}
         self._next_scene = -np.inf
-        self._ground_xy = np.full((n, 2), np.nan)
+        self.est_smooth = np.full((n, 3), np.nan)
         self.speed = np.zeros(n)  # displayed speed: displacement over >= SPEED_WINDOW_S, robust to LPS noise
         self._speed_ref_t = np.full(n, -np.inf)
         self._speed_ref_p = self.est.copy()
@@ -199,18 +200,23 @@ class FlightLoop:
         if not waiting.any():
             return
         # a drone about to touch down (landing, below NEAR_GROUND_M) no longer blocks its column: the drone
-        # above needs a whole land duration to come down; it does claim its touchdown spot
-        near = np.array([s == LANDING for s in self.state]) & (self.est[:, 2] < NEAR_GROUND_M)
+        # above needs a whole land duration to come down; it does claim its touchdown spot. (Releasing the
+        # drone above as soon as the one below starts descending was tried: pairs came within 0.07 m.)
+        pos = self.est_smooth
+        landing = np.array([s == LANDING for s in self.state])
+        near = landing & (pos[:, 2] < NEAR_GROUND_M)
         airborne = np.array([s in AIRBORNE_STATES for s in self.state]) & ~near
-        grounded = np.array([s in (LANDED, ESTOP) for s in self.state])
-        spots = landing_spots(self.est[:, :2], waiting,
-                              np.vstack([self._ground_xy[grounded], self.est[near, :2]]))
-        off = np.linalg.norm(spots - self.est[:, :2], axis=1)
-        at_spot = ~(off > SPOT_TOLERANCE_M)  # NaN estimates do not hold a drone up
-        for i in np.flatnonzero(waiting & ~at_spot):
+        touchdown = np.array([s in (LANDED, ESTOP) for s in self.state]) | landing  # where drones come down
+        margin = self.m.spec.geofence.margin
+        bounds = (self.m.fence_min[:2] + margin, self.m.fence_max[:2] - margin)
+        spots = landing_spots(pos, waiting, pos[touchdown, :2], airborne, descending=landing, bounds=bounds)
+        has_spot = np.all(np.isfinite(spots), axis=1)
+        off = np.linalg.norm(spots - pos[:, :2], axis=1)
+        at_spot = has_spot & (off <= SPOT_TOLERANCE_M) | ~np.all(np.isfinite(pos), axis=1)
+        for i in np.flatnonzero(waiting & has_spot & ~at_spot):
             if np.all(np.isfinite(self.last_sent[i])):
                 self.last_sent[i, :2] = spots[i]  # streamed by _stream_holds at the held altitude
-        for i in np.flatnonzero(may_descend(self.est, waiting & at_spot, airborne)):
+        for i in np.flatnonzero(may_descend(pos, waiting & at_spot, airborne)):
             self.state[i] = FLOCK  # streaming until the handover below
             self.land_drone(int(i), self._queue_reason, kind=self._queue_kind)
 
@@ -295,14 +301,17 @@ class FlightLoop:
         self._speed_ref_p[fresh] = self.est[fresh]
 
     def _update_states(self, t: float) -> None:
-        # drones on the ground sit still: average their estimates so landing spots avoid where they really are
-        for i in range(self.n):
-            if self.state[i] in (LANDED, ESTOP) and np.all(np.isfinite(self.est[i, :2])):
-                g = self._ground_xy[i]
-                self._ground_xy[i] = self.est[i, :2] if not np.all(np.isfinite(g)) else g + 0.05 * (self.est[i, :2] - g)
+        # landing decisions use smoothed estimates: one noisy LPS sample must not open a column
+        ok = np.all(np.isfinite(self.est), axis=1)
+        fresh = ok & ~np.all(np.isfinite(self.est_smooth), axis=1)
+        a = min(1.0, 1.0 / (self.m.rate_hz * SMOOTH_TAU_S))
+        self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
+        self.est_smooth[fresh] = self.est[fresh]
         for i in range(self.n):
             s = self.state[i]
-            if s == LANDING or s == LOST:
+            if s in AIRBORNE_STATES and self.sup[i] & SUP_LOCKED and self.est_t[i] > self.t_start:
+                self.state[i] = ESTOP  # the firmware stopped it (watchdog, e-stop): it is down, motors off
+            elif s == LANDING or s == LOST:
                 flying = bool(self.sup[i] & SUP_FLYING)
                 down = not flying and self.est[i, 2] < 0.15 and self.est_t[i] > self.t_start
                 if down or (self.sup[i] & SUP_LOCKED):
@@ -374,7 +383,7 @@ class FlightLoop:
     def _done(self, t: float) -> tuple[bool, str]:
         if all(s in FINAL_STATES or s == GROUND for s in self.state) and self.phase in ("land", "aborted"):
             return True, ""
-        waves = max(4.0, self.n / 3.0)  # room for staggered landing waves
+        waves = max(4.0, float(self.n))  # room for staggered landing waves: a column may hold many drones
         if t > self.m.end_time + 15.0 + waves * max(self.m.spec.safety.land_duration_s, self._land_duration):
             return True, "landing timed out: " + ", ".join(
                 f"{self.ids[i]} {s}" for i, s in enumerate(self.state) if s not in FINAL_STATES)

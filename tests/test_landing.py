@@ -44,3 +44,33 @@ def test_no_drones_and_nan_positions_are_harmless():
     assert may_descend(np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0, bool)).shape == (0,)
     pos = np.array([[np.nan, np.nan, np.nan], [0.0, 0.0, 1.0]])
     assert may_descend(pos, np.ones(2, bool), np.ones(2, bool)).tolist() == [True, True]
+
+
+def test_landing_spot_is_own_xy_when_clear_and_side_steps_otherwise():
+    from cfflock.landing import SPOT_CLEARANCE_M, landing_spots
+
+    pos = np.array([[0.0, 0.0, 1.5], [2.0, 0.0, 1.5]])
+    waiting = np.array([True, True])
+    airborne = np.array([True, True])
+    grounded = np.array([[0.1, 0.0]])  # a drone already down right under drone 0
+    spots = landing_spots(pos, waiting, grounded, airborne)
+    assert np.allclose(spots[1], pos[1, :2])  # clear: lands where it is
+    assert np.linalg.norm(spots[0] - grounded[0]) >= SPOT_CLEARANCE_M  # side-steps clear of the landed one
+    assert np.linalg.norm(spots[0] - pos[1, :2]) >= 0.45  # and not onto the neighbour at its height
+    assert np.linalg.norm(spots[0] - pos[0, :2]) <= 1.0
+
+
+def test_landing_spots_are_mutually_clear_and_none_means_wait():
+    from cfflock.landing import SPOT_CLEARANCE_M, landing_spots
+
+    pos = np.array([[0.0, 0.0, 1.0], [0.05, 0.0, 1.6]])
+    spots = landing_spots(pos, np.array([True, True]), np.zeros((0, 2)), np.array([True, True]))
+    assert np.linalg.norm(spots[0] - spots[1]) >= SPOT_CLEARANCE_M  # the higher one gives way
+    # boxed in at its height on every side: no clear spot, so it waits (NaN)
+    ring = [[r * np.cos(a), r * np.sin(a), 1.0] for r in (0.5, 1.0) for a in np.linspace(0, 2 * np.pi, 16, False)]
+    crowd = np.array([[0.0, 0.0, 1.0], *ring])
+    air = np.ones(len(crowd), bool)
+    wait = np.zeros(len(crowd), bool)
+    wait[0] = True
+    spots = landing_spots(crowd, wait, np.array([[0.0, 0.1]]), air)
+    assert np.all(np.isnan(spots[0]))

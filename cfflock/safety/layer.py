@@ -129,7 +129,7 @@ class SafetyLayer:
                 self._done.add(key)
                 out.append(Action(kind, drone, reason, cause))
 
-        if self._overrun_s > self.cfg.loop_overrun_s and air.any():
+        if self._overrun_s > self.cfg.loop_overrun_s:  # reported even if the firmware already stopped them all
             once("land", None, f"control loop stalled for {self._overrun_s:.2f} s "
                  f"(limit {self.cfg.loop_overrun_s} s)", "overrun")
         self._overrun_s = 0.0
