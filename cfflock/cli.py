@@ -100,11 +100,9 @@ def _print_result(res: Any, as_json: bool) -> None:
 def _run(args: argparse.Namespace, mode: str) -> int:
     from cfflock.session import RunOptions, run_mission
 
-    kw = {}
+    kw: dict[str, Any] = {"seed": args.seed}
     if mode == "sim":
-        kw = {"drones": args.drones, "controller": args.controller, "llc": args.llc, "seed": args.seed}
-    else:
-        kw = {"seed": getattr(args, "seed", None)}
+        kw.update(drones=args.drones, controller=args.controller, llc=args.llc)
     m = _load(args, **kw)
     faults = _parse_faults(getattr(args, "fault", None))
     live = None

@@ -143,7 +143,7 @@ class FlightLoop:
         self.abort_requested = 0  # 1: land everyone, 2: emergency-stop everyone airborne
         self.t_start = 0.0
         self._t = 0.0
-        self._landing_since: float | None = None
+        self._land_duration = mission.spec.safety.land_duration_s  # the timeline's land event may set it
         self._metrics_now: dict[str, Any] = {}
         self._next_scene = -np.inf
         self.est_smooth = np.full((n, 3), np.nan)
@@ -232,8 +232,6 @@ class FlightLoop:
     def request_abort(self) -> None:
         """Operator abort: the first request lands everyone, the second emergency-stops the airborne."""
         self.abort_requested += 1
-
-    _land_duration = 3.0
 
     def _run_event(self, ev: Any) -> None:
         a = ev.action
@@ -518,10 +516,9 @@ class FlightLoop:
                 duration = time.perf_counter() - tick0
                 if self.rec is not None and (ticks % self.record_every == 0):
                     self._record(t, truth, duration, lag, ticks, missed, late)
-                if self.on_frame is not None and (t >= next_frame or not self.clock.realtime):
-                    if not self.clock.realtime or t >= next_frame:
-                        next_frame = t + self.frame_every_s
-                        self.on_frame(self.frame(t, truth))
+                if self.on_frame is not None and t >= next_frame:  # the dashboard refreshes at 1/frame_every_s
+                    next_frame = t + self.frame_every_s
+                    self.on_frame(self.frame(t, truth))
                 done, why_done = self._done(t)
                 if done:
                     if why_done:

@@ -7,7 +7,6 @@ import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -101,6 +100,3 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
                 result.log_path = str(path)
                 result.log_complete = bool(rec.complete)
 
-
-def default_log_dir() -> str:
-    return str(Path("logs"))
