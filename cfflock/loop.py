@@ -190,6 +190,8 @@ class FlightLoop:
         self.controller_on = False
         for i in range(self.n):
             if self.state[i] in (TAKEOFF, HOVER, FLOCK):
+                if self.state[i] == TAKEOFF and np.all(np.isfinite(self.est[i])):
+                    self.last_sent[i] = self.est[i]  # an aborted take-off holds where it is, not at the top
                 self.state[i] = QUEUED
         self._queue_reason, self._queue_kind = reason, kind
         self._release_landings()
