@@ -76,7 +76,8 @@ def _print_result(res: Any, as_json: bool) -> None:
 
     con = Console()
     j = res.to_json()
-    tab = Table(title=f"outcome: {res.outcome}" + (f" ({res.reason})" if res.reason else ""), box=None)
+    con.print(f"[bold]outcome: {res.outcome}[/bold]" + (f" — {res.reason}" if res.reason else ""), soft_wrap=True)
+    tab = Table(box=None)
     tab.add_column("metric")
     tab.add_column("worst in window", justify="right")
     tab.add_column("violating ticks", justify="right")

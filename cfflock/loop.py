@@ -394,7 +394,8 @@ class FlightLoop:
         """Open links and wait for a first estimate from every drone; returns a no-go reason or None."""
         deadline = self.m.spec.radio.connect_timeout_s
         links = self.radio.open(deadline)
-        bad = [f"{self.ids[i]} ({self.m.drones[i].uri}): {info.state.value} {info.detail}".strip()
+        bad = [info.detail if self.ids[i] in info.detail  # the radio already named the drone and its URI
+               else f"{self.ids[i]} ({self.m.drones[i].uri}): {info.state.value} {info.detail}".strip()
                for i, info in links.items() if info.state is not LinkState.UP]
         if bad:
             return "link not up: " + "; ".join(bad)
