@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from cfflock.controller import SPCParams, preset
 from cfflock.metrics import Thresholds
+from cfflock.radio.base import VAR_RATE_HZ
 
 Vec3 = tuple[float, float, float]
 Vec2 = tuple[float, float]
@@ -564,7 +565,7 @@ def _check_radio_budget(spec: MissionFile, drones: tuple[Drone, ...], fail) -> N
     rate = spec.controller.rate_hz
     log_rate = spec.radio.log_rate_hz
     up = rate + (spec.safety.keepalive_hz if spec.safety.watchdog else 0.0) + PING_PPS
-    down = log_rate + min(log_rate, 10.0) + PING_PPS
+    down = log_rate + min(log_rate, VAR_RATE_HZ) + PING_PPS
     for dongle, count in per_radio.items():
         pps = count * max(up, down)
         if pps > RADIO_BUDGET_PPS:

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cfflock.radio.base import Estimate, LinkInfo, LinkState, RadioUnavailable
+from cfflock.radio.base import VAR_RATE_HZ, Estimate, LinkInfo, LinkState, RadioUnavailable
 
 if TYPE_CHECKING:
     from cfflock.clock import Clock
@@ -40,9 +40,8 @@ if TYPE_CHECKING:
 #: A link that delivered no log packet for this long is reported LOST (the loop's own stale-estimate rule
 #: fires earlier, at safety.link_timeout_s).
 SILENT_AFTER_S = 1.0
-#: The variance block runs at most this fast: it is for the preflight convergence check and outlier
-#: rejection, not for control, and every block costs one radio packet per period.
-VAR_RATE_HZ = 10.0
+#: The variance block runs at most VAR_RATE_HZ (cfflock.radio.base): it is for the preflight convergence check
+#: and outlier rejection, not for control, and every block costs one radio packet per period.
 #: Pending commands per drone beyond which the oldest droppable ones (set-points, keep-alives) are dropped.
 MAX_QUEUE = 32
 #: Bytes of values a log block may carry (30-byte payload minus block id and 3-byte timestamp).

@@ -47,7 +47,6 @@ class Snapshot:
     sup: np.ndarray
     states: list[str]
     links: list[LinkState]
-    t_offset: float = 0.0
 
 
 class SafetyLayer:
