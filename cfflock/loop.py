@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from cfflock import foxglove
 from cfflock import metrics as flock_metrics
 from cfflock.clock import Clock
 from cfflock.controller import controller_batch
@@ -622,8 +623,6 @@ class FlightLoop:
                                     "missed_total": missed, "late_total": late})
         if t >= self._next_scene:  # the 3D scene at SCENE_HZ is plenty for viewing and keeps logs small
             self._next_scene = t + 1.0 / SCENE_HZ
-            from cfflock import foxglove
-
             t_ns = rec.start_unix_ns + round(t * 1e9)
             shown = truth if truth is not None else self.est
             rec.log("/scene", t, foxglove.scene_update(

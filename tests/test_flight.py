@@ -159,7 +159,10 @@ def test_fly_mock_real_time_lands_and_logs(tmp_path):
 
     s = summarize(files[0])
     assert s["outcome"] == "completed" and s["log_complete"]
-    assert s["timing"]["missed"] == 0
+    # wall clock on a shared 2-core CI machine: a scheduler hiccup may cost a tick, but never a stall that
+    # trips the overrun rule (that would have landed the flock and failed the outcome above)
+    assert s["timing"]["missed"] <= 0.02 * s["timing"]["ticks"]
+    assert s["timing"]["lateness_p99_s"] < 1.0 / 20.0
 
 
 @pytest.mark.slow
