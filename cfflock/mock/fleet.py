@@ -23,6 +23,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from cfflock.mock.integrate import integrate
 from cfflock.mock.llc import LLC_MODELS, LLCModel
 from cfflock.mock.noise import LpsNoise
 
@@ -35,6 +36,7 @@ LEVEL_OUT_DRAG = 0.1  # 1/s: xy velocity decay with roll/pitch held at 0 (the dr
 AIRBORNE_Z = 0.02  # m above ground: "airborne"
 LANDED_Z = 0.05  # m above ground: an HL land that ends this low switches the motors off
 CRASH_SPEED = 0.5  # m/s vertical impact speed above which a fall is a crash
+NOISE_CHUNK = 256  # substeps of process noise drawn at once
 
 class DroneMode(IntEnum):
     """What drives the motors of one simulated drone."""
@@ -140,10 +142,10 @@ class SimFleet:
         self._on = np.zeros(n, dtype=bool)  # motors on (mode in _MOTORS_ON)
         self._nstd_dt = np.zeros((n, 3))
         self._drain_dt = np.zeros(n)
-        self._tmp = np.empty((n, 3))
-        self._tmp2 = np.empty((n, 3))
-        self._noise = np.empty((n, 3))
         self._noise_on = self.llc.accel_noise > 0.0
+        # process noise drawn NOISE_CHUNK substeps ahead; the stream is the same as one draw per substep
+        self._nbuf = np.empty((NOISE_CHUNK if self._noise_on else 0, n, 3))
+        self._nrow = len(self._nbuf)
         self._set_mode(np.arange(n), _LANDED)
 
     # ------------------------------------------------------------------ state views
@@ -225,40 +227,28 @@ class SimFleet:
             raise ValueError(f"advance_to({t}) is before the current time {self.t}")
         k_end = int(math.floor(t / self.dt + 1e-9))
         while self._k < k_end:
-            self._substep()
+            tk = self._k * self.dt
+            if tk >= self._next_event:
+                self._handle_events(tk)
+            # an HL trajectory moves the reference every substep: one substep at a time while one runs
+            stop = self._k + 1 if self._hl_idx.size else k_end
+            if self._hl_idx.size:
+                self._update_hl_ref(tk, self._hl_idx)
+            if self._noise_on and self._nrow >= len(self._nbuf):
+                self.rng.standard_normal(out=self._nbuf)  # the same stream as one (n,3) draw per substep
+                self._nrow = 0
+            k0 = self._k
+            self._k = integrate(
+                k0, stop, self.dt, self._next_event, self.pos, self.vel,
+                self._ref, self._kp_dt, self._kd_dt, self._amax_dt, self._namax_dt, self._bias_on, self._bias_dt,
+                self._nstd_dt, self._vmax, self._nvmax, self._nbuf, self._nrow, self.charge, self._drain_dt,
+                self.ground_z)
+            if self._noise_on:
+                self._nrow += self._k - k0
+            z = self.pos[:, 2]
+            if z.min() < self.ground_z:
+                self._ground_contact(np.flatnonzero(z < self.ground_z))
         self.t = max(self.t, t)
-
-    def _substep(self) -> None:
-        tk = self._k * self.dt
-        if tk >= self._next_event:
-            self._handle_events(tk)
-        if self._hl_idx.size:
-            self._update_hl_ref(tk, self._hl_idx)
-        pos, vel, a, tmp = self.pos, self.vel, self._tmp, self._tmp2
-        # dv = clip(kp(r − x) − kd v, ±amax)·dt + bias·dt + noise·dt
-        np.subtract(self._ref, pos, out=a)
-        a *= self._kp_dt
-        np.multiply(self._kd_dt, vel, out=tmp)
-        a -= tmp
-        np.minimum(a, self._amax_dt, out=a)
-        np.maximum(a, self._namax_dt, out=a)
-        if self._bias_on:
-            a += self._bias_dt
-        if self._noise_on:
-            z = self._noise
-            self.rng.standard_normal(out=z)
-            z *= self._nstd_dt
-            a += z
-        vel += a
-        np.minimum(vel, self._vmax, out=vel)
-        np.maximum(vel, self._nvmax, out=vel)
-        np.multiply(vel, self.dt, out=tmp)
-        pos += tmp
-        self.charge -= self._drain_dt
-        self._k += 1
-        z = pos[:, 2]
-        if z.min() < self.ground_z:
-            self._ground_contact(np.flatnonzero(z < self.ground_z))
 
     def _ground_contact(self, idx: np.ndarray) -> None:
         gz = self.ground_z

@@ -1,0 +1,70 @@
+"""The mock LLC's integration substeps, compiled: many substeps per call instead of a dozen numpy calls each.
+
+At 50 Hz control and a 5 ms grid the fleet takes four substeps per tick; as numpy calls on (n,3) arrays
+each substep cost ~25 µs of call overhead at 9 drones, as much as the physics of a whole second. The
+kernel runs the same element-wise operations in the same order (results are bit-identical to the numpy
+version it replaced) and stops where Python has work to do: a timer deadline or a ground contact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_F2 = "float64[:, ::1]"
+_SIG = (f"int64(int64, int64, float64, float64, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, "
+        f"boolean, {_F2}, {_F2}, {_F2}, {_F2}, float64[:, :, ::1], int64, float64[::1], float64[::1], float64)")
+
+
+@njit(_SIG, cache=True, nogil=True)
+def integrate(k: int, k_end: int, dt: float, next_event: float, pos, vel, ref, kp_dt, kd_dt, amax_dt, namax_dt,
+              bias_on: bool, bias_dt, nstd_dt, vmax, nvmax, noise, noise_at: int, charge, drain_dt,
+              ground_z: float) -> int:  # pragma: no cover - compiled
+    """Substeps k → at most k_end; returns the new k.
+
+    Stops before a later substep whose grid time k·dt has reached `next_event` (Python handles the timers),
+    and after a substep that left some drone below the ground (Python handles the contact). `noise`
+    holds pre-drawn standard normals, consumed from row `noise_at` on, one (n,3) row per substep; an
+    empty noise array means no process noise.
+    """
+    n = pos.shape[0]
+    use_noise = noise.shape[0] > 0
+    row = noise_at
+    k0 = k
+    while k < k_end:
+        if k > k0 and k * dt >= next_event:
+            break
+        if use_noise and row >= noise.shape[0]:
+            break
+        below = False
+        for i in range(n):
+            for c in range(3):
+                a = (ref[i, c] - pos[i, c]) * kp_dt[i, c]
+                a = a - kd_dt[i, c] * vel[i, c]
+                a = min(a, amax_dt[i, c])
+                a = max(a, namax_dt[i, c])
+                if bias_on:
+                    a = a + bias_dt[i, c]
+                if use_noise:
+                    a = a + noise[row, i, c] * nstd_dt[i, c]
+                v = vel[i, c] + a
+                v = min(v, vmax[i, c])
+                v = max(v, nvmax[i, c])
+                vel[i, c] = v
+                pos[i, c] = pos[i, c] + v * dt
+            charge[i] = charge[i] - drain_dt[i]
+            if pos[i, 2] < ground_z:
+                below = True
+        k += 1
+        if use_noise:
+            row += 1
+        if below:
+            break
+    return k
+
+
+def warm() -> None:
+    """Compile (or load from cache) now, not in the middle of a flight."""
+    z = np.zeros((1, 3))
+    integrate(0, 0, 0.005, np.inf, z, z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), False,
+              z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((0, 1, 3)), 0, np.zeros(1), np.zeros(1), 0.0)
