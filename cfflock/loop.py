@@ -199,9 +199,9 @@ class FlightLoop:
 
     def _release_landings(self) -> None:
         """Queued drones first move clear of drones already on the ground, then land column by column."""
-        waiting = np.array([s == QUEUED for s in self.state])
-        if not waiting.any():
+        if QUEUED not in self.state:
             return
+        waiting = np.array([s == QUEUED for s in self.state])
         # a drone about to touch down (landing, below NEAR_GROUND_M) no longer blocks its column: the drone
         # above needs a whole land duration to come down; it does claim its touchdown spot. (Releasing the
         # drone above as soon as the one below starts descending was tried: pairs came within 0.07 m.)
@@ -303,11 +303,14 @@ class FlightLoop:
 
     def _update_states(self, t: float) -> None:
         # landing decisions use smoothed estimates: one noisy LPS sample must not open a column
-        ok = np.all(np.isfinite(self.est), axis=1)
-        fresh = ok & ~np.all(np.isfinite(self.est_smooth), axis=1)
+        ok = np.isfinite(self.est).all(-1)
         a = min(1.0, 1.0 / (self.m.rate_hz * SMOOTH_TAU_S))
-        self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
-        self.est_smooth[fresh] = self.est[fresh]
+        if ok.all() and np.isfinite(self.est_smooth).all():  # the usual tick: every row known
+            self.est_smooth += a * (self.est - self.est_smooth)
+        else:
+            fresh = ok & ~np.isfinite(self.est_smooth).all(-1)
+            self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
+            self.est_smooth[fresh] = self.est[fresh]
         for i in range(self.n):
             s = self.state[i]
             if s in AIRBORNE_STATES and self.sup[i] & SUP_LOCKED and self.est_t[i] > self.t_start:

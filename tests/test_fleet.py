@@ -370,3 +370,21 @@ def test_substep_cost():
     per_substep = (time.perf_counter() - t0) / 400
     assert np.all(f.mode == DroneMode.STREAM)
     assert per_substep < 150e-6  # ~15-25 µs when the machine is idle; generous for shared CI
+
+
+def test_compiled_telemetry_matches_the_per_drone_fields_in_every_mode():
+    f = make(n=4, z0=0.0)
+    for i in range(4):
+        f.hl_takeoff(i, 1.0, 1.0)
+    seen_bits = set()
+    for k in range(300):
+        if k == 80:
+            f.position_setpoint(1, [0.0, 0.0, 1.0])
+            f.emergency_stop(2)  # falls, then locked
+            f.battery_offset[3] = 0.3
+        f.advance_to(0.02 * (k + 1))
+        vb, sup = f.telemetry()
+        assert vb.tolist() == [f.vbat(i) for i in range(4)]
+        assert sup.tolist() == [f.supervisor_info(i) for i in range(4)]
+        seen_bits.update(sup.tolist())
+    assert len(seen_bits) >= 4  # landed, HL flying, streaming, locked all showed up

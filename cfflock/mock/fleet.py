@@ -23,7 +23,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from cfflock.mock.integrate import integrate
+from cfflock.mock.kernels import integrate, telemetry
 from cfflock.mock.llc import LLC_MODELS, LLCModel
 from cfflock.mock.noise import LpsNoise
 
@@ -189,6 +189,15 @@ class SimFleet:
     def vbats(self) -> np.ndarray:
         return self.battery.voltage(self.charge, self._on, self.battery_offset)
 
+    def telemetry(self) -> tuple[np.ndarray, np.ndarray]:
+        """(vbat, supervisor bits) of every drone in one compiled pass: what each log packet carries."""
+        vb = np.empty(self.n)
+        sup = np.empty(self.n, np.int64)
+        b = self.battery
+        telemetry(self.mode, self._on, self.pos, self.ground_z + AIRBORNE_Z, self.crashed, self._hl_running,
+                  self.charge, self.battery_offset, b.v_empty, b.v_full, b.sag_flying, vb, sup)
+        return vb, sup
+
     def supervisor_info(self, i: int) -> int:
         """The drone's ``supervisor.info`` bit field (cflib-notes §4)."""
         m = int(self.mode[i])
@@ -206,17 +215,6 @@ class SimFleet:
             bits |= 1 << 8
         if not self._hl_running[i]:
             bits |= 1 << 9
-        return bits
-
-    def supervisor_infos(self) -> np.ndarray:
-        """(n,) int64: ``supervisor_info(i)`` of every drone in one vectorised call."""
-        m = self.mode
-        locked = m == _LOCKED
-        bits = np.where(locked, 1 << 6, (1 << 0) | (1 << 1) | (1 << 3)).astype(np.int64)
-        bits |= (self._on & (self.pos[:, 2] > self.ground_z + AIRBORNE_Z)).astype(np.int64) << 4
-        bits |= self.crashed.astype(np.int64) << 7
-        bits |= (m == _HL).astype(np.int64) << 8
-        bits |= (~self._hl_running).astype(np.int64) << 9
         return bits
 
     # ------------------------------------------------------------------ time

@@ -95,8 +95,8 @@ class MockRadio:
     def _sample_logs(self, t: float) -> None:
         fleet, n = self.fleet, self.n
         est = fleet.estimates()
-        vbat = fleet.vbats().tolist()
-        sup = fleet.supervisor_infos().tolist()
+        vb, sp = fleet.telemetry()
+        vbat, sup = vb.tolist(), sp.tolist()
         lost = (self._rng.random(n) < self._loss).tolist() if self._loss else [False] * n
         delay = self._obs_lat + self._rng.uniform(0.0, self._jitter, n) if self._jitter else np.full(n, self._obs_lat)
         t_recv_all = np.maximum(t + delay, self._last_obs_t)  # a link delivers in order

@@ -39,9 +39,10 @@ SUP_HL_ACTIVE = 1 << 8
 SUP_HL_TRAJ_FINISHED = 1 << 9
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Estimate:
-    """One log packet as the ground station received it."""
+    """One log packet as the ground station received it (not frozen: a frozen init costs 3 µs, and a 50 Hz
+    fleet of 30 makes 1500 of these a second; nothing downstream mutates one)."""
 
     drone: int  # index in mission order
     t_recv: float  # ground-station clock time of arrival, s

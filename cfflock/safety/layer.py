@@ -30,6 +30,11 @@ AIRBORNE = ("takeoff", "hover", "flock", "queued", "landing", "lost")
 CONTROLLED = ("takeoff", "hover", "flock", "queued")
 
 
+def _each(mask: np.ndarray) -> list[int] | np.ndarray:
+    """Indices of a mask; most ticks nothing fires, and `any` is cheaper than an empty flatnonzero."""
+    return np.flatnonzero(mask) if mask.any() else []
+
+
 @dataclass(frozen=True)
 class Action:
     kind: str  # land | estop | lost
@@ -75,40 +80,49 @@ class SafetyLayer:
         self._done: set[tuple[str, int | None]] = set()
         self.t_offset = 0.0
         self.rejected_total = 0
+        self._states_key: tuple[str, ...] | None = None
+        self._links_key: tuple[LinkState, ...] | None = None
+        self._state_cache: tuple[np.ndarray, np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
+        self._link_cache: tuple[np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
 
     # ----------------------------------------------------------------- inputs
     def on_estimates(self, idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: list[Any],
                      prev: np.ndarray, prev_t: np.ndarray) -> np.ndarray:
         """Accept or reject new estimates; rejected ones leave the last accepted estimate in place."""
-        finite = np.all(np.isfinite(pos), axis=1)
         dt = t_recv - prev_t
-        known = np.isfinite(dt) & np.all(np.isfinite(prev), axis=1)
         jump, dist = rules.implausible_jump(prev, pos, dt, self.cfg.max_speed, JUMP_MARGIN_M)
-        var_bad = np.array([v is not None and bool(np.any(np.asarray(v) > self.cfg.max_variance)) for v in var],
-                           dtype=bool) if any(v is not None for v in var) else np.zeros(len(idx), bool)
+        bad = jump  # non-finite rows count as jumps
+        var_bad = None
+        if any(v is not None for v in var):
+            var_bad = np.array([v is not None and bool(np.any(np.asarray(v) > self.cfg.max_variance)) for v in var],
+                               dtype=bool)
+            bad = bad | var_bad
         # a live estimator in flight never repeats a position bit for bit: a repeat means a frozen estimate.
         # Frozen estimates are still accepted (a drone resting on the ground in a noise-free simulation
         # repeats too); check() lands a controlled drone whose estimate stays frozen for INVALID_HOLD_S.
-        frozen = np.all(pos == self._last_raw[idx], axis=1)
+        frozen = (pos == self._last_raw[idx]).all(-1)
         self._last_raw[idx] = pos
         self._heard_t[idx] = np.maximum(self._heard_t[idx], t_recv)
-        self._frozen_since[idx[~frozen]] = np.inf
-        fz = idx[frozen & ~np.isfinite(self._frozen_since[idx])]
-        self._frozen_since[fz] = t_recv[frozen & ~np.isfinite(self._frozen_since[idx])]
-        bad = ~finite | jump | var_bad
+        if frozen.any():
+            self._frozen_since[idx[~frozen]] = np.inf
+            start = frozen & ~np.isfinite(self._frozen_since[idx])
+            self._frozen_since[idx[start]] = t_recv[start]
+        else:
+            self._frozen_since[idx] = np.inf
         if bad.any():
+            finite = np.isfinite(pos).all(-1)
             for k in np.flatnonzero(bad):
                 i = idx[k]
                 self._rejected[i] += 1
                 self.rejected_total += 1
-                self._reason[i] = ("estimator variance above limit" if var_bad[k] else
+                self._reason[i] = ("estimator variance above limit" if var_bad is not None and var_bad[k] else
                                    "non-finite estimate" if not finite[k] else
                                    "estimate jumped further than the drone can fly")
                 if not np.isfinite(self._invalid_since[i]):
                     self._invalid_since[i] = t_recv[k]
         ok = ~bad
         self._invalid_since[idx[ok]] = np.inf
-        moving = ok & known & (dt > 1e-3)
+        moving = ok & (dt > 1e-3) & np.isfinite(dt) & np.isfinite(dist)  # dist: NaN without a previous estimate
         self.speed[idx[moving]] = dist[moving] / dt[moving]
         return ok
 
@@ -116,11 +130,29 @@ class SafetyLayer:
         self._overrun_s = max(self._overrun_s, seconds)
 
     # ----------------------------------------------------------------- per-tick decisions
+    def _state_masks(self, states: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(controlled, airborne, lost) masks; states change a few times per flight, so they are cached."""
+        key = tuple(states)
+        if key != self._states_key:
+            self._states_key = key
+            self._state_cache = (np.array([st in CONTROLLED for st in key], bool),
+                                 np.array([st in AIRBORNE for st in key], bool),
+                                 np.array([st == "lost" for st in key], bool))
+        return self._state_cache
+
+    def _link_masks(self, links: list[LinkState]) -> tuple[np.ndarray, np.ndarray]:
+        key = tuple(links)
+        if key != self._links_key:
+            self._links_key = key
+            self._link_cache = (np.array([ln in (LinkState.LOST, LinkState.FAILED, LinkState.CLOSED) for ln in key],
+                                         bool), np.array([ln is LinkState.UP for ln in key], bool))
+        return self._link_cache
+
     def check(self, s: Snapshot) -> list[Action]:
         out: list[Action] = []
         now = s.t + self.t_offset
-        ctrl = np.array([st in CONTROLLED for st in s.states])
-        air = np.array([st in AIRBORNE for st in s.states])
+        ctrl, air, was_lost = self._state_masks(s.states)
+        link_down, link_up = self._link_masks(s.links)
 
         def once(kind: str, drone: int | None, reason: str, cause: str) -> None:
             key = (cause, drone)
@@ -135,32 +167,31 @@ class SafetyLayer:
 
         # the link is judged on the last packet heard, so rejected estimates count as "estimate", not "link"
         age = now - np.maximum(s.est_t, self._heard_t)
-        lost = (rules.stale(age, self.cfg.link_timeout_s) |
-                np.array([ln in (LinkState.LOST, LinkState.FAILED, LinkState.CLOSED) for ln in s.links])) & ctrl
-        for i in np.flatnonzero(lost):
+        stale = rules.stale(age, self.cfg.link_timeout_s)
+        lost = (stale | link_down) & ctrl
+        for i in _each(lost):
             link = s.links[i].value
             why = f"link {link}" if s.links[i] is not LinkState.UP else (
                 f"no estimate for {age[i]:.2f} s (timeout {self.cfg.link_timeout_s} s)")
             once("lost", int(i), why, "link")
 
         # a lost drone that is heard again is landed through the HL commander (it held its last set-point)
-        back = np.array([st == "lost" for st in s.states]) & ~rules.stale(age, self.cfg.link_timeout_s) & np.array(
-            [ln is LinkState.UP for ln in s.links])
-        for i in np.flatnonzero(back):
+        back = was_lost & ~stale & link_up
+        for i in _each(back):
             once("land", int(i), f"link back after a loss; landing (last packet {age[i]:.2f} s ago)", "link_back")
 
         invalid = ctrl & np.isfinite(self._invalid_since) & (now - self._invalid_since >= INVALID_HOLD_S)
-        for i in np.flatnonzero(invalid & ~lost):
+        for i in _each(invalid & ~lost):
             once("land", int(i), f"{self._reason[i]} for {now - self._invalid_since[i]:.2f} s", "estimate")
 
         frozen = ctrl & np.isfinite(self._frozen_since) & (now - self._frozen_since >= INVALID_HOLD_S)
-        for i in np.flatnonzero(frozen & ~lost & ~invalid):
+        for i in _each(frozen & ~lost & ~invalid):
             once("land", int(i), f"estimate frozen (repeated bit for bit) for {now - self._frozen_since[i]:.2f} s",
                  "estimate")
 
         breach = rules.outside_fence(s.est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
         out_mask, self._out_since = rules.sustained(breach, self._out_since, now, FENCE_HOLD_S)
-        for i in np.flatnonzero(out_mask & ctrl & ~lost):
+        for i in _each(out_mask & ctrl & ~lost):
             p = np.round(s.est[i], 2).tolist()
             if self.fence.on_breach == "land_all":
                 once("land", None, f"drone {self.m.drones[i].id} at {p} outside the geofence", "geofence")
@@ -173,11 +204,11 @@ class SafetyLayer:
                                                self.cfg.battery_sustain_s)
         crit, self._crit_since = rules.sustained(vb < self.cfg.battery_critical_v, self._crit_since, now,
                                                  min(1.0, self.cfg.battery_sustain_s))
-        if np.any(crit & air):
+        if (crit & air).any():
             i = int(np.flatnonzero(crit & air)[0])
             once("land", None, f"battery of {self.m.drones[i].id} critical ({vb[i]:.2f} V < "
                  f"{self.cfg.battery_critical_v} V)", "battery_critical")
-        for i in np.flatnonzero(low & ctrl):
+        for i in _each(low & ctrl):
             once("land", int(i), f"battery {vb[i]:.2f} V below {self.cfg.battery_land_v} V for "
                  f"{self.cfg.battery_sustain_s} s", "battery")
         return out
@@ -197,7 +228,7 @@ class SafetyLayer:
             (shortened & ~held, self._short, "setpoint", f"step longer than max_step {self.cfg.max_step} m shortened"),
             (clamped, self._clamp, "geofence", "set-point clamped inside the fence"),
         ):
-            for k in np.flatnonzero(mask & ~prev[idx]):
+            for k in _each(mask & ~prev[idx]):
                 events.append((int(k), kind, reason))
             prev[idx] = mask
         return sp, events

@@ -17,33 +17,39 @@ def sanitize(
     last set-point, so it bounds how hard the LLC is pulled even when estimates jump.
     """
     raw = np.asarray(raw, float)
-    finite = np.all(np.isfinite(raw), axis=-1)
-    fallback = np.where(np.all(np.isfinite(last_safe), axis=-1, keepdims=True), last_safe, est)
-    out = np.where(finite[:, None], raw, fallback)
-    base = np.where(np.all(np.isfinite(est), axis=-1, keepdims=True), est, out)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # huge steps overflow to inf: scale 0
-        step = out - base
-        norm = np.linalg.norm(step, axis=-1)
+    finite = np.isfinite(raw).all(-1)
+    fallback = np.where(np.isfinite(last_safe).all(-1)[:, None], last_safe, est)
+    out = raw if finite.all() else np.where(finite[:, None], raw, fallback)
+    est_ok = np.isfinite(est).all(-1)
+    base = est if est_ok.all() else np.where(est_ok[:, None], est, out)
+    step = out - base
+    if np.abs(step).max(initial=0.0) < 1e100:  # the usual case: finite, nothing can overflow
+        norm = np.sqrt((step * step).sum(-1))
         long = norm > max_step
-        scale = np.where(long, max_step / np.where(norm > 0, norm, 1.0), 1.0)
-    out = base + step * scale[:, None]
-    out = np.where(np.all(np.isfinite(out), axis=-1, keepdims=True), out, fallback)
+        if not long.any():
+            return out, ~finite, long
+        out = base + step * (max_step / np.where(long, norm, max_step))[:, None]
+    else:
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # huge steps overflow: scale 0
+            norm = np.sqrt((step * step).sum(-1))
+            long = norm > max_step
+            out = base + step * np.where(long, max_step / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
+    out = np.where(np.isfinite(out).all(-1)[:, None], out, fallback)
     return out, ~finite, long
 
 
 def clamp_to_fence(sp: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Clamp set-points into the fence shrunk by `margin`; returns (clamped, mask of changed rows)."""
-    inner_lo, inner_hi = lo + margin, hi - margin
-    out = np.clip(sp, inner_lo, inner_hi)
-    changed = np.any(out != sp, axis=-1)
+    out = np.minimum(np.maximum(sp, lo + margin), hi - margin)  # np.clip's result, without its wrapper cost
+    changed = (out != sp).any(-1)
     return out, changed
 
 
 def outside_fence(est: np.ndarray, lo: np.ndarray, hi: np.ndarray, tolerance: float) -> np.ndarray:
     """Drones whose estimate is outside the fence by more than `tolerance` (non-finite counts as outside)."""
     est = np.asarray(est, float)
-    bad = np.any(est < lo - tolerance, axis=-1) | np.any(est > hi + tolerance, axis=-1)
-    return bad | ~np.all(np.isfinite(est), axis=-1)
+    inside = (est >= lo - tolerance) & (est <= hi + tolerance)  # NaN compares false: outside
+    return ~inside.all(-1)
 
 
 def stale(age: np.ndarray, timeout: float) -> np.ndarray:
@@ -58,16 +64,16 @@ def implausible_jump(prev: np.ndarray, new: np.ndarray, dt: np.ndarray, max_spee
     noise margin; non-finite new rows count as jumps, rows without a previous estimate never do.
     Returns (jump mask, distance)."""
     new, prev, dt = np.asarray(new, float), np.asarray(prev, float), np.asarray(dt, float)
-    known = np.isfinite(dt) & np.all(np.isfinite(prev), axis=-1)
-    with np.errstate(invalid="ignore"):
-        dist = np.linalg.norm(new - prev, axis=-1)
-        jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
-    return jump | ~np.all(np.isfinite(new), axis=-1), dist
+    known = np.isfinite(dt) & np.isfinite(prev).all(-1)
+    v = new - prev
+    dist = np.sqrt((v * v).sum(-1))  # NaN where either side is unknown: never "<=", masked by `known`
+    jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
+    return jump | ~np.isfinite(new).all(-1), dist
 
 
 def sustained(flag: np.ndarray, since: np.ndarray, t: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
     """Debounce: a flag counts once it has been continuously true for `hold` s. Returns (fired, since)."""
-    since = np.where(flag, np.where(np.isfinite(since), since, t), np.inf)
+    since = np.where(flag, np.fmin(since, t), np.inf)  # since ≤ t when set, inf when not
     return flag & (t - since >= hold), since
 
 

@@ -1,9 +1,10 @@
-"""The mock LLC's integration substeps, compiled: many substeps per call instead of a dozen numpy calls each.
+"""The mock fleet's per-substep and per-log-packet arithmetic, compiled with numba.
 
 At 50 Hz control and a 5 ms grid the fleet takes four substeps per tick; as numpy calls on (n,3) arrays
-each substep cost ~25 µs of call overhead at 9 drones, as much as the physics of a whole second. The
-kernel runs the same element-wise operations in the same order (results are bit-identical to the numpy
-version it replaced) and stops where Python has work to do: a timer deadline or a ground contact.
+each substep cost ~25 µs of call overhead at 9 drones, as much as the physics of a whole second, and the
+telemetry of one log sample (battery, supervisor bits) another ~30 µs. The kernels run the same
+element-wise operations in the same order as the numpy code they replaced (results are bit-identical),
+and `integrate` stops where Python has work to do: a timer deadline or a ground contact.
 """
 
 from __future__ import annotations
@@ -63,8 +64,35 @@ def integrate(k: int, k_end: int, dt: float, next_event: float, pos, vel, ref, k
     return k
 
 
+_TSIG = ("void(int64[::1], boolean[::1], float64[:, ::1], float64, boolean[::1], boolean[::1], float64[::1], "
+         "float64[::1], float64, float64, float64, float64[::1], int64[::1])")
+
+
+@njit(_TSIG, cache=True, nogil=True)
+def telemetry(mode, on, pos, airborne_z, crashed, hl_running, charge, offset, v_empty, v_full, sag,
+              vbat_out, sup_out) -> None:  # pragma: no cover - compiled
+    """Battery voltage and supervisor.info bits of every drone (see SimFleet.supervisor_info)."""
+    for i in range(mode.shape[0]):
+        q = min(max(charge[i], 0.0), 1.0)
+        vbat_out[i] = v_empty + (v_full - v_empty) * q - sag * (1.0 if on[i] else 0.0) - offset[i]
+        m = mode[i]
+        bits = (1 << 6) if m == 5 else ((1 << 0) | (1 << 1) | (1 << 3))  # LOCKED, else can arm/armed/can fly
+        if on[i] and pos[i, 2] > airborne_z:
+            bits |= 1 << 4
+        if crashed[i]:
+            bits |= 1 << 7
+        if m == 1:  # HL
+            bits |= 1 << 8
+        if not hl_running[i]:
+            bits |= 1 << 9
+        sup_out[i] = bits
+
+
 def warm() -> None:
     """Compile (or load from cache) now, not in the middle of a flight."""
     z = np.zeros((1, 3))
     integrate(0, 0, 0.005, np.inf, z, z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), False,
               z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((0, 1, 3)), 0, np.zeros(1), np.zeros(1), 0.0)
+    b = np.zeros(1, bool)
+    telemetry(np.zeros(1, np.int64), b, z, 0.0, b, b, np.zeros(1), np.zeros(1), 3.0, 4.2, 0.25, np.zeros(1),
+              np.zeros(1, np.int64))
