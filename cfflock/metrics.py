@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
@@ -21,17 +22,72 @@ def _pos(pos: ArrayLike) -> np.ndarray:
     return np.asarray(pos, dtype=float).reshape(-1, 3)
 
 
+# Compiled loops: the flight loop evaluates all three metrics every tick, and at flock sizes the numpy
+# versions were ~12 µs each of call overhead. Same sums in the same order (sequential over 3 coordinates,
+# the centroid as a running sum over drones), so the values are the numpy ones bit for bit. NaN rows
+# propagate as they did with numpy (the loop only passes finite ground truth or accepted estimates).
+@njit("float64(float64[:, ::1])", cache=True, nogil=True)
+def _min_pair_d2(p):  # pragma: no cover - compiled
+    best = math.inf
+    n = p.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                dx = p[i, 0] - p[j, 0]
+                dy = p[i, 1] - p[j, 1]
+                dz = p[i, 2] - p[j, 2]
+                d2 = dx * dx + dy * dy + dz * dz
+                if d2 < best or d2 != d2:
+                    best = d2
+    return best
+
+
+@njit("float64(float64[:, ::1])", cache=True, nogil=True)
+def _max_centroid_dist(p):  # pragma: no cover - compiled
+    n = p.shape[0]
+    cx = cy = cz = 0.0
+    for i in range(n):
+        cx += p[i, 0]
+        cy += p[i, 1]
+        cz += p[i, 2]
+    cx /= n
+    cy /= n
+    cz /= n
+    best = -math.inf
+    for i in range(n):
+        dx = p[i, 0] - cx
+        dy = p[i, 1] - cy
+        dz = p[i, 2] - cz
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 > best or d2 != d2:
+            best = d2
+    return math.sqrt(best)
+
+
+@njit("float64(float64[:, ::1], float64[:, ::1])", cache=True, nogil=True)
+def _min_centre_d2(p, obs):  # pragma: no cover - compiled
+    best = math.inf
+    for i in range(p.shape[0]):
+        for k in range(obs.shape[0]):
+            dx = p[i, 0] - obs[k, 0]
+            dy = p[i, 1] - obs[k, 1]
+            d2 = dx * dx + dy * dy
+            if d2 < best or d2 != d2:
+                best = d2
+    return best
+
+
+def _c(a: np.ndarray) -> np.ndarray:
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+
+
 def dist_min(pos: ArrayLike) -> float:
     """Minimum centre distance over all drone pairs; inf with fewer than 2 drones."""
     p = _pos(pos)
     if len(p) < 2:
         return math.inf
     if len(p) <= _KDTREE_MIN:
-        # all pairs in numpy (pdist's wrapper costs ~100 µs per call at 9 drones); same sums as pdist
-        d = p[:, None, :] - p[None, :, :]
-        d2 = np.multiply(d, d).sum(-1)
-        np.fill_diagonal(d2, math.inf)
-        return math.sqrt(float(d2.min()))
+        return math.sqrt(_min_pair_d2(_c(p)))
     d, _ = cKDTree(p).query(p, k=2)  # nearest other point of each drone (coincident -> 0)
     return float(d[:, 1].min())
 
@@ -41,7 +97,7 @@ def comp_max(pos: ArrayLike) -> float:
     p = _pos(pos)
     if len(p) == 0:
         return 0.0
-    return float(np.sqrt(((p - p.mean(0)) ** 2).sum(1)).max())
+    return _max_centroid_dist(_c(p))
 
 
 def clear_obj(pos: ArrayLike, obstacles: ArrayLike | None) -> float:
@@ -50,8 +106,7 @@ def clear_obj(pos: ArrayLike, obstacles: ArrayLike | None) -> float:
     obs = np.zeros((0, 3)) if obstacles is None else np.asarray(obstacles, dtype=float).reshape(-1, 3)
     if len(p) == 0 or len(obs) == 0:
         return math.inf
-    v = p[:, None, :2] - obs[None, :, :2]
-    return float(np.sqrt((v * v).sum(-1)).min())
+    return math.sqrt(_min_centre_d2(_c(p), _c(obs)))
 
 
 @dataclass(frozen=True)
