@@ -267,3 +267,56 @@ def test_filter_output_is_finite_inside_the_fence_and_near_the_estimate(mission,
     inside = np.all((est >= mission.fence_min + margin) & (est <= mission.fence_max - margin), axis=1)
     dist = np.linalg.norm(sp - est, axis=1)
     assert np.all(dist[inside] <= step + 1e-9)
+
+
+# ----------------------------------------------------------------------------- compiled rules vs numpy
+def _ref_sanitize(raw, est, last_safe, max_step):  # the numpy formulation the kernels replaced
+    finite = np.all(np.isfinite(raw), axis=-1)
+    fallback = np.where(np.all(np.isfinite(last_safe), axis=-1, keepdims=True), last_safe, est)
+    out = np.where(finite[:, None], raw, fallback)
+    base = np.where(np.all(np.isfinite(est), axis=-1, keepdims=True), est, out)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        step = out - base
+        norm = np.linalg.norm(step, axis=-1)
+        long = norm > max_step
+        scale = np.where(long, max_step / np.where(norm > 0, norm, 1.0), 1.0)
+        out = base + step * scale[:, None]
+    out = np.where(np.all(np.isfinite(out), axis=-1, keepdims=True), out, fallback)
+    return out, ~finite, long
+
+
+def _ref_jump(prev, new, dt, max_speed, margin):
+    known = np.isfinite(dt) & np.all(np.isfinite(prev), axis=-1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        dist = np.linalg.norm(new - prev, axis=-1)
+        jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
+    return jump | ~np.all(np.isfinite(new), axis=-1), dist
+
+
+def _messy(rng, m):
+    a = rng.normal(size=(m, 3)) * rng.choice([0.1, 1.0, 10.0, 1e200], size=(m, 1))
+    a[rng.random((m, 3)) < 0.08] = np.nan
+    a[rng.random((m, 3)) < 0.04] = np.inf
+    a[rng.random((m, 3)) < 0.04] = -np.inf
+    return a
+
+
+def test_compiled_rules_match_the_numpy_formulation_bit_for_bit():
+    rng = np.random.default_rng(7)
+    lo, hi = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.5])
+    for _ in range(400):
+        m = int(rng.integers(1, 12))
+        raw, est, last = _messy(rng, m), _messy(rng, m), _messy(rng, m)
+        for got, ref in zip(rules.sanitize(raw, est, last, 0.5), _ref_sanitize(raw, est, last, 0.5), strict=True):
+            np.testing.assert_array_equal(got, ref)
+        sp = rules.sanitize(raw, est, last, 0.5)[0]
+        out, changed = rules.clamp_to_fence(sp, lo, hi, 0.2)
+        ref = np.clip(sp, lo + 0.2, hi - 0.2)
+        np.testing.assert_array_equal(out, ref)
+        np.testing.assert_array_equal(changed, np.any(ref != sp, axis=-1))
+        bad = np.any(est < lo - 0.3, axis=-1) | np.any(est > hi + 0.3, axis=-1) | ~np.all(np.isfinite(est), -1)
+        np.testing.assert_array_equal(rules.outside_fence(est, lo, hi, 0.3), bad)
+        dt = rng.choice([0.02, 0.0, -0.01, np.inf, np.nan], size=m)
+        for got, ref in zip(rules.implausible_jump(last, est, dt, 4.0, 0.35), _ref_jump(last, est, dt, 4.0, 0.35),
+                            strict=True):
+            np.testing.assert_array_equal(got, ref)

@@ -1,11 +1,68 @@
 """Safety rules as pure functions of arrays: what may be sent, and which drones must come down.
 
 No time, no radio: the caller passes the clock reading and the state, so every rule is testable alone.
+The per-row rules that run on every tick (sanitize, clamp, fence, jump) are small numba loops: as numpy
+expressions on 9×3 arrays they cost ~150 µs per tick in call overhead, more than the controller.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
+
+_R = "float64[:, ::1]"
+
+
+def _arr(a, shape: tuple[int, ...]) -> np.ndarray:
+    """float64, C-contiguous, writeable (the kernels' signature), copying only when it must."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape != shape:
+        a = np.broadcast_to(a.reshape(-1, 3) if len(shape) == 2 else a, shape)
+    if not (a.flags.c_contiguous and a.flags.writeable):
+        a = a.copy()
+    return a
+
+
+def _rows(a) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    return _arr(a, (a.size // 3, 3))
+
+
+def _vec3(a) -> np.ndarray:
+    return _arr(a, (3,))
+
+
+def _finite3(a, i) -> bool:  # pragma: no cover - inlined into the kernels
+    return math.isfinite(a[i, 0]) and math.isfinite(a[i, 1]) and math.isfinite(a[i, 2])
+
+
+_finite3 = njit(_finite3, inline="always")
+
+
+@njit(f"void({_R}, {_R}, {_R}, float64, {_R}, boolean[::1], boolean[::1])", cache=True, nogil=True)
+def _sanitize(raw, est, last, max_step, out, held, long):  # pragma: no cover - compiled
+    for i in range(raw.shape[0]):
+        raw_ok = _finite3(raw, i)
+        fb = last if _finite3(last, i) else est  # the fallback row: last safe set-point, else the estimate
+        src = raw if raw_ok else fb
+        base = est if _finite3(est, i) else src
+        s0 = src[i, 0] - base[i, 0]
+        s1 = src[i, 1] - base[i, 1]
+        s2 = src[i, 2] - base[i, 2]
+        norm = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)  # inf on overflow, NaN with a NaN fallback
+        lg = norm > max_step
+        scale = (max_step / (norm if norm > 0 else 1.0)) if lg else 1.0  # inf -> 0
+        o0 = base[i, 0] + s0 * scale
+        o1 = base[i, 1] + s1 * scale
+        o2 = base[i, 2] + s2 * scale
+        if math.isfinite(o0) and math.isfinite(o1) and math.isfinite(o2):
+            out[i, 0], out[i, 1], out[i, 2] = o0, o1, o2
+        else:
+            out[i, 0], out[i, 1], out[i, 2] = fb[i, 0], fb[i, 1], fb[i, 2]
+        held[i] = not raw_ok
+        long[i] = lg
 
 
 def sanitize(
@@ -14,42 +71,52 @@ def sanitize(
     """Non-finite set-points hold the last safe one; steps longer than `max_step` from the estimate shrink.
 
     Returns (set-points, held mask, shortened mask). The step limit is measured from the estimate, not the
-    last set-point, so it bounds how hard the LLC is pulled even when estimates jump.
+    last set-point, so it bounds how hard the LLC is pulled even when estimates jump. A huge finite step
+    that overflows becomes the fallback too.
     """
-    raw = np.asarray(raw, float)
-    finite = np.isfinite(raw).all(-1)
-    fallback = np.where(np.isfinite(last_safe).all(-1)[:, None], last_safe, est)
-    out = raw if finite.all() else np.where(finite[:, None], raw, fallback)
-    est_ok = np.isfinite(est).all(-1)
-    base = est if est_ok.all() else np.where(est_ok[:, None], est, out)
-    step = out - base
-    if np.abs(step).max(initial=0.0) < 1e100:  # the usual case: finite, nothing can overflow
-        norm = np.sqrt((step * step).sum(-1))
-        long = norm > max_step
-        if not long.any():
-            return out, ~finite, long
-        out = base + step * (max_step / np.where(long, norm, max_step))[:, None]
-    else:
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # huge steps overflow: scale 0
-            norm = np.sqrt((step * step).sum(-1))
-            long = norm > max_step
-            out = base + step * np.where(long, max_step / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
-    out = np.where(np.isfinite(out).all(-1)[:, None], out, fallback)
-    return out, ~finite, long
+    raw, est, last_safe = _rows(raw), _rows(est), _rows(last_safe)
+    m = len(raw)
+    out, held, long = np.empty((m, 3)), np.empty(m, bool), np.empty(m, bool)
+    _sanitize(raw, est, last_safe, float(max_step), out, held, long)
+    return out, held, long
+
+
+@njit(f"void({_R}, float64[::1], float64[::1], {_R}, boolean[::1])", cache=True, nogil=True)
+def _clamp(sp, lo, hi, out, changed):  # pragma: no cover - compiled
+    for i in range(sp.shape[0]):
+        ch = False
+        for c in range(3):
+            v = sp[i, c]
+            w = v if v != v else min(max(v, lo[c]), hi[c])  # NaN stays NaN (and counts as changed)
+            out[i, c] = w
+            ch = ch or not (w == v)
+        changed[i] = ch
 
 
 def clamp_to_fence(sp: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Clamp set-points into the fence shrunk by `margin`; returns (clamped, mask of changed rows)."""
-    out = np.minimum(np.maximum(sp, lo + margin), hi - margin)  # np.clip's result, without its wrapper cost
-    changed = (out != sp).any(-1)
+    sp = _rows(sp)
+    out, changed = np.empty_like(sp), np.empty(len(sp), bool)
+    _clamp(sp, _vec3(lo) + margin, _vec3(hi) - margin, out, changed)
     return out, changed
+
+
+@njit(f"void({_R}, float64[::1], float64[::1], boolean[::1])", cache=True, nogil=True)
+def _outside(est, lo, hi, out):  # pragma: no cover - compiled
+    for i in range(est.shape[0]):
+        inside = True
+        for c in range(3):
+            v = est[i, c]
+            inside = inside and (v >= lo[c]) and (v <= hi[c])  # NaN compares false: outside
+        out[i] = not inside
 
 
 def outside_fence(est: np.ndarray, lo: np.ndarray, hi: np.ndarray, tolerance: float) -> np.ndarray:
     """Drones whose estimate is outside the fence by more than `tolerance` (non-finite counts as outside)."""
-    est = np.asarray(est, float)
-    inside = (est >= lo - tolerance) & (est <= hi + tolerance)  # NaN compares false: outside
-    return ~inside.all(-1)
+    est = _rows(est)
+    out = np.empty(len(est), bool)
+    _outside(est, _vec3(lo) - tolerance, _vec3(hi) + tolerance, out)
+    return out
 
 
 def stale(age: np.ndarray, timeout: float) -> np.ndarray:
@@ -63,12 +130,24 @@ def implausible_jump(prev: np.ndarray, new: np.ndarray, dt: np.ndarray, max_spee
     """Rows (m,3) whose new estimate is further from the previous one than the drone could fly, plus a
     noise margin; non-finite new rows count as jumps, rows without a previous estimate never do.
     Returns (jump mask, distance)."""
-    new, prev, dt = np.asarray(new, float), np.asarray(prev, float), np.asarray(dt, float)
-    known = np.isfinite(dt) & np.isfinite(prev).all(-1)
-    v = new - prev
-    dist = np.sqrt((v * v).sum(-1))  # NaN where either side is unknown: never "<=", masked by `known`
-    jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
-    return jump | ~np.isfinite(new).all(-1), dist
+    new, prev = _rows(new), _rows(prev)
+    dt = _arr(dt, (len(new),))
+    jump, dist = np.empty(len(new), bool), np.empty(len(new))
+    _jump(prev, new, dt, float(max_speed), float(margin), jump, dist)
+    return jump, dist
+
+
+@njit(f"void({_R}, {_R}, float64[::1], float64, float64, boolean[::1], float64[::1])", cache=True, nogil=True)
+def _jump(prev, new, dt, max_speed, margin, jump, dist):  # pragma: no cover - compiled
+    for i in range(new.shape[0]):
+        v0 = new[i, 0] - prev[i, 0]
+        v1 = new[i, 1] - prev[i, 1]
+        v2 = new[i, 2] - prev[i, 2]
+        d = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # NaN without a previous estimate
+        dist[i] = d
+        known = math.isfinite(dt[i]) and _finite3(prev, i)
+        limit = max_speed * max(dt[i] if known else 0.0, 0.0) + margin
+        jump[i] = (known and not (d <= limit)) or not _finite3(new, i)
 
 
 def sustained(flag: np.ndarray, since: np.ndarray, t: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
