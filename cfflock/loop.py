@@ -24,7 +24,7 @@ from cfflock.clock import Clock
 from cfflock.controller import controller_batch
 from cfflock.landing import SPOT_TOLERANCE_M, landing_spots, may_descend
 from cfflock.mission import Mission
-from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, Estimate, LinkState, Radio
+from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, EstimateBatch, LinkState, Radio
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
 
 # Ground-station view of each drone's state.
@@ -267,28 +267,30 @@ class FlightLoop:
             self.queue_landing("timeline", "timeline")
 
     # ------------------------------------------------------------------ per tick
-    def _ingest(self, ests: list[Estimate]) -> None:
+    def _ingest(self, b: EstimateBatch) -> None:
         """Keep the newest estimate per drone; the safety layer accepts or rejects them all at once."""
-        if not ests:
+        if not len(b):
             return
         if self.rec is not None:
-            for e in ests:
-                self.rec.log("/estimate", e.t_recv - self.t_start, {
-                    "t_recv": round(e.t_recv - self.t_start, 4), "drone": self.ids[e.drone], "index": e.drone,
-                    "t_drone": round(e.t_drone, 4), "pos": [round(float(v), 4) for v in e.pos],
-                    "vbat": round(float(e.vbat), 3), "supervisor": int(e.supervisor)})
-        latest: dict[int, Estimate] = {}
-        for e in ests:
-            if e.t_recv >= self.est_t[e.drone]:
-                latest[e.drone] = e
-        idx = np.fromiter(latest, dtype=np.intp, count=len(latest))
-        es = list(latest.values())
-        pos = np.array([e.pos for e in es], float).reshape(-1, 3)
-        t_recv = np.array([e.t_recv for e in es])
-        var = [e.var for e in es]
+            for k, i in enumerate(b.drone.tolist()):
+                tr = float(b.t_recv[k]) - self.t_start
+                self.rec.log("/estimate", tr, {
+                    "t_recv": round(tr, 4), "drone": self.ids[i], "index": i,
+                    "t_drone": round(float(b.t_drone[k]), 4), "pos": [round(float(v), 4) for v in b.pos[k]],
+                    "vbat": round(float(b.vbat[k]), 3), "supervisor": int(b.supervisor[k])})
+        sel = np.flatnonzero(b.t_recv >= self.est_t[b.drone])  # late packets of a drone are dropped
+        d = b.drone[sel]
+        if len(d) > 1 and not (d[1:] > d[:-1]).all():  # a drone twice in one batch: its last packet wins
+            _, last = np.unique(d[::-1], return_index=True)
+            sel = np.sort(sel[len(d) - 1 - last])
+            d = b.drone[sel]
+        idx = d
+        pos = b.pos[sel]
+        t_recv = b.t_recv[sel]
+        var = None if b.var is None else b.var[sel]
         ok = self.safety.on_estimates(idx, pos, t_recv, var, self.est[idx], self.est_t[idx])
-        self.vbat[idx] = [e.vbat for e in es]
-        self.sup[idx] = [e.supervisor for e in es]
+        self.vbat[idx] = b.vbat[sel]
+        self.sup[idx] = b.supervisor[sel]
         good = idx[ok]
         self.est[good] = pos[ok]
         self.est_t[good] = t_recv[ok]
@@ -476,7 +478,7 @@ class FlightLoop:
                 t = self._t = now - self.t_start
                 tick0 = time.perf_counter()
 
-                self._ingest(self.radio.poll())
+                self._ingest(self.radio.poll_batch())
                 self._update_states(t)
                 while timeline and timeline[0].t <= t + 1e-9:
                     ev = timeline.popleft()

@@ -163,7 +163,7 @@ def test_loop_overrun_lands_everyone(mission):
 
 
 def _feed(s, i, t, pos, prev, prev_t):
-    ok = s.on_estimates(np.array([i]), np.array([pos], float), np.array([t]), [None], np.array([prev], float),
+    ok = s.on_estimates(np.array([i]), np.array([pos], float), np.array([t]), None, np.array([prev], float),
                         np.array([prev_t]))
     return bool(ok[0])
 

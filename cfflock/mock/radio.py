@@ -20,7 +20,7 @@ from cfflock.clock import Clock
 from cfflock.mock.fleet import SimFleet
 from cfflock.mock.llc import LLC_MODELS
 from cfflock.mock.noise import LpsNoise
-from cfflock.radio.base import Estimate, LinkInfo, LinkState
+from cfflock.radio.base import Estimate, EstimateBatch, LinkInfo, LinkState
 
 if TYPE_CHECKING:
     from cfflock.mission import Mission
@@ -96,11 +96,22 @@ class MockRadio:
         fleet, n = self.fleet, self.n
         est = fleet.estimates()
         vb, sp = fleet.telemetry()
-        vbat, sup = vb.tolist(), sp.tolist()
-        lost = (self._rng.random(n) < self._loss).tolist() if self._loss else [False] * n
+        lost = (self._rng.random(n) < self._loss).tolist() if self._loss else None
         delay = self._obs_lat + self._rng.uniform(0.0, self._jitter, n) if self._jitter else np.full(n, self._obs_lat)
         t_recv_all = np.maximum(t + delay, self._last_obs_t)  # a link delivers in order
         up = LinkState.UP
+        if self.faults is None and lost is None and not self._jitter:
+            # the common case: every packet of this sample arrives at once, as one batch
+            rows = np.array([self._links[i].state is up for i in range(n)])
+            idx = np.flatnonzero(rows)
+            if len(idx) and (t_recv_all[idx] == t_recv_all[idx[0]]).all():
+                t_recv = float(t_recv_all[idx[0]])
+                self._last_obs_t[idx] = t_recv
+                m = len(idx)
+                b = EstimateBatch(idx, np.full(m, t_recv), np.full(m, t), est[idx], vb[idx], sp[idx])
+                heapq.heappush(self._inbox, (t_recv, next(self._seq), b))
+                return
+        vbat, sup = vb.tolist(), sp.tolist()
         for i in range(n):
             if self._links[i].state is not up:
                 continue
@@ -112,7 +123,7 @@ class MockRadio:
                     continue
                 if extra:  # the spike delays this packet; it must not accumulate over the packets behind it
                     t_recv = max(t + delay[i] + extra, self._last_obs_t[i])
-            if lost[i]:
+            if lost is not None and lost[i]:
                 self.sent["lost"] += 1
                 continue
             self._last_obs_t[i] = t_recv
@@ -144,7 +155,7 @@ class MockRadio:
         self._next_log = self.clock.now()
         return dict(enumerate(self._links))
 
-    def poll(self) -> list[Estimate]:
+    def _drain(self) -> list[Estimate | EstimateBatch]:
         self._advance()
         if self.faults is not None:
             self.faults.update_links(self, self.clock.now())
@@ -153,6 +164,30 @@ class MockRadio:
         while self._inbox and self._inbox[0][0] <= now:
             out.append(heapq.heappop(self._inbox)[2])
         return out
+
+    def poll(self) -> list[Estimate]:
+        out: list[Estimate] = []
+        for item in self._drain():
+            out.extend(item.estimates() if isinstance(item, EstimateBatch) else [item])
+        return out
+
+    def poll_batch(self) -> EstimateBatch:
+        items = self._drain()
+        if len(items) == 1 and isinstance(items[0], EstimateBatch):
+            return items[0]
+        batches: list[EstimateBatch] = []
+        run: list[Estimate] = []  # consecutive single packets, batched together in arrival order
+        for item in items:
+            if isinstance(item, EstimateBatch):
+                if run:
+                    batches.append(EstimateBatch.of(run))
+                    run = []
+                batches.append(item)
+            else:
+                run.append(item)
+        if run:
+            batches.append(EstimateBatch.of(run))
+        return EstimateBatch.concat(batches)
 
     def send_position(self, i: int, xyz: np.ndarray, yaw_deg: float = 0.0) -> None:
         self.sent["position"] += 1

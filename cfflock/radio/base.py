@@ -54,6 +54,54 @@ class Estimate:
     var: np.ndarray | None = None  # kalman position variance (3,), when logged
 
 
+@dataclass(slots=True)
+class EstimateBatch:
+    """Estimates as arrays, one row per packet in arrival order: what the loop ingests every tick.
+
+    The mock delivers a whole log sample of the fleet as one batch; at 50 Hz and 30 drones, building and
+    unpacking 1500 `Estimate` objects a second was a visible share of a simulation's time."""
+
+    drone: np.ndarray  # (m,) intp
+    t_recv: np.ndarray  # (m,)
+    t_drone: np.ndarray  # (m,)
+    pos: np.ndarray  # (m,3)
+    vbat: np.ndarray  # (m,)
+    supervisor: np.ndarray  # (m,) int64
+    var: np.ndarray | None = None  # (m,3); NaN rows for packets without variance
+
+    def __len__(self) -> int:
+        return len(self.drone)
+
+    @staticmethod
+    def of(ests: list[Estimate]) -> EstimateBatch:
+        var = None
+        if any(e.var is not None for e in ests):
+            var = np.array([np.full(3, np.nan) if e.var is None else np.asarray(e.var, float) for e in ests])
+        return EstimateBatch(
+            np.array([e.drone for e in ests], np.intp), np.array([e.t_recv for e in ests], float),
+            np.array([e.t_drone for e in ests], float), np.array([e.pos for e in ests], float).reshape(-1, 3),
+            np.array([e.vbat for e in ests], float), np.array([e.supervisor for e in ests], np.int64), var)
+
+    @staticmethod
+    def concat(batches: list[EstimateBatch]) -> EstimateBatch:
+        if len(batches) == 1:
+            return batches[0]
+        if not batches:
+            return EstimateBatch.of([])
+        var = None
+        if any(b.var is not None for b in batches):
+            var = np.concatenate([np.full((len(b), 3), np.nan) if b.var is None else b.var for b in batches])
+        return EstimateBatch(*(np.concatenate([getattr(b, f) for b in batches]) for f in
+                               ("drone", "t_recv", "t_drone", "pos", "vbat", "supervisor")), var)
+
+    def estimates(self) -> list[Estimate]:
+        var = self.var
+        return [Estimate(int(self.drone[k]), float(self.t_recv[k]), float(self.t_drone[k]), self.pos[k].copy(), 0.0,
+                         float(self.vbat[k]), int(self.supervisor[k]),
+                         None if var is None or not np.isfinite(var[k]).all() else var[k].copy())
+                for k in range(len(self))]
+
+
 @dataclass(frozen=True)
 class LinkInfo:
     state: LinkState
@@ -70,6 +118,10 @@ class Radio(Protocol):
 
     def poll(self) -> list[Estimate]:
         """Estimates received since the last call, in arrival order."""
+        ...
+
+    def poll_batch(self) -> EstimateBatch:
+        """`poll()` as one batch of arrays (the flight loop's call)."""
         ...
 
     def send_position(self, i: int, xyz: np.ndarray, yaw_deg: float = 0.0) -> None: ...

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cfflock.radio.base import VAR_RATE_HZ, Estimate, LinkInfo, LinkState, RadioUnavailable
+from cfflock.radio.base import VAR_RATE_HZ, Estimate, EstimateBatch, LinkInfo, LinkState, RadioUnavailable
 
 if TYPE_CHECKING:
     from cfflock.clock import Clock
@@ -453,6 +453,9 @@ class CflibRadio:
             ))
         self._watchdog()
         return out
+
+    def poll_batch(self) -> EstimateBatch:
+        return EstimateBatch.of(self.poll())
 
     def _watchdog(self) -> None:
         now = self.clock.now()

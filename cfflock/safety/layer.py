@@ -13,7 +13,7 @@ so the flock's separation and obstacle terms reform the flock around the gap.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -86,16 +86,15 @@ class SafetyLayer:
         self._link_cache: tuple[np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
 
     # ----------------------------------------------------------------- inputs
-    def on_estimates(self, idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: list[Any],
+    def on_estimates(self, idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: np.ndarray | None,
                      prev: np.ndarray, prev_t: np.ndarray) -> np.ndarray:
         """Accept or reject new estimates; rejected ones leave the last accepted estimate in place."""
         dt = t_recv - prev_t
         jump, dist = rules.implausible_jump(prev, pos, dt, self.cfg.max_speed, JUMP_MARGIN_M)
         bad = jump  # non-finite rows count as jumps
         var_bad = None
-        if any(v is not None for v in var):
-            var_bad = np.array([v is not None and bool(np.any(np.asarray(v) > self.cfg.max_variance)) for v in var],
-                               dtype=bool)
+        if var is not None:  # NaN rows (no variance logged) never count
+            var_bad = (np.asarray(var, float) > self.cfg.max_variance).any(-1)
             bad = bad | var_bad
         # a live estimator in flight never repeats a position bit for bit: a repeat means a frozen estimate.
         # Frozen estimates are still accepted (a drone resting on the ground in a noise-free simulation
