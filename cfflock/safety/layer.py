@@ -165,9 +165,20 @@ class SafetyLayer:
         self._overrun_s = 0.0
 
         # the link is judged on the last packet heard, so rejected estimates count as "estimate", not "link"
-        age = now - np.maximum(s.est_t, self._heard_t)
-        stale = rules.stale(age, self.cfg.link_timeout_s)
-        lost = (stale | link_down) & ctrl
+        tol = self.fence.outside_tolerance
+        anything, flags, age = rules.tick_decisions(
+            now, s.est, s.est_t, self._heard_t, s.vbat, ctrl, air, was_lost, link_down, link_up,
+            self._invalid_since, self._frozen_since, (self._out_since, self._low_since, self._crit_since),
+            link_timeout=self.cfg.link_timeout_s, invalid_hold=INVALID_HOLD_S, fence_lo=self.m.fence_min - tol,
+            fence_hi=self.m.fence_max + tol, fence_hold=FENCE_HOLD_S, land_v=self.cfg.battery_land_v,
+            crit_v=self.cfg.battery_critical_v, sustain=self.cfg.battery_sustain_s)
+        if not anything:  # the usual tick
+            return out
+
+        def has(bit: int) -> np.ndarray:
+            return (flags & bit) != 0
+
+        lost = has(rules.LOST)
         for i in _each(lost):
             link = s.links[i].value
             why = f"link {link}" if s.links[i] is not LinkState.UP else (
@@ -175,22 +186,18 @@ class SafetyLayer:
             once("lost", int(i), why, "link")
 
         # a lost drone that is heard again is landed through the HL commander (it held its last set-point)
-        back = was_lost & ~stale & link_up
-        for i in _each(back):
+        for i in _each(has(rules.BACK)):
             once("land", int(i), f"link back after a loss; landing (last packet {age[i]:.2f} s ago)", "link_back")
 
-        invalid = ctrl & np.isfinite(self._invalid_since) & (now - self._invalid_since >= INVALID_HOLD_S)
+        invalid = has(rules.INVALID)
         for i in _each(invalid & ~lost):
             once("land", int(i), f"{self._reason[i]} for {now - self._invalid_since[i]:.2f} s", "estimate")
 
-        frozen = ctrl & np.isfinite(self._frozen_since) & (now - self._frozen_since >= INVALID_HOLD_S)
-        for i in _each(frozen & ~lost & ~invalid):
+        for i in _each(has(rules.FROZEN) & ~lost & ~invalid):
             once("land", int(i), f"estimate frozen (repeated bit for bit) for {now - self._frozen_since[i]:.2f} s",
                  "estimate")
 
-        breach = rules.outside_fence(s.est, self.m.fence_min, self.m.fence_max, self.fence.outside_tolerance)
-        out_mask, self._out_since = rules.sustained(breach, self._out_since, now, FENCE_HOLD_S)
-        for i in _each(out_mask & ctrl & ~lost):
+        for i in _each(has(rules.OUTSIDE) & ctrl & ~lost):
             p = np.round(s.est[i], 2).tolist()
             if self.fence.on_breach == "land_all":
                 once("land", None, f"drone {self.m.drones[i].id} at {p} outside the geofence", "geofence")
@@ -199,15 +206,12 @@ class SafetyLayer:
                      f"{self.fence.outside_tolerance} m", "geofence")
 
         vb = np.where(np.isfinite(s.vbat), s.vbat, np.inf)
-        low, self._low_since = rules.sustained(vb < self.cfg.battery_land_v, self._low_since, now,
-                                               self.cfg.battery_sustain_s)
-        crit, self._crit_since = rules.sustained(vb < self.cfg.battery_critical_v, self._crit_since, now,
-                                                 min(1.0, self.cfg.battery_sustain_s))
-        if (crit & air).any():
-            i = int(np.flatnonzero(crit & air)[0])
+        crit_air = has(rules.CRITICAL) & air
+        if crit_air.any():
+            i = int(np.flatnonzero(crit_air)[0])
             once("land", None, f"battery of {self.m.drones[i].id} critical ({vb[i]:.2f} V < "
                  f"{self.cfg.battery_critical_v} V)", "battery_critical")
-        for i in _each(low & ctrl):
+        for i in _each(has(rules.LOW) & ctrl):
             once("land", int(i), f"battery {vb[i]:.2f} V below {self.cfg.battery_land_v} V for "
                  f"{self.cfg.battery_sustain_s} s", "battery")
         return out

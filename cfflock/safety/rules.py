@@ -156,6 +156,77 @@ def sustained(flag: np.ndarray, since: np.ndarray, t: float, hold: float) -> tup
     return flag & (t - since >= hold), since
 
 
+# ----------------------------------------------------------------------------- per-tick decisions, fused
+# Bits of `tick_decisions`' flags: the raw per-drone conditions; the layer turns them into actions.
+LOST, BACK, INVALID, FROZEN, OUTSIDE, LOW, CRITICAL = 1, 2, 4, 8, 16, 32, 64
+
+
+_V, _B = "float64[::1]", "boolean[::1]"
+
+
+@njit(f"boolean(float64, {_R}, {_V}, {_V}, {_V}, {_B}, {_B}, {_B}, {_B}, {_B}, {_V}, {_V}, {_V}, {_V}, {_V}, "
+      f"float64, float64, {_V}, {_V}, float64, float64, float64, float64, float64, int64[::1], {_V})",
+      cache=True, nogil=True)
+def _tick(now, est, est_t, heard_t, vbat, ctrl, air, was_lost, link_down, link_up, invalid_since, frozen_since,
+          out_since, low_since, crit_since, link_timeout, invalid_hold, lo, hi, fence_hold, land_v, crit_v,
+          sustain, crit_sustain, flags, age):  # pragma: no cover - compiled
+    anything = False
+    for i in range(est.shape[0]):
+        f = 0
+        a = now - max(est_t[i], heard_t[i])
+        age[i] = a
+        stale = not (a <= link_timeout)  # never heard (NaN/inf) counts as stale
+        if (stale or link_down[i]) and ctrl[i]:
+            f |= 1
+        if was_lost[i] and not stale and link_up[i]:
+            f |= 2
+        if ctrl[i] and math.isfinite(invalid_since[i]) and now - invalid_since[i] >= invalid_hold:
+            f |= 4
+        if ctrl[i] and math.isfinite(frozen_since[i]) and now - frozen_since[i] >= invalid_hold:
+            f |= 8
+        inside = True
+        for c in range(3):
+            inside = inside and (est[i, c] >= lo[c]) and (est[i, c] <= hi[c])
+        # debounced conditions, as `sustained`: the start time is kept while the condition holds
+        out_since[i] = min(out_since[i], now) if not inside else math.inf
+        if not inside and now - out_since[i] >= fence_hold:
+            f |= 16
+        vb = vbat[i] if math.isfinite(vbat[i]) else math.inf
+        low = vb < land_v
+        low_since[i] = min(low_since[i], now) if low else math.inf
+        if low and now - low_since[i] >= sustain:
+            f |= 32
+        crit = vb < crit_v
+        crit_since[i] = min(crit_since[i], now) if crit else math.inf
+        if crit and now - crit_since[i] >= crit_sustain:
+            f |= 64
+        flags[i] = f
+        anything = anything or f != 0
+    return anything
+
+
+def tick_decisions(now: float, est: np.ndarray, est_t: np.ndarray, heard_t: np.ndarray, vbat: np.ndarray,
+                   ctrl: np.ndarray, air: np.ndarray, was_lost: np.ndarray, link_down: np.ndarray,
+                   link_up: np.ndarray, invalid_since: np.ndarray, frozen_since: np.ndarray,
+                   timers: tuple[np.ndarray, np.ndarray, np.ndarray], *, link_timeout: float, invalid_hold: float,
+                   fence_lo: np.ndarray, fence_hi: np.ndarray, fence_hold: float, land_v: float, crit_v: float,
+                   sustain: float) -> tuple[bool, np.ndarray, np.ndarray]:
+    """Every per-drone condition of one tick in one pass: `stale`, `outside_fence` and `sustained` applied
+    to the flock's state (fence bounds already widened by the tolerance).
+
+    `timers` = (outside, battery low, battery critical) start times, updated in place. Returns
+    (anything set, flags (n,) of the bits above, age of the last packet heard (n,)).
+    """
+    n = len(est)
+    flags, age = np.empty(n, np.int64), np.empty(n)
+    out_since, low_since, crit_since = timers
+    anything = _tick(float(now), est, est_t, heard_t, vbat, ctrl, air, was_lost, link_down, link_up,
+                     invalid_since, frozen_since, out_since, low_since, crit_since, float(link_timeout),
+                     float(invalid_hold), _vec3(fence_lo), _vec3(fence_hi), float(fence_hold), float(land_v),
+                     float(crit_v), float(sustain), min(1.0, float(sustain)), flags, age)
+    return bool(anything), flags, age
+
+
 def gap_obstacles(positions: np.ndarray, radius: float) -> np.ndarray:
     """Drones that left the flock (landing, lost) become vertical cylinders the others avoid."""
     positions = np.asarray(positions, float).reshape(-1, 3)
