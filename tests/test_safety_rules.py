@@ -320,3 +320,46 @@ def test_compiled_rules_match_the_numpy_formulation_bit_for_bit():
         for got, ref in zip(rules.implausible_jump(last, est, dt, 4.0, 0.35), _ref_jump(last, est, dt, 4.0, 0.35),
                             strict=True):
             np.testing.assert_array_equal(got, ref)
+
+
+def test_fused_tick_decisions_equal_the_composed_rules():
+    rng = np.random.default_rng(11)
+    lo, hi = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.5])
+    n = 7
+    timers = [np.full(n, np.inf) for _ in range(3)]
+    ref_timers = [t.copy() for t in timers]
+    fired = 0
+    for k in range(300):
+        now = 10.0 + 0.02 * k
+        est = _messy(rng, n) * 0.3
+        est_t = now - rng.choice([0.01, 0.2, 0.5, np.inf], size=n)
+        heard = now - rng.choice([0.01, 0.4, np.inf], size=n)
+        vbat = rng.choice([3.9, 3.3, 3.0, np.nan], size=n)
+        ctrl, air, was_lost, down, up = (rng.random(n) < 0.7 for _ in range(5))
+        inv = np.where(rng.random(n) < 0.3, now - rng.uniform(0, 0.6, n), np.inf)
+        frz = np.where(rng.random(n) < 0.3, now - rng.uniform(0, 0.6, n), np.inf)
+        anything, flags, age = rules.tick_decisions(
+            now, est, est_t, heard, vbat, ctrl, air, was_lost, down, up, inv, frz, tuple(timers),
+            link_timeout=0.3, invalid_hold=0.3, fence_lo=lo - 0.3, fence_hi=hi + 0.3, fence_hold=0.15,
+            land_v=3.4, crit_v=3.1, sustain=2.0)
+        # the same decisions from the public rules
+        ref_age = now - np.maximum(est_t, heard)
+        stale = rules.stale(ref_age, 0.3)
+        out, ref_timers[0] = rules.sustained(rules.outside_fence(est, lo, hi, 0.3), ref_timers[0], now, 0.15)
+        vb = np.where(np.isfinite(vbat), vbat, np.inf)
+        low, ref_timers[1] = rules.sustained(vb < 3.4, ref_timers[1], now, 2.0)
+        crit, ref_timers[2] = rules.sustained(vb < 3.1, ref_timers[2], now, 1.0)
+        expect = {
+            rules.LOST: (stale | down) & ctrl, rules.BACK: was_lost & ~stale & up,
+            rules.INVALID: ctrl & np.isfinite(inv) & (now - inv >= 0.3),
+            rules.FROZEN: ctrl & np.isfinite(frz) & (now - frz >= 0.3),
+            rules.OUTSIDE: out, rules.LOW: low, rules.CRITICAL: crit,
+        }
+        for bit, mask in expect.items():
+            np.testing.assert_array_equal((flags & bit) != 0, mask, err_msg=f"bit {bit} at tick {k}")
+        np.testing.assert_array_equal(age, ref_age)
+        for got, ref in zip(timers, ref_timers, strict=True):
+            np.testing.assert_array_equal(got, ref)
+        assert anything == bool(flags.any())
+        fired += int(flags.any())
+    assert fired > 100  # the random states exercise the bits, not just the quiet path
