@@ -313,8 +313,11 @@ class FlightLoop:
             fresh = ok & ~np.isfinite(self.est_smooth).all(-1)
             self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
             self.est_smooth[fresh] = self.est[fresh]
+        st = self.state
+        if TAKEOFF not in st and LANDING not in st and LOST not in st and not (self.sup & SUP_LOCKED).any():
+            return  # nothing below can change (the usual flocking tick)
         for i in range(self.n):
-            s = self.state[i]
+            s = st[i]
             if s in AIRBORNE_STATES and self.sup[i] & SUP_LOCKED and self.est_t[i] > self.t_start:
                 self.state[i] = ESTOP  # the firmware stopped it (watchdog, e-stop): it is down, motors off
             elif s == LANDING or s == LOST:

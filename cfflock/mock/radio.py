@@ -71,6 +71,8 @@ class MockRadio:
         self._last_cmd_t = np.full(self.n, -np.inf)
         self._last_obs_t = np.full(self.n, -np.inf)
         self._links = [LinkInfo(LinkState.CLOSED)] * self.n
+        self._up_key: tuple[LinkInfo, ...] = ()
+        self._up_idx = np.zeros(0, np.intp)
         self._next_log = 0.0
         self.faults = faults
         self.sent = {"position": 0, "hl": 0, "keepalive": 0, "lost": 0}
@@ -102,8 +104,11 @@ class MockRadio:
         up = LinkState.UP
         if self.faults is None and lost is None and not self._jitter:
             # the common case: every packet of this sample arrives at once, as one batch
-            rows = np.array([self._links[i].state is up for i in range(n)])
-            idx = np.flatnonzero(rows)
+            key = tuple(self._links)
+            if key != self._up_key:  # links change a few times per flight
+                self._up_key = key
+                self._up_idx = np.flatnonzero([ln.state is up for ln in key])
+            idx = self._up_idx
             if len(idx) and (t_recv_all[idx] == t_recv_all[idx[0]]).all():
                 t_recv = float(t_recv_all[idx[0]])
                 self._last_obs_t[idx] = t_recv

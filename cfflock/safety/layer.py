@@ -30,6 +30,13 @@ AIRBORNE = ("takeoff", "hover", "flock", "queued", "landing", "lost")
 CONTROLLED = ("takeoff", "hover", "flock", "queued")
 
 
+_REJECTED_BECAUSE = {
+    rules.BAD_VARIANCE: "estimator variance above limit",
+    rules.NON_FINITE: "non-finite estimate",
+    rules.JUMP: "estimate jumped further than the drone can fly",
+}
+
+
 def _each(mask: np.ndarray) -> list[int] | np.ndarray:
     """Indices of a mask; most ticks nothing fires, and `any` is cheaper than an empty flatnonzero."""
     return np.flatnonzero(mask) if mask.any() else []
@@ -88,42 +95,23 @@ class SafetyLayer:
     # ----------------------------------------------------------------- inputs
     def on_estimates(self, idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: np.ndarray | None,
                      prev: np.ndarray, prev_t: np.ndarray) -> np.ndarray:
-        """Accept or reject new estimates; rejected ones leave the last accepted estimate in place."""
-        dt = t_recv - prev_t
-        jump, dist = rules.implausible_jump(prev, pos, dt, self.cfg.max_speed, JUMP_MARGIN_M)
-        bad = jump  # non-finite rows count as jumps
-        var_bad = None
-        if var is not None:  # NaN rows (no variance logged) never count
-            var_bad = (np.asarray(var, float) > self.cfg.max_variance).any(-1)
-            bad = bad | var_bad
-        # a live estimator in flight never repeats a position bit for bit: a repeat means a frozen estimate.
-        # Frozen estimates are still accepted (a drone resting on the ground in a noise-free simulation
-        # repeats too); check() lands a controlled drone whose estimate stays frozen for INVALID_HOLD_S.
-        frozen = (pos == self._last_raw[idx]).all(-1)
-        self._last_raw[idx] = pos
-        self._heard_t[idx] = np.maximum(self._heard_t[idx], t_recv)
-        if frozen.any():
-            self._frozen_since[idx[~frozen]] = np.inf
-            start = frozen & ~np.isfinite(self._frozen_since[idx])
-            self._frozen_since[idx[start]] = t_recv[start]
-        else:
-            self._frozen_since[idx] = np.inf
+        """Accept or reject new estimates; rejected ones leave the last accepted estimate in place.
+
+        A live estimator in flight never repeats a position bit for bit: a repeat means a frozen estimate.
+        Frozen estimates are still accepted (a drone resting on the ground in a noise-free simulation
+        repeats too); check() lands a controlled drone whose estimate stays frozen for INVALID_HOLD_S."""
+        code = rules.accept_estimates(
+            idx, pos, t_recv, var, prev, prev_t, max_speed=self.cfg.max_speed, margin=JUMP_MARGIN_M,
+            max_variance=self.cfg.max_variance, last_raw=self._last_raw, heard_t=self._heard_t,
+            frozen_since=self._frozen_since, invalid_since=self._invalid_since, speed=self.speed)
+        bad = code != rules.ACCEPTED
         if bad.any():
-            finite = np.isfinite(pos).all(-1)
             for k in np.flatnonzero(bad):
                 i = idx[k]
                 self._rejected[i] += 1
                 self.rejected_total += 1
-                self._reason[i] = ("estimator variance above limit" if var_bad is not None and var_bad[k] else
-                                   "non-finite estimate" if not finite[k] else
-                                   "estimate jumped further than the drone can fly")
-                if not np.isfinite(self._invalid_since[i]):
-                    self._invalid_since[i] = t_recv[k]
-        ok = ~bad
-        self._invalid_since[idx[ok]] = np.inf
-        moving = ok & (dt > 1e-3) & np.isfinite(dt) & np.isfinite(dist)  # dist: NaN without a previous estimate
-        self.speed[idx[moving]] = dist[moving] / dt[moving]
-        return ok
+                self._reason[i] = _REJECTED_BECAUSE[int(code[k])]
+        return ~bad
 
     def on_missed_ticks(self, seconds: float) -> None:
         self._overrun_s = max(self._overrun_s, seconds)

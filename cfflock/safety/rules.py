@@ -150,6 +150,66 @@ def _jump(prev, new, dt, max_speed, margin, jump, dist):  # pragma: no cover - c
         jump[i] = (known and not (d <= limit)) or not _finite3(new, i)
 
 
+# codes of `accept_estimates`, in the order a rejection is explained
+ACCEPTED, BAD_VARIANCE, NON_FINITE, JUMP = 0, 1, 2, 3
+
+
+@njit("void(int64[::1], float64[:, ::1], float64[::1], float64[:, ::1], float64, float64[:, ::1], float64[::1], "
+      "float64, float64, float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1], int64[::1])",
+      cache=True, nogil=True)
+def _accept(idx, pos, t_recv, var, max_var, prev, prev_t, max_speed, margin, last_raw, heard_t, frozen_since,
+            invalid_since, speed, code):  # pragma: no cover - compiled
+    has_var = var.shape[0] > 0
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        dt = t_recv[k] - prev_t[k]
+        v0 = pos[k, 0] - prev[k, 0]
+        v1 = pos[k, 1] - prev[k, 1]
+        v2 = pos[k, 2] - prev[k, 2]
+        d = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        known = math.isfinite(dt) and _finite3(prev, k)
+        limit = max_speed * max(dt if known else 0.0, 0.0) + margin
+        finite = _finite3(pos, k)
+        c = ACCEPTED
+        if has_var and (var[k, 0] > max_var or var[k, 1] > max_var or var[k, 2] > max_var):
+            c = BAD_VARIANCE
+        elif not finite:
+            c = NON_FINITE
+        elif known and not (d <= limit):
+            c = JUMP
+        code[k] = c
+        frozen = pos[k, 0] == last_raw[i, 0] and pos[k, 1] == last_raw[i, 1] and pos[k, 2] == last_raw[i, 2]
+        last_raw[i, 0], last_raw[i, 1], last_raw[i, 2] = pos[k, 0], pos[k, 1], pos[k, 2]
+        heard_t[i] = max(heard_t[i], t_recv[k])
+        if not frozen:
+            frozen_since[i] = math.inf
+        elif not math.isfinite(frozen_since[i]):
+            frozen_since[i] = t_recv[k]
+        if c != ACCEPTED:
+            if not math.isfinite(invalid_since[i]):
+                invalid_since[i] = t_recv[k]
+        else:
+            invalid_since[i] = math.inf
+            if dt > 1e-3 and math.isfinite(dt) and math.isfinite(d):
+                speed[i] = d / dt
+
+
+def accept_estimates(idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: np.ndarray | None,
+                     prev: np.ndarray, prev_t: np.ndarray, *, max_speed: float, margin: float, max_variance: float,
+                     last_raw: np.ndarray, heard_t: np.ndarray, frozen_since: np.ndarray,
+                     invalid_since: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """Judge new estimates of distinct drones `idx` (codes above); `implausible_jump` plus the variance
+    limit, a frozen-estimate timer (bit-for-bit repeats), the invalid-since timer and the speed, updated in
+    place on the per-drone arrays."""
+    m = len(idx)
+    code = np.empty(m, np.int64)
+    v = np.zeros((0, 3)) if var is None else _rows(var)
+    _accept(np.ascontiguousarray(idx, np.int64), _rows(pos), _arr(t_recv, (m,)), v, float(max_variance),
+            _rows(prev), _arr(prev_t, (m,)), float(max_speed), float(margin), last_raw, heard_t, frozen_since,
+            invalid_since, speed, code)
+    return code
+
+
 def sustained(flag: np.ndarray, since: np.ndarray, t: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
     """Debounce: a flag counts once it has been continuously true for `hold` s. Returns (fired, since)."""
     since = np.where(flag, np.fmin(since, t), np.inf)  # since ≤ t when set, inf when not
