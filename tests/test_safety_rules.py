@@ -363,3 +363,54 @@ def test_fused_tick_decisions_equal_the_composed_rules():
         assert anything == bool(flags.any())
         fired += int(flags.any())
     assert fired > 100  # the random states exercise the bits, not just the quiet path
+
+
+def _ref_accept(idx, pos, t_recv, var, prev, prev_t, st, max_speed=4.0, margin=0.35, max_var=0.01):
+    """The numpy formulation of the estimate acceptance that `accept_estimates` compiles."""
+    dt = t_recv - prev_t
+    jump, dist = _ref_jump(prev, pos, dt, max_speed, margin)
+    var_bad = (var > max_var).any(-1) if var is not None else np.zeros(len(idx), bool)
+    bad = jump | var_bad
+    frozen = np.all(pos == st["last_raw"][idx], axis=1)
+    st["last_raw"][idx] = pos
+    st["heard"][idx] = np.maximum(st["heard"][idx], t_recv)
+    st["frozen"][idx[~frozen]] = np.inf
+    start = frozen & ~np.isfinite(st["frozen"][idx])
+    st["frozen"][idx[start]] = t_recv[start]
+    finite = np.all(np.isfinite(pos), axis=1)
+    code = np.where(var_bad, rules.BAD_VARIANCE, np.where(~finite, rules.NON_FINITE,
+                                                          np.where(jump, rules.JUMP, rules.ACCEPTED)))
+    newly = bad & ~np.isfinite(st["invalid"][idx])
+    st["invalid"][idx[newly]] = t_recv[newly]
+    st["invalid"][idx[~bad]] = np.inf
+    known = np.isfinite(dt) & np.all(np.isfinite(prev), axis=1)
+    moving = ~bad & known & (dt > 1e-3)
+    st["speed"][idx[moving]] = dist[moving] / dt[moving]
+    return code
+
+
+def test_compiled_estimate_acceptance_equals_the_numpy_formulation():
+    rng = np.random.default_rng(5)
+    n = 6
+    mk = lambda: {"last_raw": np.full((n, 3), np.nan), "heard": np.full(n, -np.inf), "frozen": np.full(n, np.inf),  # noqa: E731
+                  "invalid": np.full(n, np.inf), "speed": np.zeros(n)}
+    got_st, ref_st = mk(), mk()
+    codes = set()
+    for k in range(400):
+        m = int(rng.integers(1, n + 1))
+        idx = np.sort(rng.choice(n, m, replace=False)).astype(np.intp)
+        pos = _messy(rng, m) * 0.2
+        repeat = rng.random(m) < 0.2  # bit-for-bit repeats: frozen estimates
+        pos[repeat] = got_st["last_raw"][idx[repeat]]
+        t_recv = 0.02 * k + rng.uniform(0, 0.01, m)
+        prev, prev_t = _messy(rng, m) * 0.2, t_recv - rng.choice([0.02, 0.0005, np.inf], size=m)
+        var = rng.uniform(0, 0.02, (m, 3)) if k % 3 == 0 else None
+        code = rules.accept_estimates(idx, pos, t_recv, var, prev, prev_t, max_speed=4.0, margin=0.35,
+                                      max_variance=0.01, last_raw=got_st["last_raw"], heard_t=got_st["heard"],
+                                      frozen_since=got_st["frozen"], invalid_since=got_st["invalid"],
+                                      speed=got_st["speed"])
+        np.testing.assert_array_equal(code, _ref_accept(idx, pos, t_recv, var, prev, prev_t, ref_st))
+        for key in got_st:
+            np.testing.assert_array_equal(got_st[key], ref_st[key], err_msg=f"{key} at step {k}")
+        codes.update(code.tolist())
+    assert codes == {rules.ACCEPTED, rules.BAD_VARIANCE, rules.NON_FINITE, rules.JUMP}
