@@ -132,6 +132,8 @@ class FlightLoop:
         self.vbat = np.full(n, np.nan)
         self.sup = np.zeros(n, dtype=np.int64)
         self.state = [GROUND] * n
+        self._members_key: tuple[str, ...] = ()
+        self._members = np.zeros(n, bool)
         self.last_sent = self.hover.copy()
         self.raw = np.full((n, 3), np.nan)
         self.sent = np.full((n, 3), np.nan)
@@ -172,7 +174,10 @@ class FlightLoop:
             self.rec.log("/phase", self._t, {"t": round(self._t, 4), "phase": phase, "detail": detail})
 
     def members(self) -> np.ndarray:
-        return np.array([s == FLOCK for s in self.state], dtype=bool)
+        key = tuple(self.state)  # states change a few times per flight; this is asked several times a tick
+        if key != self._members_key:
+            self._members_key, self._members = key, np.array([s == FLOCK for s in key], dtype=bool)
+        return self._members.copy()
 
     # ------------------------------------------------------------------ commands
     def land_drone(self, i: int, reason: str, kind: str = "land") -> None:

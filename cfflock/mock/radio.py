@@ -72,7 +72,7 @@ class MockRadio:
         self._last_obs_t = np.full(self.n, -np.inf)
         self._links = [LinkInfo(LinkState.CLOSED)] * self.n
         self._up_key: tuple[LinkInfo, ...] = ()
-        self._up_idx = np.zeros(0, np.intp)
+        self._up = np.zeros(self.n, bool)
         self._next_log = 0.0
         self.faults = faults
         self.sent = {"position": 0, "hl": 0, "keepalive": 0, "lost": 0}
@@ -104,11 +104,7 @@ class MockRadio:
         up = LinkState.UP
         if self.faults is None and lost is None and not self._jitter:
             # the common case: every packet of this sample arrives at once, as one batch
-            key = tuple(self._links)
-            if key != self._up_key:  # links change a few times per flight
-                self._up_key = key
-                self._up_idx = np.flatnonzero([ln.state is up for ln in key])
-            idx = self._up_idx
+            idx = np.flatnonzero(self._up_mask())
             if len(idx) and (t_recv_all[idx] == t_recv_all[idx[0]]).all():
                 t_recv = float(t_recv_all[idx[0]])
                 self._last_obs_t[idx] = t_recv
@@ -134,6 +130,13 @@ class MockRadio:
             self._last_obs_t[i] = t_recv
             e = Estimate(i, float(t_recv), t, pos, 0.0, vbat[i], sup[i])
             heapq.heappush(self._inbox, (t_recv, next(self._seq), e))
+
+    def _up_mask(self) -> np.ndarray:
+        key = tuple(self._links)
+        if key != self._up_key:  # links change a few times per flight
+            self._up_key = key
+            self._up = np.array([ln.state is LinkState.UP for ln in key], bool)
+        return self._up
 
     def _schedule(self, i: int, fn: Callable[[], None], lossy: bool = False) -> None:
         if self._links[i].state is not LinkState.UP:
@@ -206,7 +209,7 @@ class MockRadio:
             for k, i in enumerate(idx):
                 self.send_position(int(i), xyz[k], 0.0)
             return
-        up = np.array([self._links[i].state is LinkState.UP for i in idx])
+        up = self._up_mask()[idx]
         idx, sp = idx[up], np.array(xyz, float)[up]
         if not len(idx):
             return

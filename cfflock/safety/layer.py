@@ -76,6 +76,7 @@ class SafetyLayer:
         self._held = np.zeros(n, bool)
         self._short = np.zeros(n, bool)
         self._clamp = np.zeros(n, bool)
+        self._filtering = False  # some filter acted on the last tick (its "started acting" flags are set)
         self.counts = {"held": 0, "shortened": 0, "clamped": 0}
         self._rejected = np.zeros(n, dtype=np.int64)
         self._heard_t = np.full(n, -np.inf)  # last packet of any kind: the link is judged on this
@@ -209,6 +210,8 @@ class SafetyLayer:
         """Whatever the controller produced, return finite set-points inside the fence."""
         sp, held, shortened = rules.sanitize(raw, est, last_safe, self.cfg.max_step)
         sp, clamped = rules.clamp_to_fence(sp, self.m.fence_min, self.m.fence_max, self.fence.margin)
+        if not (self._filtering or held.any() or shortened.any() or clamped.any()):
+            return sp, []  # the usual tick: no filter acts now, none acted on the last one
         self.counts["held"] += int(held.sum())
         self.counts["shortened"] += int(shortened.sum())
         self.counts["clamped"] += int(clamped.sum())
@@ -222,6 +225,7 @@ class SafetyLayer:
             for k in _each(mask & ~prev[idx]):
                 events.append((int(k), kind, reason))
             prev[idx] = mask
+        self._filtering = bool(self._held.any() or self._short.any() or self._clamp.any())
         return sp, events
 
     def keepalives_due(self, t: float, states: list[str]) -> list[int]:
