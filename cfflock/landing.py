@@ -7,7 +7,10 @@ that vertical gap to zero at touchdown; landing the lowest of each column first 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 # Both margins cover 2 r_drone plus the positioning error of two drones (LPS: σ ≈ 0.1 m per axis and a
 # per-drone bias; decisions use smoothed estimates). Measured in ground truth: docs/safety.md.
@@ -52,39 +55,78 @@ def landing_spots(pos: np.ndarray, waiting: np.ndarray, grounded_xy: np.ndarray,
     keeps its own xy and waits (it is not at a clear spot, so it does not descend). Side-step targets
     stay inside `bounds` (xy min, xy max: the fence shrunk by its margin). Lowest first.
     """
-    pos = np.asarray(pos, float).reshape(-1, 3)
+    pos = np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3)
+    n = len(pos)
+    grounded = np.asarray(grounded_xy, float).reshape(-1, 2)
+    grounded = np.ascontiguousarray(grounded[np.isfinite(grounded).all(-1)])
+    finite = np.isfinite(pos).all(-1)
+    order = np.array([i for i in np.argsort(pos[:, 2], kind="stable") if waiting[i] and finite[i]], np.int64)
+    desc = np.zeros(n, bool) if descending is None else np.asarray(descending, bool)
+    has_bounds = bounds is not None
+    lo = np.asarray(bounds[0], float) if has_bounds else np.zeros(2)
+    hi = np.asarray(bounds[1], float) if has_bounds else np.zeros(2)
     spots = pos[:, :2].copy()
-    taken = [np.asarray(grounded_xy, float).reshape(-1, 2)]
-    taken[0] = taken[0][np.all(np.isfinite(taken[0]), axis=1)]
-    order = [int(i) for i in np.argsort(pos[:, 2], kind="stable") if waiting[i] and np.all(np.isfinite(pos[i]))]
-    ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 24, endpoint=False)])
-    for i in order:
-        occupied = np.vstack(taken)
-        p = pos[i, :2]
-        if not len(occupied) or np.min(np.linalg.norm(occupied - p, axis=1)) >= clearance:
-            taken.append(p[None])
-            continue
-        others = airborne.copy()
-        others[i] = False
-        same_layer = others & (np.abs(pos[:, 2] - pos[i, 2]) < layer)
-        if descending is not None:
-            same_layer |= descending & (np.arange(len(pos)) != i)
-        same_layer &= np.all(np.isfinite(pos), axis=1)
-        best = None
-        for radius in (0.5, 0.75, 1.0, 1.25):
-            cand = p + radius * ring
-            ok = np.all(np.linalg.norm(cand[:, None] - occupied[None], axis=-1) >= clearance, axis=1)
-            if bounds is not None:
-                ok &= np.all((cand >= bounds[0]) & (cand <= bounds[1]), axis=1)
-            if same_layer.any():
-                ok &= np.all(np.linalg.norm(cand[:, None] - pos[same_layer, None, :2].transpose(1, 0, 2),
-                                            axis=-1) >= sep, axis=1)
-            if ok.any():
-                best = cand[np.flatnonzero(ok)[0]]
-                break
-        if best is not None:
-            spots[i] = best
-            taken.append(best[None])
-        else:
-            spots[i] = np.nan  # no clear spot yet: hold and wait
+    _spots(pos, finite, order, grounded, np.ascontiguousarray(airborne, bool), desc, descending is not None,
+           has_bounds, np.ascontiguousarray(lo), np.ascontiguousarray(hi), _RING, float(clearance), float(sep),
+           float(layer), spots)
     return spots
+
+
+_RING = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 24, endpoint=False)])
+_RADII = (0.5, 0.75, 1.0, 1.25)
+
+
+@njit(cache=True, nogil=True)
+def _spots(pos, finite, order, grounded, airborne, desc, use_desc, has_bounds, lo, hi, ring, clearance, sep,
+           layer, spots):  # pragma: no cover - compiled; the loop over waiting drones, lowest first
+    n = pos.shape[0]
+    taken = np.empty((grounded.shape[0] + order.shape[0], 2))
+    nt = grounded.shape[0]
+    taken[:nt] = grounded
+    cand = np.empty(2)
+    for i in order:
+        px, py = pos[i, 0], pos[i, 1]
+        clear = True
+        for k in range(nt):
+            dx, dy = taken[k, 0] - px, taken[k, 1] - py
+            if not (math.sqrt(dx * dx + dy * dy) >= clearance):
+                clear = False
+                break
+        if clear:
+            taken[nt, 0], taken[nt, 1] = px, py
+            nt += 1
+            continue
+        found = False
+        for radius in _RADII:
+            for r in range(ring.shape[0]):
+                cx, cy = px + radius * ring[r, 0], py + radius * ring[r, 1]
+                ok = True
+                for k in range(nt):
+                    dx, dy = cx - taken[k, 0], cy - taken[k, 1]
+                    if not (math.sqrt(dx * dx + dy * dy) >= clearance):
+                        ok = False
+                        break
+                if ok and has_bounds:
+                    ok = cx >= lo[0] and cy >= lo[1] and cx <= hi[0] and cy <= hi[1]
+                if ok:
+                    for j in range(n):
+                        if j == i or not finite[j]:
+                            continue
+                        near = airborne[j] and abs(pos[j, 2] - pos[i, 2]) < layer
+                        if near or (use_desc and desc[j]):
+                            dx, dy = cx - pos[j, 0], cy - pos[j, 1]
+                            if not (math.sqrt(dx * dx + dy * dy) >= sep):
+                                ok = False
+                                break
+                if ok:
+                    cand[0], cand[1] = cx, cy
+                    found = True
+                    break
+            if found:
+                break
+        if found:
+            spots[i, 0], spots[i, 1] = cand[0], cand[1]
+            taken[nt, 0], taken[nt, 1] = cand[0], cand[1]
+            nt += 1
+        else:
+            spots[i, 0] = spots[i, 1] = np.nan  # no clear spot yet: hold and wait
