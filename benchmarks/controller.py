@@ -1,4 +1,8 @@
-"""Time one SPC tick for the whole flock: batched numpy vs a plain per-drone Python translation.
+"""Time one SPC tick for the whole flock: `spc_batch` vs a plain per-drone Python translation.
+
+`spc_batch` runs the compiled numba kernels (`cfflock.controller.kernel`) for these inputs; they are
+compiled (or loaded from numba's cache) when `cfflock.controller` is imported, and `main` warms them up
+before timing.
 
 Run: python benchmarks/controller.py   (script, not a test; about 10 s on one core)
 """
@@ -14,11 +18,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cfflock.controller import preset, spc_batch  # noqa: E402
+_t0 = time.perf_counter()
+from cfflock.controller import pfc_batch, preset, spc_batch  # noqa: E402
+
+IMPORT_S = time.perf_counter() - _t0  # includes compiling or loading the numba kernels
 
 OBSTACLES = [(2.0, 1.5, 0.15), (3.5, 3.5, 0.15), (0.0, 3.0, 0.15)]
 TARGET = (0.0, 5.0, 2.0)
 SIZES = (9, 30, 100, 1000)
+EDGES_WARMUP = 200  # > DENSE_MAX: the KD-tree edge kernel
 VIEW_SIZES = (9, 30)
 
 
@@ -128,6 +136,17 @@ def main() -> None:
     p = preset("A")  # r_neigh 0.9
     obs = np.array(OBSTACLES)
     tgt = np.array(TARGET)
+    # warm-up: every kernel (dense shared / per observer, KD-tree edges; SPC and PFC) runs once untimed
+    t0 = time.perf_counter()
+    for n in (9, EDGES_WARMUP):
+        P = flock(n, rng)
+        for views in (P, P[None] + np.zeros((n, 1, 1))) if n == 9 else (P,):
+            spc_batch(views, tgt, obs, p)
+            pfc_batch(views, tgt, obs, p)
+    warm = time.perf_counter() - t0
+    print(f"import cfflock.controller {IMPORT_S:.2f} s (numba kernels compiled or loaded from cache), "
+          f"first calls {warm * 1e3:.1f} ms")
+    rng = np.random.default_rng(1)
     rows = []
     for n in SIZES:
         P = flock(n, rng)
@@ -141,7 +160,7 @@ def main() -> None:
     print(f"SPC tick, preset A (r_neigh 0.9, eps 0.06, N* 5), 3 obstacles, target {TARGET}, (n,3) views")
     print(f"{'drones':>7} {'batched ms':>11} {'baseline ms':>12} {'speed-up':>9}")
     for n, tb, tp in rows:
-        print(f"{n:>7} {tb * 1e3:>11.3f} {tp * 1e3:>12.2f} {tp / tb:>8.1f}x")
+        print(f"{n:>7} {tb * 1e3:>11.4f} {tp * 1e3:>12.2f} {tp / tb:>8.1f}x")
     t100 = next(tb for n, tb, _ in rows if n == 100)
     t1000 = next(tb for n, tb, _ in rows if n == 1000)
     print(f"growth 100 -> 1000 drones: batched {t1000 / t100:.1f}x")
@@ -158,7 +177,7 @@ def main() -> None:
         assert np.allclose(got, ref, rtol=1e-9, atol=1e-12), "baseline and batched disagree"
         tb = timeit(lambda V=V: spc_batch(V, tgt, obs, p), reps=max(5, 3000 // n))
         tp = timeit(lambda Vl=Vl: baseline_views_tick(Vl, TARGET, OBSTACLES, p), reps=5)
-        print(f"{n:>7} {tb * 1e3:>11.3f} {tp * 1e3:>12.2f} {tp / tb:>8.1f}x")
+        print(f"{n:>7} {tb * 1e3:>11.4f} {tp * 1e3:>12.2f} {tp / tb:>8.1f}x")
 
 
 if __name__ == "__main__":

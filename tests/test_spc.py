@@ -18,9 +18,12 @@ from cfflock.controller import (
     pfc_batch,
     pfc_setpoint,
     preset,
+    spc,
     spc_batch,
     spc_setpoint,
 )
+from cfflock.controller.kernel import dense_tick, edges_tick
+from cfflock.controller.neighbours import kdtree_edges, kdtree_pairs
 
 A = preset("A")
 OBS3 = np.array([[2.0, 1.5, 0.15], [3.5, 3.5, 0.15], [0.0, 3.0, 0.15]])
@@ -327,3 +330,155 @@ def test_bad_inputs():
         spc_batch(np.zeros((3, 2, 3)), TGT, None, A)
     with pytest.raises(ValueError, match="kind"):
         controller_batch("mpc", np.zeros((2, 3)), TGT, None, A)  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- compiled kernels (numba)
+OBS11 = np.column_stack([np.linspace(-1.5, 3.5, 11), np.linspace(3.0, -0.5, 11), np.full(11, 0.12)])
+LITERAL = dict(include_current=False, deadband=False, dyn_n_from="own", normalize_obstacles=True)
+
+
+def run_dense_kernel(kind, views, target, obs, prm):
+    """Call kernel.dense_tick as spc._dense does; returns (ok, out)."""
+    V = np.asarray(views, dtype=float)
+    out = np.full((V.shape[0], 3), np.nan)
+    t = spc._NO_TARGET if target is None else np.asarray(target, dtype=float)
+    ok = dense_tick(V[None] if V.ndim == 2 else V, t, target is not None, np.asarray(obs, dtype=float).reshape(-1, 3),
+                    kind == "pfc", out, *spc._kernel_args(prm))
+    return ok, out
+
+
+def run_edges_kernel(kind, P, target, obs, prm):
+    out = np.full((len(P), 3), np.nan)
+    t = spc._NO_TARGET if target is None else np.asarray(target, dtype=float)
+    ok = edges_tick(P, kdtree_pairs(P, prm.r_neigh), t, target is not None,
+                    np.asarray(obs, dtype=float).reshape(-1, 3), kind == "pfc", out, *spc._kernel_args(prm))
+    return ok, out
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("n_obs", [0, 3, 11])
+@pytest.mark.parametrize("with_target", [True, False])
+@pytest.mark.parametrize("per_observer", [False, True])
+@pytest.mark.parametrize("variant", ["A", "literal", "global", "literal_global"])
+def test_dense_kernel_equals_per_drone(seed, n_obs, with_target, per_observer, variant):
+    rng = np.random.default_rng(100 + seed)
+    prm = preset("A", **(LITERAL if "literal" in variant else {}),
+                 **({"r_neigh": math.inf} if "global" in variant else {}))
+    n = (9, 14, 30)[seed]
+    pos = lattice(n, rng, jitter=0.2)
+    views = pos[None] + rng.normal(0, 0.1, (n, n, 3)) if per_observer else pos
+    obs = OBS11[:n_obs]
+    tgt = rng.uniform([-1, 2, 1], [1, 6, 3]) if with_target else None
+    for kind in ("spc", "pfc"):
+        ok, out = run_dense_kernel(kind, views, tgt, obs, prm)
+        assert ok  # the compiled path really ran
+        ref = per_drone(kind, views, tgt, obs, prm)
+        np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(controller_batch(kind, views, tgt, obs, prm), out)
+        own = views if views.ndim == 2 else views[np.arange(n), np.arange(n)]
+        assert np.linalg.norm(out - own, axis=1).max() > 0.01  # non-trivial: drones move
+
+
+@pytest.mark.parametrize("n_obs", [0, 3, 11])
+@pytest.mark.parametrize("variant", [dict(), LITERAL, dict(dynamic_n=False, w_obs=0.0)])
+def test_edges_kernel_equals_per_drone_and_numpy_edges(variant, n_obs):
+    rng = np.random.default_rng(21)
+    prm = preset("B", **variant)
+    pos = lattice(150, rng)  # > DENSE_MAX: the KD-tree path
+    obs = OBS11[:n_obs]
+    src, dst = kdtree_edges(pos, prm.r_neigh)
+    for tgt in (TGT, None):
+        for kind in ("spc", "pfc"):
+            ok, out = run_edges_kernel(kind, pos, tgt, obs, prm)
+            assert ok
+            np.testing.assert_array_equal(controller_batch(kind, pos, tgt, obs, prm), out)
+            np.testing.assert_allclose(out, spc._edges_rows(pos, src, dst, tgt, obs, prm, kind), rtol=1e-12,
+                                       atol=1e-12)
+            f = spc_setpoint if kind == "spc" else pfc_setpoint
+            for i in rng.choice(150, 20, replace=False):
+                idx = neighbourhood(pos, i, prm.r_neigh)
+                np.testing.assert_allclose(out[i], f(pos[i], pos[idx], tgt, obs, prm), rtol=1e-12, atol=1e-12)
+            assert np.linalg.norm(out - pos, axis=1).max() > 0.01
+
+
+def test_kernel_accepts_any_layout_without_recompiling():
+    rng = np.random.default_rng(4)
+    pos = lattice(9, rng)
+    V = pos[None] + rng.normal(0, 0.1, (9, 9, 3))
+    ref = spc_batch(V, TGT, OBS3, A)
+    ro = V.copy()
+    ro.flags.writeable = False
+    sliced = np.concatenate([V, np.zeros((9, 9, 1))], axis=2)[:, :, :3]  # non-contiguous, as loop.py may pass
+    for views in (np.asfortranarray(V), ro, sliced, V[::-1, ::-1][::-1, ::-1]):
+        np.testing.assert_array_equal(spc_batch(views, TGT, OBS3, A), ref)
+    shared = spc_batch(pos, TGT, OBS3, A)
+    np.testing.assert_array_equal(spc_batch(np.broadcast_to(pos, (9, 9, 3)), TGT, OBS3, A), shared)
+    np.testing.assert_array_equal(spc_batch(np.asfortranarray(pos), TGT.tolist(), OBS3.tolist(), A), shared)
+    assert len(dense_tick.signatures) == 1 and len(edges_tick.signatures) == 1  # eager, nothing compiled on a tick
+
+
+def _dense_general(kind, views, target, obs, prm):
+    V = np.asarray(views, dtype=float)
+    t = None if target is None else np.asarray(target, dtype=float)
+    return spc._dense_rows(V, V.ndim == 2, 0, len(V), t, np.asarray(obs, dtype=float).reshape(-1, 3), prm, kind)
+
+
+def _bailout_cases():
+    rng = np.random.default_rng(8)
+    pos = lattice(9, rng)
+    co = pos.copy()
+    co[4] = co[3]  # coincident pair
+    axis = pos.copy()
+    axis[2, :2] = OBS3[1, :2]  # drone exactly on an obstacle axis
+    nan_views = np.broadcast_to(pos, (9, 9, 3)).copy()
+    nan_views[0, 8] = np.nan  # observer 0 lost drone 8 (a non-neighbour estimate)
+    at_target = np.vstack([pos, [[8.0, 8.0, 2.0]]])  # isolated drone exactly at the target: g = 0
+    co_views = pos[None] + rng.normal(0, 0.05, (9, 9, 3))
+    co_views[5, 6] = co_views[5, 5]  # observer 5 sees drone 6 exactly at its own position
+    return [
+        ("coincident", co, TGT, OBS3, ("spc", "pfc")),
+        ("coincident_views", co_views, TGT, OBS3, ("spc", "pfc")),
+        ("obstacle_axis", axis, TGT, OBS3, ("spc", "pfc")),
+        ("nan_view", nan_views, TGT, OBS3, ("spc", "pfc")),
+        ("zero_gradient", at_target, np.array([8.0, 8.0, 2.0]), OBS3[:0], ("spc",)),
+        ("zero_gradient_no_target", pos[:1], None, None, ("spc",)),
+    ]
+
+
+@pytest.mark.parametrize("case", _bailout_cases(), ids=lambda c: c[0])
+def test_kernel_bails_out_to_the_general_path(case):
+    _, views, tgt, obs, kinds = case
+    obs = np.zeros((0, 3)) if obs is None else obs
+    for kind in kinds:
+        ok, _ = run_dense_kernel(kind, views, tgt, obs, A)
+        assert not ok
+        got = controller_batch(kind, views, tgt, obs, A)
+        np.testing.assert_array_equal(got, _dense_general(kind, views, tgt, obs, A))
+        assert np.all(np.isfinite(got))
+        np.testing.assert_allclose(got, per_drone(kind, views, tgt, obs, A), rtol=1e-12, atol=1e-12)
+
+
+def test_zero_gradient_bailout_holds_only_that_drone():
+    rng = np.random.default_rng(8)
+    pos = np.vstack([lattice(9, rng), [[8.0, 8.0, 2.0]]])
+    tgt = np.array([8.0, 8.0, 2.0])
+    out = spc_batch(pos, tgt, None, A)
+    np.testing.assert_array_equal(out[-1], pos[-1])  # held
+    assert np.linalg.norm(out[:-1] - pos[:-1], axis=1).min() > 0.01  # the others still move
+    np.testing.assert_allclose(out, per_drone("spc", pos, tgt, None, A), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("case", ["coincident", "obstacle_axis"])
+def test_edges_kernel_bails_out_to_numpy_edges(case):
+    rng = np.random.default_rng(12)
+    pos = lattice(120, rng)
+    if case == "coincident":
+        pos[11] = pos[10]
+    else:
+        pos[7, :2] = OBS3[0, :2]
+    for kind in ("spc", "pfc"):
+        ok, _ = run_edges_kernel(kind, pos, TGT, OBS3, A)
+        assert not ok
+        got = controller_batch(kind, pos, TGT, OBS3, A)
+        np.testing.assert_array_equal(got, spc._edges_rows(pos, *kdtree_edges(pos, A.r_neigh), TGT, OBS3, A, kind))
+        np.testing.assert_allclose(got, per_drone(kind, pos, TGT, OBS3, A), rtol=1e-12, atol=1e-12)

@@ -1,4 +1,4 @@
-"""Pure SPC/PFC controller core (docs/architecture.md, `cfflock.controller`): numpy/scipy only, no I/O."""
+"""Pure SPC/PFC controller core (docs/architecture.md, `cfflock.controller`): numpy/scipy/numba, no I/O."""
 
 from .cost import TERMS, candidate_costs, cost, cost_terms, gradient, gradient_terms
 from .neighbours import neighbourhood

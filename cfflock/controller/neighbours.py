@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from .cost import _norm
 
-__all__ = ["neighbourhood", "dense_mask", "kdtree_edges"]
+__all__ = ["neighbourhood", "dense_mask", "kdtree_pairs", "kdtree_edges"]
 
 
 def neighbourhood(views_i: ArrayLike, i: int, r: float) -> NDArray[np.intp]:
@@ -31,17 +31,27 @@ def dense_mask(diff: NDArray[np.float64], own: NDArray[np.intp], r: float) -> tu
     return mask, d
 
 
-def kdtree_edges(P: NDArray[np.float64], r: float) -> tuple[np.ndarray, np.ndarray]:
+def kdtree_pairs(P: NDArray[np.float64], r: float) -> NDArray[np.intp]:
+    """Candidate pairs (E,2), a < b, unordered, from a KD-tree query with the radius slightly inflated.
+
+    The tree counts <= r with its own rounding, so it only pre-selects; membership is then decided with
+    the same strict `< r` distance formula as `neighbourhood` (`kdtree_edges`, `kernel.edges_tick`).
+    """
+    if len(P) < 2:
+        return np.zeros((0, 2), dtype=np.intp)
+    tree = cKDTree(P, balanced_tree=False, compact_nodes=False)  # faster to build; same pairs
+    return tree.query_pairs(r * (1.0 + 1e-9) + 1e-12, output_type="ndarray")
+
+
+def kdtree_edges(
+    P: NDArray[np.float64], r: float, pairs: NDArray[np.intp] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Directed neighbour edges (src, dst), sorted by src, for shared views P (n,3) and finite r.
 
-    The tree only pre-selects (radius slightly inflated, since it counts <= r with its own rounding);
-    membership is then decided with the same strict `< r` distance formula as `neighbourhood`.
+    pairs: the `kdtree_pairs(P, r)` result if already computed.
     """
-    n = len(P)
-    if n < 2:
-        e = np.zeros(0, dtype=np.intp)
-        return e, e
-    pairs = cKDTree(P).query_pairs(r * (1.0 + 1e-9) + 1e-12, output_type="ndarray")
+    if pairs is None:
+        pairs = kdtree_pairs(P, r)
     if len(pairs) == 0:
         e = np.zeros(0, dtype=np.intp)
         return e, e

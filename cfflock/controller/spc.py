@@ -3,7 +3,10 @@
 One SPC step for drone i: gradient g at its observed position with H_i fixed, u = g/||g||, candidates
 x_n = p_i - n*eps*u for n = 0..N (or 1..N), pick the cheapest (lowest n on ties), deadband n = 1 -> 0.
 The batched functions evaluate every drone and every candidate at once and must agree with the
-per-drone functions (tests/test_spc.py checks this).
+per-drone functions (tests/test_spc.py checks this). They first try the compiled numba kernels
+(`kernel.dense_tick` for one dense chunk, `kernel.edges_tick` on KD-tree pairs); when those decline
+(non-finite views, coincident pairs, a drone on an obstacle axis, an undefined descent direction) the
+numpy general paths `_dense_rows` / `_edges_rows` handle the tick.
 """
 
 from __future__ import annotations
@@ -18,7 +21,6 @@ from .cost import (
     _cand_terms_from_sums,
     _grad_terms_from_sums,
     _norm,
-    _obs_weight,
     _sep_vectors,
     _sum_terms,
     as_obstacles,
@@ -28,7 +30,8 @@ from .cost import (
     coincident_dirs,
     gradient,
 )
-from .neighbours import dense_mask, kdtree_edges
+from .kernel import dense_tick, edges_tick
+from .neighbours import dense_mask, kdtree_edges, kdtree_pairs
 from .params import SPCParams
 from .pfc import pfc_from_gradient
 
@@ -150,144 +153,34 @@ def _dense_rows(
     return _select(Pc, X, C, N, ok, params)
 
 
-# ----------------------------------------------------------------------------- small dense fast path
-_STEPS: dict[tuple[int, float], Array] = {}
+# ----------------------------------------------------------------------------- compiled kernels (kernel.py)
+_NO_TARGET = np.zeros(3)
+_NO_TARGET.flags.writeable = False
+_KARGS: list[tuple] = [(None, ())]  # (last params object, its kernel arguments): the loop reuses one object
 
 
-def _steps(K: int, eps: float) -> Array:
-    key = (K, eps)
-    s = _STEPS.get(key)
-    if s is None:
-        s = _STEPS[key] = np.arange(K) * eps
-    return s
+def _kernel_args(params: SPCParams) -> tuple:
+    """SPCParams as the kernels' plain scalar arguments (cached for the last params object)."""
+    last, args = _KARGS[0]
+    if last is params:
+        return args
+    p = params
+    args = (
+        float(p.w_coh), float(p.w_sep), float(p.w_tar), float(p.w_obs), bool(p.normalize_obstacles),
+        float(p.r_drone), float(p.r_neigh), float(p.eps), int(p.n_star), float(p.hat0),
+        bool(p.include_current), bool(p.deadband), p.dyn_n_from == "own", bool(p.dynamic_n),
+        float(p.pfc_gain), float(p.pfc_max_step), G_MIN,
+    )
+    _KARGS[0] = (params, args)
+    return args
 
 
-def _dense_fast(V: Array, shared: bool, target: Array | None, obs: Array, params: SPCParams, kind: str):
-    """All observers in one pass, component-major candidate arrays; None -> use the general path.
-
-    Same formulas and the same floating-point operation order as `_dense_rows` (results agree bitwise);
-    it only covers the common case: finite views, no coincident neighbour pairs, finite gradients.
-    """
-    n = V.shape[0]
-    h = params.hat0
-    if shared:
-        P = V
-        diff = V[None, :, :] - V[:, None, :]
-    else:
-        P = V.reshape(n * n, 3)[:: n + 1]  # own views (diagonal), a strided view
-        diff = V - P[:, None, :]
-    d2 = np.multiply(diff, diff).sum(-1)
-    tot = float(np.add.reduce(d2, axis=None))
-    if not math.isfinite(tot):  # some view non-finite: the general path masks it out
-        return None
-    d = np.sqrt(d2)
-    # the diagonal is exactly 0 (< hat0); any other distance < hat0 is a coincident pair
-    if np.count_nonzero(d < h) > n:
-        return None
-    mask = d < params.r_neigh
-    np.fill_diagonal(mask, False)  # (any memory layout: loop.py passes column-sliced views)
-    m = np.count_nonzero(mask, axis=1)
-    Mf = mask.astype(float)
-    if shared:
-        Sq = Mf @ V
-    else:
-        Sq = np.einsum("cn,cnk->ck", Mf, V)
-    s = d - 2.0 * params.r_drone
-    den = np.maximum(s * s * s, h)
-    vec = diff * (1.0 / (den * np.maximum(d, h)))[..., None]
-    sep_vec = np.matmul(Mf[:, None, :], vec)[:, 0, :]
-
-    mf = m.astype(float)
-    ms = np.maximum(mf, 1.0)[:, None]
-    all_have = bool(m.all())
-    coh = (2.0 * params.w_coh) * (P - Sq / ms)
-    sep = ((2.0 * params.w_sep) / ms) * sep_vec
-    if not all_have:
-        has = (m > 0)[:, None]
-        coh = np.where(has, coh, 0.0)
-        sep = np.where(has, sep, 0.0)
-    g = coh + sep
-    m1 = (mf + 1.0)[:, None]
-    if target is not None:
-        cen = (P + Sq) / m1  # local observed centroid (also the dynamic-horizon reference)
-        g += ((2.0 * params.w_tar) / m1) * (cen - target)
-    k = len(obs)
-    obs_on = k > 0 and params.w_obs != 0.0
-    if obs_on:
-        w_o = _obs_weight(obs, params)
-        v = obs[None, :, :2] - P[:, None, :2]
-        D = np.sqrt(np.multiply(v, v).sum(-1))
-        if np.count_nonzero(D < h):
-            return None
-        t = D - obs[None, :, 2] - params.r_drone
-        den_o = np.maximum(t * t * t, h)
-        og = (v * (1.0 / (den_o * np.maximum(D, h)))[..., None]).sum(1)
-        og *= 2.0 * w_o
-        g[:, :2] += og
-    if kind == "pfc":
-        return pfc_from_gradient(P, g, params)
-
-    gn = np.sqrt(np.multiply(g, g).sum(-1))
-    if not (gn.min() >= G_MIN and gn.max() < math.inf):  # some u undefined: the general path holds it
-        return None
-    U = g / gn[:, None]
-    if target is None or not params.dynamic_n:
-        N = np.full(n, int(params.n_star), dtype=np.int64)
-        K = int(params.n_star) + 1
-    else:
-        ref = P if params.dyn_n_from == "own" else cen
-        e = ref - target
-        dist = np.sqrt(np.multiply(e, e).sum(-1))
-        N = dynamic_horizon(dist, params)
-        K = int(N.max()) + 1
-    steps = _steps(K, params.eps)
-    # candidates, component-major: Xc[a, i, c] = P[i, a] - steps[c] * U[i, a]
-    Xc = P.T[:, :, None] - steps[None, None, :] * U.T[:, :, None]
-    Vt = V.T[:, None, :] if shared else V.transpose(2, 0, 1)  # (3,1,n) or (3,n,n)
-    dX = Xc[:, :, :, None] - Vt[:, :, None, :]  # (3, n, K, n)
-    np.multiply(dX, dX, out=dX)
-    cd2 = dX[0] + dX[1]
-    cd2 += dX[2]
-    cs = np.sqrt(cd2)
-    cs -= 2.0 * params.r_drone
-    np.maximum(cs, h, out=cs)
-    np.multiply(cs, cs, out=cs)
-    np.divide(1.0, cs, out=cs)
-    Mc = Mf[:, :, None]
-    C = (params.w_coh / ms) * np.matmul(cd2, Mc)[..., 0]
-    C += (params.w_sep / ms) * np.matmul(cs, Mc)[..., 0]
-    if target is not None:
-        E = target[:, None, None] - (Xc + Sq.T[:, :, None]) / m1.T[:, :, None]
-        np.multiply(E, E, out=E)
-        tar = E[0] + E[1]
-        tar += E[2]
-        tar *= params.w_tar
-        C += tar
-    if obs_on:
-        vx = Xc[0][:, :, None] - obs[:, 0]
-        vy = Xc[1][:, :, None] - obs[:, 1]
-        vx *= vx
-        vy *= vy
-        vx += vy
-        np.sqrt(vx, out=vx)
-        vx -= obs[:, 2]
-        vx -= params.r_drone
-        np.maximum(vx, h, out=vx)
-        np.multiply(vx, vx, out=vx)
-        np.divide(1.0, vx, out=vx)
-        oc = vx.sum(-1)
-        oc *= w_o
-        C += oc
-    bad = np.isnan(C)
-    if not params.include_current:
-        bad[:, 0] = True
-    if N.min() < K - 1:
-        bad |= np.arange(K)[None, :] > N[:, None]
-    C[bad] = np.inf
-    best = np.argmin(C, axis=1)
-    if params.include_current and params.deadband:
-        best[best == 1] = 0
-    return Xc[:, np.arange(n), best].T.copy()
+def _tick(V: Array, shared: bool, target: Array | None, obs: Array, params: SPCParams, kind: str) -> Array | None:
+    """All observers in one compiled call (`kernel.dense_tick`); None -> degenerate input, use `_dense_rows`."""
+    out = np.empty((V.shape[0], 3))
+    ok = dense_tick(V[None] if shared else V, _NO_TARGET if target is None else target, target is not None, obs,
+                    kind == "pfc", out, *_kernel_args(params))
+    return out if ok else None
 
 
 def _dense(V: Array, shared: bool, target: Array | None, obs: Array, params: SPCParams, kind: str) -> Array:
@@ -295,7 +188,7 @@ def _dense(V: Array, shared: bool, target: Array | None, obs: Array, params: SPC
     per_row = n * (3 * params.n_star + 1 if kind == "spc" else 1)
     c = max(1, _CHUNK_ELEMS // max(per_row, 1))
     if c >= n:
-        out = _dense_fast(V, shared, target, obs, params, kind)
+        out = _tick(V, shared, target, obs, params, kind)
         if out is not None:
             return out
         return _dense_rows(V, shared, 0, n, target, obs, params, kind)
@@ -305,9 +198,20 @@ def _dense(V: Array, shared: bool, target: Array | None, obs: Array, params: SPC
 
 
 def _edges(P: Array, target: Array | None, obs: Array, params: SPCParams, kind: str) -> Array:
-    """Shared views, finite r_neigh: sparse neighbour edges from a KD-tree, segment sums per drone."""
+    """Shared views, finite r_neigh: KD-tree candidate pairs, then the compiled edge kernel (or numpy)."""
+    pairs = kdtree_pairs(P, params.r_neigh)
+    out = np.empty((len(P), 3))
+    if edges_tick(P, pairs, _NO_TARGET if target is None else target, target is not None, obs, kind == "pfc", out,
+                  *_kernel_args(params)):
+        return out
+    return _edges_rows(P, *kdtree_edges(P, params.r_neigh, pairs), target, obs, params, kind)
+
+
+def _edges_rows(
+    P: Array, src: np.ndarray, dst: np.ndarray, target: Array | None, obs: Array, params: SPCParams, kind: str
+) -> Array:
+    """Sparse neighbour edges (sorted by src, then dst), segment sums per drone; handles degenerate inputs."""
     n = len(P)
-    src, dst = kdtree_edges(P, params.r_neigh)
     E = len(src)
     m = np.bincount(src, minlength=n)
     starts = np.zeros(n, dtype=np.intp)
