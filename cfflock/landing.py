@@ -61,7 +61,7 @@ def landing_spots(pos: np.ndarray, waiting: np.ndarray, grounded_xy: np.ndarray,
     grounded = np.ascontiguousarray(grounded[np.isfinite(grounded).all(-1)])
     finite = np.isfinite(pos).all(-1)
     order = np.array([i for i in np.argsort(pos[:, 2], kind="stable") if waiting[i] and finite[i]], np.int64)
-    desc = np.zeros(n, bool) if descending is None else np.asarray(descending, bool)
+    desc = np.zeros(n, bool) if descending is None else np.ascontiguousarray(descending, bool)
     has_bounds = bounds is not None
     lo = np.asarray(bounds[0], float) if has_bounds else np.zeros(2)
     hi = np.asarray(bounds[1], float) if has_bounds else np.zeros(2)
@@ -76,7 +76,9 @@ _RING = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 24, 
 _RADII = (0.5, 0.75, 1.0, 1.25)
 
 
-@njit(cache=True, nogil=True)
+@njit("void(float64[:, ::1], boolean[::1], int64[::1], float64[:, ::1], boolean[::1], boolean[::1], boolean, "
+      "boolean, float64[::1], float64[::1], float64[:, ::1], float64, float64, float64, float64[:, ::1])",
+      cache=True, nogil=True)  # compiled at import: never in the middle of a landing
 def _spots(pos, finite, order, grounded, airborne, desc, use_desc, has_bounds, lo, hi, ring, clearance, sep,
            layer, spots):  # pragma: no cover - compiled; the loop over waiting drones, lowest first
     n = pos.shape[0]

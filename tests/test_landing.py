@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cfflock.landing import may_descend
+from cfflock.landing import SIDESTEP_LAYER_M, SIDESTEP_SEP_M, SPOT_CLEARANCE_M, landing_spots, may_descend
 
 
 def test_stacked_drones_land_lowest_first():
@@ -74,3 +74,32 @@ def test_landing_spots_are_mutually_clear_and_none_means_wait():
     wait[0] = True
     spots = landing_spots(crowd, wait, np.array([[0.0, 0.1]]), air)
     assert np.all(np.isnan(spots[0]))
+
+
+def test_spots_keep_their_clearances_on_random_flocks():
+    rng = np.random.default_rng(4)
+    lo, hi = np.array([-2.5, -2.5]), np.array([2.5, 2.5])
+    moved = 0
+    for _ in range(300):
+        n = int(rng.integers(2, 31))
+        pos = rng.uniform([-2, -2, 0.3], [2, 2, 2.5], size=(n, 3))
+        waiting = rng.random(n) < 0.6
+        airborne = np.ones(n, bool)
+        grounded = rng.uniform(-2, 2, size=(int(rng.integers(0, 6)), 2))
+        spots = landing_spots(pos, waiting, grounded, airborne, bounds=(lo, hi))
+        given = [i for i in range(n) if waiting[i] and np.isfinite(spots[i]).all()]
+        for i in range(n):
+            if not waiting[i]:
+                assert np.array_equal(spots[i], pos[i, :2])  # only waiting drones get a spot
+        for i in given:
+            s = spots[i]
+            if not np.array_equal(s, pos[i, :2]):
+                moved += 1
+                assert np.all(s >= lo) and np.all(s <= hi)
+                others = [j for j in range(n) if j != i and abs(pos[j, 2] - pos[i, 2]) < SIDESTEP_LAYER_M]
+                assert all(np.linalg.norm(s - pos[j, :2]) >= SIDESTEP_SEP_M for j in others)
+            assert all(np.linalg.norm(s - g) >= SPOT_CLEARANCE_M - 1e-12 for g in grounded)
+            for j in given:  # spots keep clear of each other (whichever chose first)
+                if j != i:
+                    assert np.linalg.norm(s - spots[j]) >= SPOT_CLEARANCE_M - 1e-12
+    assert moved > 50  # side-steps were exercised, not only drones already clear
