@@ -9,6 +9,7 @@ fleet.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections import deque
@@ -460,6 +461,10 @@ class FlightLoop:
             self.set_phase("aborted", reason)
             self.event("preflight", "no_go", reason)
             return self._result("aborted", f"preflight: {reason}", 0, 0, 0, 0.0, wall0, window, worst, viol, [])
+        # everything built so far (mission, radio, cflib, numba) lives for the whole flight: move it out of
+        # the collector's reach so a full collection mid-flight scans only what the flight itself allocates
+        gc.collect()
+        gc.freeze()
         self.t_start = self.clock.now()
         self.safety.t_offset = self.t_start
         if self.injector is not None:
@@ -547,6 +552,7 @@ class FlightLoop:
             for i in range(self.n):
                 self.land_drone(i, "flight loop exception", kind="exception")
             outcome, why = "aborted", f"flight loop exception: {type(exc).__name__}: {exc}"
+        gc.unfreeze()
         if outcome == "completed":
             outcome, why = self._judge()
         return self._result(outcome, why, ticks, missed, late, self._t, wall0, window, worst, viol, lateness)
