@@ -1,6 +1,6 @@
 """Ground-truth separation during the staggered landing, over seeds and flock sizes.
 
-Run from the repository root: `python scripts/landing_check.py` (about 2 minutes). Prints, per run, the
+Run from the repository root: `python scripts/landing_check.py` (about 15 s). Prints, per run, the
 smallest distance between two drones (at least one airborne, and any two) during the land phase.
 """
 
