@@ -154,7 +154,7 @@ def main() -> None:
         ref = np.array(baseline_tick(Pl, TARGET, OBSTACLES, p))
         got = spc_batch(P, tgt, obs, p)
         assert np.allclose(got, ref, rtol=1e-9, atol=1e-12), "baseline and batched disagree"
-        tb = timeit(lambda P=P: spc_batch(P, tgt, obs, p), reps=max(5, 3000 // n))
+        tb = timeit(lambda P=P: spc_batch(P, tgt, obs, p), reps=max(50, 3000 // n))  # best of >= 50 at every size
         tp = timeit(lambda Pl=Pl: baseline_tick(Pl, TARGET, OBSTACLES, p), reps=1 if n >= 1000 else 5)
         rows.append((n, tb, tp))
     print(f"SPC tick, preset A (r_neigh 0.9, eps 0.06, N* 5), 3 obstacles, target {TARGET}, (n,3) views")
@@ -175,7 +175,7 @@ def main() -> None:
         ref = np.array(baseline_views_tick(Vl, TARGET, OBSTACLES, p))
         got = spc_batch(V, tgt, obs, p)
         assert np.allclose(got, ref, rtol=1e-9, atol=1e-12), "baseline and batched disagree"
-        tb = timeit(lambda V=V: spc_batch(V, tgt, obs, p), reps=max(5, 3000 // n))
+        tb = timeit(lambda V=V: spc_batch(V, tgt, obs, p), reps=max(50, 3000 // n))
         tp = timeit(lambda Vl=Vl: baseline_views_tick(Vl, TARGET, OBSTACLES, p), reps=5)
         print(f"{n:>7} {tb * 1e3:>11.4f} {tp * 1e3:>12.2f} {tp / tb:>8.1f}x")
 
