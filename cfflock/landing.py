@@ -44,16 +44,23 @@ def may_descend(pos: np.ndarray, waiting: np.ndarray, airborne: np.ndarray,
 def landing_spots(pos: np.ndarray, waiting: np.ndarray, grounded_xy: np.ndarray, airborne: np.ndarray,
                   descending: np.ndarray | None = None, bounds: tuple[np.ndarray, np.ndarray] | None = None,
                   clearance: float = SPOT_CLEARANCE_M, sep: float = SIDESTEP_SEP_M,
-                  layer: float = SIDESTEP_LAYER_M) -> np.ndarray:
+                  layer: float = SIDESTEP_LAYER_M, prefer: np.ndarray | None = None) -> np.ndarray:
     """Where each waiting drone should touch down.
 
     Its own xy when that is at least `clearance` from every drone on (or about to reach) the ground;
-    otherwise the nearest of a ring of candidate points that is clear of the ground spots, of the spots
-    already given to other waiting drones, and (because the drone side-steps at its altitude) at least
-    `sep` in xy from every other airborne drone within `layer` of its height and from every
-    `descending` drone at any height (it will pass through that layer). With no such point the drone
-    keeps its own xy and waits (it is not at a clear spot, so it does not descend). Side-step targets
-    stay inside `bounds` (xy min, xy max: the fence shrunk by its margin). Lowest first.
+    otherwise a side-step target, chosen lowest drone first: last tick's target (`prefer`, (n, 2), NaN: none)
+    while it stays free, else the first free point of rings of radius 0.5–5 m around the drone. Free means:
+    `clearance` from the ground spots and the spots already given to other waiting drones; inside `bounds`
+    (xy min, xy max: the fence shrunk by its margin); at least `sep` in xy from every `descending` drone and
+    from every other airborne drone within `layer` of its height; and the straight way there keeps `sep`
+    (or the distance the two have now, if smaller) from those drones at its height and from the side-steps
+    already granted this tick at that height. With no free point the drone gets NaN and waits where it is
+    (it is not at a clear spot, so it does not descend).
+
+    Why each part (measured over 66 dense 30-drone landings, docs/safety.md): targets re-chosen every tick
+    swung with the moving flock, so two side-stepping drones crossed paths (0.015 m) and a lone drone could
+    chase a target that moved with it until the landing timed out; rings up to 1.25 m found no free point
+    beside 29 landed drones (battery landings after 2 minutes of waiting).
     """
     pos = np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3)
     n = len(pos)
@@ -65,27 +72,81 @@ def landing_spots(pos: np.ndarray, waiting: np.ndarray, grounded_xy: np.ndarray,
     has_bounds = bounds is not None
     lo = np.asarray(bounds[0], float) if has_bounds else np.zeros(2)
     hi = np.asarray(bounds[1], float) if has_bounds else np.zeros(2)
+    pref = np.full((n, 2), np.nan) if prefer is None else np.ascontiguousarray(prefer, dtype=np.float64)
     spots = pos[:, :2].copy()
     _spots(pos, finite, order, grounded, np.ascontiguousarray(airborne, bool), desc, descending is not None,
            has_bounds, np.ascontiguousarray(lo), np.ascontiguousarray(hi), _RING, float(clearance), float(sep),
-           float(layer), spots)
+           float(layer), pref, spots)
     return spots
 
 
 _RING = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 24, endpoint=False)])
-_RADII = (0.5, 0.75, 1.0, 1.25)
+_RADII = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pt_seg(qx, qy, ax, ay, bx, by):  # pragma: no cover - compiled: distance of q from segment a-b
+    vx, vy = bx - ax, by - ay
+    L2 = vx * vx + vy * vy
+    u = 0.0 if L2 <= 0.0 else min(1.0, max(0.0, ((qx - ax) * vx + (qy - ay) * vy) / L2))
+    dx, dy = ax + u * vx - qx, ay + u * vy - qy
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _seg_seg(ax, ay, bx, by, cx, cy, dx, dy):  # pragma: no cover - compiled: distance of segments a-b, c-d
+    d1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    d2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+    d3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+    d4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+    if ((d1 > 0 and d2 < 0) or (d1 < 0 and d2 > 0)) and ((d3 > 0 and d4 < 0) or (d3 < 0 and d4 > 0)):
+        return 0.0
+    return min(min(_pt_seg(ax, ay, cx, cy, dx, dy), _pt_seg(bx, by, cx, cy, dx, dy)),
+               min(_pt_seg(cx, cy, ax, ay, bx, by), _pt_seg(dx, dy, ax, ay, bx, by)))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bounds, lo, hi, clearance, sep,
+          layer, paths, npth):  # pragma: no cover - compiled: may drone i side-step to (cx, cy)?
+    for k in range(nt):
+        dx, dy = cx - taken[k, 0], cy - taken[k, 1]
+        if not (math.sqrt(dx * dx + dy * dy) >= clearance):
+            return False
+    if has_bounds and not (cx >= lo[0] and cy >= lo[1] and cx <= hi[0] and cy <= hi[1]):
+        return False
+    for j in range(pos.shape[0]):
+        if j == i or not finite[j]:
+            continue
+        near = airborne[j] and abs(pos[j, 2] - pos[i, 2]) < layer
+        if near or (use_desc and desc[j]):
+            dx, dy = cx - pos[j, 0], cy - pos[j, 1]
+            if not (math.sqrt(dx * dx + dy * dy) >= sep):
+                return False
+            if near:  # the way there too: never closer than sep, or than the two are now
+                now = math.sqrt((pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2)
+                if not (_pt_seg(pos[j, 0], pos[j, 1], pos[i, 0], pos[i, 1], cx, cy) >= min(sep, now)):
+                    return False
+    for q in range(npth):  # and clear of the side-steps already granted this tick at this altitude
+        j = int(paths[q, 4])
+        if abs(pos[j, 2] - pos[i, 2]) >= layer:
+            continue
+        now = math.sqrt((pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2)
+        if not (_seg_seg(pos[i, 0], pos[i, 1], cx, cy, paths[q, 0], paths[q, 1], paths[q, 2], paths[q, 3])
+                >= min(sep, now)):
+            return False
+    return True
 
 
 @njit("void(float64[:, ::1], boolean[::1], int64[::1], float64[:, ::1], boolean[::1], boolean[::1], boolean, "
-      "boolean, float64[::1], float64[::1], float64[:, ::1], float64, float64, float64, float64[:, ::1])",
-      cache=True, nogil=True)  # compiled at import: never in the middle of a landing
+      "boolean, float64[::1], float64[::1], float64[:, ::1], float64, float64, float64, float64[:, ::1], "
+      "float64[:, ::1])", cache=True, nogil=True)  # compiled at import: never in the middle of a landing
 def _spots(pos, finite, order, grounded, airborne, desc, use_desc, has_bounds, lo, hi, ring, clearance, sep,
-           layer, spots):  # pragma: no cover - compiled; the loop over waiting drones, lowest first
-    n = pos.shape[0]
+           layer, prefer, spots):  # pragma: no cover - compiled; the waiting drones, lowest first
     taken = np.empty((grounded.shape[0] + order.shape[0], 2))
     nt = grounded.shape[0]
     taken[:nt] = grounded
-    cand = np.empty(2)
+    paths = np.empty((order.shape[0], 5))  # side-steps granted this tick: x0, y0, x1, y1, drone
+    npth = 0
     for i in order:
         px, py = pos[i, 0], pos[i, 1]
         clear = True
@@ -99,36 +160,26 @@ def _spots(pos, finite, order, grounded, airborne, desc, use_desc, has_bounds, l
             nt += 1
             continue
         found = False
-        for radius in _RADII:
-            for r in range(ring.shape[0]):
-                cx, cy = px + radius * ring[r, 0], py + radius * ring[r, 1]
-                ok = True
-                for k in range(nt):
-                    dx, dy = cx - taken[k, 0], cy - taken[k, 1]
-                    if not (math.sqrt(dx * dx + dy * dy) >= clearance):
-                        ok = False
+        cx, cy = prefer[i, 0], prefer[i, 1]
+        if math.isfinite(cx) and math.isfinite(cy):  # keep last tick's target while it stays free
+            found = _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bounds, lo, hi,
+                          clearance, sep, layer, paths, npth)
+        if not found:
+            for radius in _RADII:
+                for r in range(ring.shape[0]):
+                    cx, cy = px + radius * ring[r, 0], py + radius * ring[r, 1]
+                    if _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bounds, lo, hi,
+                             clearance, sep, layer, paths, npth):
+                        found = True
                         break
-                if ok and has_bounds:
-                    ok = cx >= lo[0] and cy >= lo[1] and cx <= hi[0] and cy <= hi[1]
-                if ok:
-                    for j in range(n):
-                        if j == i or not finite[j]:
-                            continue
-                        near = airborne[j] and abs(pos[j, 2] - pos[i, 2]) < layer
-                        if near or (use_desc and desc[j]):
-                            dx, dy = cx - pos[j, 0], cy - pos[j, 1]
-                            if not (math.sqrt(dx * dx + dy * dy) >= sep):
-                                ok = False
-                                break
-                if ok:
-                    cand[0], cand[1] = cx, cy
-                    found = True
+                if found:
                     break
-            if found:
-                break
         if found:
-            spots[i, 0], spots[i, 1] = cand[0], cand[1]
-            taken[nt, 0], taken[nt, 1] = cand[0], cand[1]
+            spots[i, 0], spots[i, 1] = cx, cy
+            taken[nt, 0], taken[nt, 1] = cx, cy
             nt += 1
+            paths[npth, 0], paths[npth, 1], paths[npth, 2], paths[npth, 3] = px, py, cx, cy
+            paths[npth, 4] = i
+            npth += 1
         else:
             spots[i, 0] = spots[i, 1] = np.nan  # no clear spot yet: hold and wait

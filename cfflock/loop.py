@@ -135,6 +135,7 @@ class FlightLoop:
         self.state = [GROUND] * n
         self._members_key: tuple[str, ...] = ()
         self._members = np.zeros(n, bool)
+        self._spot = np.full((n, 2), np.nan)  # side-step targets of queued drones, kept while they stay free
         self.last_sent = self.hover.copy()
         self.raw = np.full((n, 3), np.nan)
         self.sent = np.full((n, 3), np.nan)
@@ -218,13 +219,18 @@ class FlightLoop:
         touchdown = np.array([s in (LANDED, ESTOP) for s in self.state]) | landing  # where drones come down
         margin = self.m.spec.geofence.margin
         bounds = (self.m.fence_min[:2] + margin, self.m.fence_max[:2] - margin)
-        spots = landing_spots(pos, waiting, pos[touchdown, :2], airborne, descending=landing, bounds=bounds)
+        spots = landing_spots(pos, waiting, pos[touchdown, :2], airborne, descending=landing, bounds=bounds,
+                              prefer=np.where(waiting[:, None], self._spot, np.nan))
+        self._spot = np.where(waiting[:, None], spots, np.nan)
         has_spot = np.all(np.isfinite(spots), axis=1)
         off = np.linalg.norm(spots - pos[:, :2], axis=1)
         at_spot = has_spot & (off <= SPOT_TOLERANCE_M) | ~np.all(np.isfinite(pos), axis=1)
         for i in np.flatnonzero(waiting & has_spot & ~at_spot):
             if np.all(np.isfinite(self.last_sent[i])):
                 self.last_sent[i, :2] = spots[i]  # streamed by _stream_holds at the held altitude
+        for i in np.flatnonzero(waiting & ~has_spot & np.isfinite(pos).all(-1)):
+            if np.all(np.isfinite(self.last_sent[i])):
+                self.last_sent[i, :2] = pos[i, :2]  # no free spot now: stop where it is, not at a stale target
         for i in np.flatnonzero(may_descend(pos, waiting & at_spot, airborne)):
             self.state[i] = FLOCK  # streaming until the handover below
             self.land_drone(int(i), self._queue_reason, kind=self._queue_kind)

@@ -103,3 +103,41 @@ def test_spots_keep_their_clearances_on_random_flocks():
                 if j != i:
                     assert np.linalg.norm(s - spots[j]) >= SPOT_CLEARANCE_M - 1e-12
     assert moved > 50  # side-steps were exercised, not only drones already clear
+
+
+def _dist_to_segment(q, a, b):
+    v = b - a
+    u = 0.0 if not v.any() else float(np.clip(np.dot(q - a, v) / np.dot(v, v), 0.0, 1.0))
+    return float(np.linalg.norm(a + u * v - q))
+
+
+def test_a_free_target_from_last_tick_is_kept():
+    pos = np.array([[0.0, 0.0, 2.0]])
+    grounded = np.array([[0.0, 0.0]])
+    first = landing_spots(pos, np.array([True]), grounded, np.array([True]))[0]
+    assert np.allclose(first, [0.5, 0.0])  # the first ring point
+    kept = landing_spots(pos, np.array([True]), grounded, np.array([True]), prefer=np.array([[0.0, 0.75]]))[0]
+    assert np.allclose(kept, [0.0, 0.75])
+    taken = landing_spots(pos, np.array([True]), np.vstack([grounded, [[0.0, 0.9]]]), np.array([True]),
+                          prefer=np.array([[0.0, 0.75]]))[0]
+    assert not np.allclose(taken, [0.0, 0.75])  # no longer free: a new one is chosen
+
+
+def test_the_way_to_a_side_step_target_keeps_clear_of_drones_at_that_height():
+    pos = np.array([[0.0, 0.0, 2.0], [0.6, 0.0, 2.0], [0.6, 0.0, 0.5]])
+    waiting = np.array([True, False, False])
+    airborne = np.ones(3, bool)
+    spot = landing_spots(pos, waiting, np.array([[0.0, 0.0]]), airborne)[0]
+    assert np.isfinite(spot).all()
+    assert _dist_to_segment(pos[1, :2], pos[0, :2], spot) >= SIDESTEP_SEP_M  # not through drone 1
+    # a drone 1.5 m below (another layer, not descending) constrains neither the spot nor the way
+    low = landing_spots(pos[[0, 2]], waiting[[0, 2]], np.array([[0.0, 0.0]]), airborne[[0, 2]])[0]
+    assert np.allclose(low, [0.5, 0.0])
+
+
+def test_a_lone_drone_finds_a_spot_beside_a_dense_landed_field():
+    g = np.stack(np.meshgrid(np.arange(-3, 4) * 0.5, np.arange(-3, 4) * 0.5), -1).reshape(-1, 2)  # 7 x 7, 0.5 m
+    spot = landing_spots(np.array([[0.1, 0.1, 2.0]]), np.array([True]), g, np.array([True]))[0]
+    assert np.isfinite(spot).all()
+    assert np.min(np.linalg.norm(g - spot, axis=1)) >= SPOT_CLEARANCE_M
+    assert np.linalg.norm(spot - [0.1, 0.1]) > 1.25  # beyond the rings the old search stopped at
