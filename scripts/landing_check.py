@@ -2,6 +2,9 @@
 
 Run from the repository root: `python scripts/landing_check.py` (about 15 s). Prints, per run, the
 smallest distance between two drones (at least one airborne, and any two) during the land phase.
+`--wide` (about 2.5 min): 66 landings of the dense 30-drone paper flocks (both LLCs, SPC and PFC), 15 drones
+and hover9, and a summary line: the worst pair, how many runs came below dist_thr (0.20 m), how many took
+longer than 150 s (drones left waiting) and how many did not complete.
 """
 
 import sys
@@ -18,6 +21,16 @@ from cfflock.session import RunOptions, run_mission  # noqa: E402
 CASES = ([("missions/hover9.yaml", None, s) for s in range(6)]
          + [("missions/paper_obs3.yaml", 30, s) for s in range(3)]
          + [("missions/paper_obs11.yaml", 15, s) for s in range(2)])
+
+
+# (mission, drones, seed, llc, controller); None keeps the mission's own value
+WIDE = ([("missions/paper_obs3.yaml", 30, s, None, None) for s in range(20)]
+        + [(f"missions/paper_obs{k}.yaml", 30, s, None, None) for k in (11, 0) for s in range(10)]
+        + [("missions/paper_obs3.yaml", 30, s, "B", "spc") for s in range(5)]
+        + [("missions/paper_obs11.yaml", 30, s, "B", "pfc") for s in range(5)]
+        + [("missions/paper_obs3.yaml", 9, s, "B", "pfc") for s in range(5)]
+        + [("missions/paper_obs11.yaml", 15, s, None, None) for s in range(5)]
+        + [("missions/hover9.yaml", None, s, None, None) for s in range(6)])
 
 
 class LandingSpy(FlightLoop):
@@ -40,16 +53,23 @@ def main() -> None:
     import cfflock.session as session
 
     session.FlightLoop = LandingSpy
-    worst = 9.0
-    for path, n, seed in CASES:
+    wide = "--wide" in sys.argv[1:]
+    cases = WIDE if wide else [(p, n, s, None, None) for p, n, s in CASES]
+    worst, below, slow, failed = 9.0, 0, 0, 0
+    for path, n, seed, llc, ctl in cases:
         LandingSpy.found = {}
-        m = load_mission(path, drones=n, seed=seed) if n else load_mission(path, seed=seed)
+        m = load_mission(path, drones=n, seed=seed, llc=llc, controller=ctl)
         r = run_mission(m, RunOptions(log_dir=None))
         f = LandingSpy.found
         worst = min(worst, f["all"])
-        print(f"{path} drones={n or m.n} seed={seed}: {r.outcome}, landing min pair {f['air']:.3f} m "
-              f"(one airborne), {f['all']:.3f} m (any)", flush=True)
-    print(f"worst {worst:.3f} m")
+        below += f["all"] < m.thresholds.dist_thr
+        slow += r.mission_time > 150.0
+        failed += r.outcome != "completed"
+        extra = "".join(f" {k}={v}" for k, v in (("llc", llc), ("controller", ctl)) if v)
+        print(f"{path} drones={n or m.n} seed={seed}{extra}: {r.outcome}, landing min pair {f['air']:.3f} m "
+              f"(one airborne), {f['all']:.3f} m (any), mission {r.mission_time:.0f} s", flush=True)
+    print(f"worst {worst:.3f} m; {below} of {len(cases)} runs below dist_thr; {slow} longer than 150 s; "
+          f"{failed} not completed")
 
 
 if __name__ == "__main__":
