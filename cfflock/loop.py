@@ -290,12 +290,17 @@ class FlightLoop:
                     "t_recv": round(tr, 4), "drone": self.ids[i], "index": i,
                     "t_drone": round(float(b.t_drone[k]), 4), "pos": [round(float(v), 4) for v in b.pos[k]],
                     "vbat": round(float(b.vbat[k]), 3), "supervisor": int(b.supervisor[k])})
-        sel = np.flatnonzero(b.t_recv >= self.est_t[b.drone])  # late packets of a drone are dropped
-        d = b.drone[sel]
-        if len(d) > 1 and not (d[1:] > d[:-1]).all():  # a drone twice in one batch: its last packet wins
-            _, last = np.unique(d[::-1], return_index=True)
-            sel = np.sort(sel[len(d) - 1 - last])
+        in_time = b.t_recv >= self.est_t[b.drone]  # late packets of a drone are dropped
+        d = b.drone
+        if in_time.all() and (len(d) < 2 or (d[1:] > d[:-1]).all()):  # the usual batch: take it whole
+            sel = slice(None)
+        else:
+            sel = np.flatnonzero(in_time)
             d = b.drone[sel]
+            if len(d) > 1 and not (d[1:] > d[:-1]).all():  # a drone twice in one batch: its last packet wins
+                _, last = np.unique(d[::-1], return_index=True)
+                sel = np.sort(sel[len(d) - 1 - last])
+                d = b.drone[sel]
         idx = d
         pos = b.pos[sel]
         t_recv = b.t_recv[sel]

@@ -73,6 +73,7 @@ class MockRadio:
         self._links = [LinkInfo(LinkState.CLOSED)] * self.n
         self._up_key: tuple[LinkInfo, ...] = ()
         self._up = np.zeros(self.n, bool)
+        self._all_up = False
         self._next_log = 0.0
         self.faults = faults
         self.sent = {"position": 0, "hl": 0, "keepalive": 0, "lost": 0}
@@ -98,20 +99,29 @@ class MockRadio:
         fleet, n = self.fleet, self.n
         est = fleet.estimates()
         vb, sp = fleet.telemetry()
+        if self.faults is None and not self._loss and not self._jitter:
+            # the common case: every packet of this sample arrives at once, as one batch (no draws are skipped:
+            # without loss and jitter the slow path below draws nothing either)
+            up = self._up_mask()
+            t_recv = t + self._obs_lat
+            if self._all_up:
+                if self._last_obs_t.max() <= t_recv:
+                    self._last_obs_t[:] = t_recv
+                    b = EstimateBatch(np.arange(n), np.full(n, t_recv), np.full(n, t), est, vb, sp)
+                    heapq.heappush(self._inbox, (t_recv, next(self._seq), b))
+                    return
+            else:
+                idx = np.flatnonzero(up)
+                if len(idx) and self._last_obs_t[idx].max() <= t_recv:
+                    self._last_obs_t[idx] = t_recv
+                    m = len(idx)
+                    b = EstimateBatch(idx, np.full(m, t_recv), np.full(m, t), est[idx], vb[idx], sp[idx])
+                    heapq.heappush(self._inbox, (t_recv, next(self._seq), b))
+                    return
         lost = (self._rng.random(n) < self._loss).tolist() if self._loss else None
         delay = self._obs_lat + self._rng.uniform(0.0, self._jitter, n) if self._jitter else np.full(n, self._obs_lat)
         t_recv_all = np.maximum(t + delay, self._last_obs_t)  # a link delivers in order
         up = LinkState.UP
-        if self.faults is None and lost is None and not self._jitter:
-            # the common case: every packet of this sample arrives at once, as one batch
-            idx = np.flatnonzero(self._up_mask())
-            if len(idx) and (t_recv_all[idx] == t_recv_all[idx[0]]).all():
-                t_recv = float(t_recv_all[idx[0]])
-                self._last_obs_t[idx] = t_recv
-                m = len(idx)
-                b = EstimateBatch(idx, np.full(m, t_recv), np.full(m, t), est[idx], vb[idx], sp[idx])
-                heapq.heappush(self._inbox, (t_recv, next(self._seq), b))
-                return
         vbat, sup = vb.tolist(), sp.tolist()
         for i in range(n):
             if self._links[i].state is not up:
@@ -136,6 +146,7 @@ class MockRadio:
         if key != self._up_key:  # links change a few times per flight
             self._up_key = key
             self._up = np.array([ln.state is LinkState.UP for ln in key], bool)
+            self._all_up = bool(self._up.all())
         return self._up
 
     def _schedule(self, i: int, fn: Callable[[], None], lossy: bool = False) -> None:
