@@ -1,8 +1,9 @@
 """Safety rules as pure functions of arrays: what may be sent, and which drones must come down.
 
 No time, no radio: the caller passes the clock reading and the state, so every rule is testable alone.
-The per-row rules that run on every tick (sanitize, clamp, fence, jump) are small numba loops: as numpy
-expressions on 9×3 arrays they cost ~150 µs per tick in call overhead, more than the controller.
+The per-row rules that run on every tick (sanitize, clamp, fence, estimate acceptance, the fused
+decisions) are small numba loops: as numpy expressions on 9×3 arrays they cost ~150 µs per tick in call
+overhead, more than the controller.
 """
 
 from __future__ import annotations
@@ -129,25 +130,15 @@ def implausible_jump(prev: np.ndarray, new: np.ndarray, dt: np.ndarray, max_spee
                      margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Rows (m,3) whose new estimate is further from the previous one than the drone could fly, plus a
     noise margin; non-finite new rows count as jumps, rows without a previous estimate never do.
-    Returns (jump mask, distance)."""
-    new, prev = _rows(new), _rows(prev)
-    dt = _arr(dt, (len(new),))
-    jump, dist = np.empty(len(new), bool), np.empty(len(new))
-    _jump(prev, new, dt, float(max_speed), float(margin), jump, dist)
-    return jump, dist
-
-
-@njit(f"void({_R}, {_R}, float64[::1], float64, float64, boolean[::1], float64[::1])", cache=True, nogil=True)
-def _jump(prev, new, dt, max_speed, margin, jump, dist):  # pragma: no cover - compiled
-    for i in range(new.shape[0]):
-        v0 = new[i, 0] - prev[i, 0]
-        v1 = new[i, 1] - prev[i, 1]
-        v2 = new[i, 2] - prev[i, 2]
-        d = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # NaN without a previous estimate
-        dist[i] = d
-        known = math.isfinite(dt[i]) and _finite3(prev, i)
-        limit = max_speed * max(dt[i] if known else 0.0, 0.0) + margin
-        jump[i] = (known and not (d <= limit)) or not _finite3(new, i)
+    Returns (jump mask, distance). The tick runs this rule inside `accept_estimates`; this is its
+    stand-alone numpy form (the tests hold the compiled one to it)."""
+    new, prev, dt = np.asarray(new, float), np.asarray(prev, float), np.asarray(dt, float)
+    known = np.isfinite(dt) & np.isfinite(prev).all(-1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = new - prev
+        dist = np.sqrt((v * v).sum(-1))  # NaN without a previous estimate: never "<=", masked by `known`
+        jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
+    return jump | ~np.isfinite(new).all(-1), dist
 
 
 # codes of `accept_estimates`, in the order a rejection is explained
