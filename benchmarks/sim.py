@@ -33,9 +33,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import cfflock.loop as loop_mod  # noqa: E402
+import cfflock.flight.loop as loop_mod  # noqa: E402
+from cfflock.flight.session import RunOptions, run_mission  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
-from cfflock.session import RunOptions, run_mission  # noqa: E402
 
 GOALS = {9: 100.0, 30: 20.0}
 CRAZYSWARM2_RTF = 0.15

@@ -18,11 +18,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import cfflock.loop as L  # noqa: E402
-import cfflock.mock.radio as R  # noqa: E402
+import cfflock.flight.loop as L  # noqa: E402
 import cfflock.safety.layer as S  # noqa: E402
+import cfflock.sim.radio as R  # noqa: E402
+from cfflock.flight.session import RunOptions, run_mission  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
-from cfflock.session import RunOptions, run_mission  # noqa: E402
 
 PARTS = [
     (R.MockRadio, ("poll", "poll_batch", "send_positions", "truth", "keepalive"), "radio."),

@@ -31,7 +31,7 @@ def _parse_set(items: list[str] | None) -> dict[str, Any]:
 
 
 def _parse_faults(items: list[str] | None) -> list[Any]:
-    from cfflock.mock.faults import parse_fault_option
+    from cfflock.sim.faults import parse_fault_option
 
     return [parse_fault_option(s) for s in items or []]
 
@@ -99,7 +99,7 @@ def _print_result(res: Any, as_json: bool) -> None:
 
 
 def _run(args: argparse.Namespace, mode: str) -> int:
-    from cfflock.session import RunOptions, run_mission
+    from cfflock.flight.session import RunOptions, run_mission
 
     kw: dict[str, Any] = {"seed": args.seed}
     if mode == "sim":
@@ -167,7 +167,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from cfflock.replay import ReplayError, replay_command
+    from cfflock.log.reader import ReplayError, replay_command
 
     try:
         return replay_command(args)
@@ -217,12 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--repair", metavar="OUT.mcap", help="write an indexed copy of an unfinished log")
     r.set_defaults(func=cmd_replay)
 
-    for extra in ("cfflock.mock.vcf", "cfflock.bench"):
-        try:
-            mod = __import__(extra, fromlist=["register"])
-        except ImportError:
-            continue
-        mod.register(sub)
+    # registered explicitly: an import error in one fails the command loudly instead of hiding it
+    from cfflock.lab import bench
+    from cfflock.sim.vcf import server as vcf
+
+    vcf.register(sub)
+    bench.register(sub)
     return p
 
 

@@ -1,5 +1,20 @@
-"""Exceptions shared by every entry point, defined once so `python -m cfflock.cli` catches the same classes."""
+"""The user-mistake exceptions and exit codes shared by every entry point, defined once so that
+`python -m cfflock.cli` and `cfflock` catch the same classes."""
+
+#: exit codes of every command (README "Exit codes")
+EXIT_OK = 0
+EXIT_ABORTED = 1  # a safety rule or the operator ended the flight early
+EXIT_USAGE = 2  # a user mistake: a bad mission file, a bad flag, no Crazyradio
+EXIT_LOG_INCOMPLETE = 3  # the log lost records
 
 
 class UsageError(Exception):
-    """A bad flag or option value: one line, exit code 2."""
+    """A user mistake (a bad flag, option value or input file): one line on stderr, exit code 2."""
+
+
+class MissionError(UsageError):
+    """A mistake in a mission file or a command-line override, naming the file, line and key."""
+
+
+class LogError(UsageError):
+    """A log file or directory that cannot be read at all (a damaged log is recovered, not refused)."""

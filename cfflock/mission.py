@@ -207,7 +207,7 @@ class RadioConfig(_Model):
 
 
 class FaultSpec(_Model):
-    """One injected fault (mock radio / simulation only); interpreted by cfflock.mock.faults."""
+    """One injected fault (mock radio / simulation only); interpreted by cfflock.sim.faults."""
 
     kind: str
     t: Annotated[float, Field(ge=0)]
@@ -543,7 +543,7 @@ def _resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) -
 
 def _check_faults(spec: MissionFile, fail) -> None:
     try:
-        from cfflock.mock.faults import FAULT_KINDS
+        from cfflock.sim.faults import FAULT_KINDS
     except ImportError:  # the fault injector is optional at load time
         return
     for i, f in enumerate(spec.faults):

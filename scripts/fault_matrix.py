@@ -3,7 +3,7 @@
     python scripts/fault_matrix.py            # 3 seeds, 2 processes, rewrites the table in docs/safety.md
     python scripts/fault_matrix.py --seeds 0 1 --jobs 1 --out -   # print the table instead
 
-The scenarios and what each run must show are in cfflock.safety.matrix (the same as tests/test_faults.py).
+The scenarios and what each run must show are in cfflock.lab.matrix (the same as tests/test_faults.py).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from cfflock.safety import matrix as M
+from cfflock.lab import matrix as M
 
 START, END = "<!-- fault-matrix:start -->", "<!-- fault-matrix:end -->"
 KINDS = M.FAULT_KINDS + M.EXTRA_KINDS + ("none",)

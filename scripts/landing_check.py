@@ -14,9 +14,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from cfflock.loop import FlightLoop  # noqa: E402
+from cfflock.flight.loop import FlightLoop  # noqa: E402
+from cfflock.flight.session import RunOptions, run_mission  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
-from cfflock.session import RunOptions, run_mission  # noqa: E402
 
 CASES = ([("missions/hover9.yaml", None, s) for s in range(6)]
          + [("missions/paper_obs3.yaml", 30, s) for s in range(3)]
@@ -50,7 +50,7 @@ class LandingSpy(FlightLoop):
 
 
 def main() -> None:
-    import cfflock.session as session
+    import cfflock.flight.session as session
 
     session.FlightLoop = LandingSpy
     wide = "--wide" in sys.argv[1:]

@@ -7,8 +7,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from cfflock import bench
-from cfflock.bench import SHORT_TIMELINE, Plan, aggregate, comparable, markdown_table, run_plan
+from cfflock.lab import bench
+from cfflock.lab.bench import SHORT_TIMELINE, Plan, aggregate, comparable, markdown_table, run_plan
 
 TINY = Plan(obstacles=[3], drones=[4], llcs=["A"], controllers=["spc", "pfc"], seeds=[1],
             overrides={"timeline": SHORT_TIMELINE})
@@ -143,7 +143,7 @@ def test_claims_on_hand_made_rows() -> None:
 
 
 def test_llc_model_patch_changes_the_run_and_is_restored() -> None:
-    from cfflock.mock.llc import LLC_MODELS
+    from cfflock.sim.llc import LLC_MODELS
 
     before = LLC_MODELS["A"]
     spec = TINY.specs()[0]

@@ -19,10 +19,10 @@ import pytest
 
 from cfflock.clock import WallClock
 from cfflock.mission import load_mission
-from cfflock.mock.vcf import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 from cfflock.radio.base import SUP_LOCKED, LinkState, Radio
 from cfflock.radio.cflibradio import LOG_MAX_BYTES, MAIN_VARS, CflibRadio, log_block_bytes, period_ms
 from cfflock.radio.preflight import preflight, render
+from cfflock.sim.vcf.server import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 VCF_MISSION = ROOT / "missions" / "hover9-vcf.yaml"
@@ -270,7 +270,7 @@ def test_fly_hover9_end_to_end(tmp_path):
         # emergency-stop watchdog locks the landed drones (as supervisor.c does): LOCKED on the ground is expected
         assert set(tr["mode"]) <= {"LANDED", "LOCKED"}, tr["mode"]
         assert not any(tr["crashes"]) and max(p[2] for p in tr["pos"]) < 0.05, tr
-        from cfflock.replay import summarize
+        from cfflock.log.reader import summarize
 
         (log,) = list((tmp_path / "logs").rglob("*.mcap"))
         summ = summarize(log)

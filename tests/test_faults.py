@@ -1,6 +1,6 @@
 """Every fault kind, in hover, in transit and passing obstacles, over several seeds, judged on ground truth.
 
-The scenarios and the promises live in cfflock.safety.matrix (shared with scripts/fault_matrix.py, which
+The scenarios and the promises live in cfflock.lab.matrix (shared with scripts/fault_matrix.py, which
 writes the table in docs/safety.md): no pair of flying drones closer than 2 r_drone, no drone beyond the
 fence tolerance, every drone on the ground at the end (LOCKED only where an emergency stop is the rule),
 the right safety event, and the other drones fly on or land as the rule says.
@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cfflock.flight.session import RunOptions, run_mission
+from cfflock.lab import matrix as M
 from cfflock.mission import load_mission
-from cfflock.mock.faults import FAULT_KINDS, parse_fault_option
-from cfflock.safety import matrix as M
-from cfflock.session import RunOptions, run_mission
+from cfflock.sim.faults import FAULT_KINDS, parse_fault_option
 
 KINDS = M.FAULT_KINDS + M.EXTRA_KINDS + ("none",)
 def _case(kind: str, phase: str, seed: int):

@@ -5,9 +5,9 @@ import time
 import numpy as np
 import pytest
 
-from cfflock.mock.fleet import BatteryModel, DroneMode, SimFleet
-from cfflock.mock.llc import LLC_MODELS
-from cfflock.mock.noise import LpsNoise
+from cfflock.sim.fleet import BatteryModel, DroneMode, SimFleet
+from cfflock.sim.llc import LLC_MODELS
+from cfflock.sim.noise import LpsNoise
 
 B_HL_ACTIVE, B_HL_DONE, B_FLYING = 1 << 8, 1 << 9, 1 << 4
 B_LOCKED, B_CRASHED, B_CAN_FLY = 1 << 6, 1 << 7, 1 << 3

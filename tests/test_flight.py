@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from cfflock.cli import main
-from cfflock.loop import FlightLoop
+from cfflock.flight.loop import FlightLoop
+from cfflock.flight.session import RunOptions, run_mission
 from cfflock.mission import load_mission
-from cfflock.mock.fleet import DroneMode
-from cfflock.session import RunOptions, run_mission
+from cfflock.sim.fleet import DroneMode
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -39,7 +39,7 @@ class TruthSpy(FlightLoop):
 
 
 def _run_spy(mission):
-    import cfflock.session as session
+    import cfflock.flight.session as session
 
     spy: dict = {}
     orig = session.FlightLoop
@@ -155,7 +155,7 @@ def test_fly_mock_real_time_lands_and_logs(tmp_path):
     assert 9.0 < wall < 60.0  # real time: the mission takes ~10 s of wall clock
     files = list(logs.glob("*.mcap"))
     assert len(files) == 1 and not list(logs.glob("*.part"))
-    from cfflock.replay import summarize
+    from cfflock.log.reader import summarize
 
     s = summarize(files[0])
     assert s["outcome"] == "completed" and s["log_complete"]
@@ -179,7 +179,7 @@ def test_ctrl_c_lands_everyone_and_finishes_the_log(tmp_path):
     assert "Traceback" not in err
     files = list(logs.glob("*.mcap"))
     assert len(files) == 1
-    from cfflock.replay import summarize
+    from cfflock.log.reader import summarize
 
     s = summarize(files[0])
     assert s["outcome"] == "aborted" and "operator abort" in s["reason"]

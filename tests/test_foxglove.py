@@ -6,7 +6,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from cfflock import foxglove as fx
+from cfflock.log import foxglove as fx
 
 
 def _validator(schema):

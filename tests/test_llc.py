@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cfflock.mock.llc import LLC_MODELS, LLCModel
+from cfflock.sim.llc import LLC_MODELS, LLCModel
 
 
 def step_response(model: LLCModel, axis: int, size: float = 1.0, dt: float = 0.001, t_end: float = 6.0):

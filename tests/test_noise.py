@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cfflock.mock.noise import LpsNoise, PaperNoise
+from cfflock.sim.noise import LpsNoise, PaperNoise
 
 
 def test_paper_views_shape_and_independence():

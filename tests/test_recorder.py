@@ -13,7 +13,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from cfflock.recorder import Recorder, synthetic_run
+from cfflock.log.writer import Recorder, synthetic_run
 
 START = 1_700_000_000_000_000_000
 

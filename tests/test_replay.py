@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from cfflock import recorder as recmod
-from cfflock import replay
-from cfflock.recorder import Recorder, synthetic_run
-from cfflock.replay import ReplayError
+from cfflock.log import reader as replay
+from cfflock.log import writer as recmod
+from cfflock.log.reader import ReplayError
+from cfflock.log.writer import Recorder, synthetic_run
 
 START = 1_700_000_000_000_000_000
 
@@ -175,7 +175,7 @@ def test_list_runs_mixed_directory(logs, tmp_path):
 
 
 def test_plot_writes_png(logs, tmp_path):
-    from cfflock.plots import plot
+    from cfflock.log.plots import plot
 
     _, big, _ = logs
     out = plot(big["path"], tmp_path / "run.png")
@@ -205,7 +205,7 @@ def test_replay_command(logs, tmp_path, capsys):
 
 KILL_CHILD = textwrap.dedent("""
     import sys, time
-    from cfflock.recorder import Recorder
+    from cfflock.log.writer import Recorder
     rec = Recorder(sys.argv[1], "killme")
     t0 = time.monotonic()
     print(t0, rec.path, flush=True)

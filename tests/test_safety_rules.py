@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cfflock.lab.matrix import HOVER9
 from cfflock.mission import load_mission
 from cfflock.radio.base import SUP_CAN_FLY, SUP_LOCKED, LinkState
 from cfflock.safety import rules
 from cfflock.safety.layer import FENCE_HOLD_S, INVALID_HOLD_S, SafetyLayer, Snapshot
-from cfflock.safety.matrix import HOVER9
 
 LO, HI = np.array([-2.5, -2.5, 0.0]), np.array([2.5, 2.5, 2.8])
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from cfflock.clock import SimClock
 from cfflock.mission import load_mission
-from cfflock.mock.radio import MockRadio
 from cfflock.radio.base import Estimate, EstimateBatch
+from cfflock.sim.radio import MockRadio
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 
@@ -50,7 +50,7 @@ def test_mock_batch_equals_its_per_packet_poll():
 
 
 def test_ingest_keeps_the_last_packet_of_a_drone_seen_twice(monkeypatch):
-    from cfflock.session import RunOptions, run_mission
+    from cfflock.flight.session import RunOptions, run_mission
 
     m = load_mission(MISSIONS / "paper_obs0.yaml", drones=4)
     seen = {}
@@ -65,7 +65,7 @@ def test_ingest_keeps_the_last_packet_of_a_drone_seen_twice(monkeypatch):
         return EstimateBatch.concat([b, late])
 
     monkeypatch.setattr(MockRadio, "poll_batch", doubled)
-    from cfflock import loop as loop_mod
+    from cfflock.flight import loop as loop_mod
 
     grabbed = {}
     orig = loop_mod.FlightLoop._ingest

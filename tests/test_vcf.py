@@ -21,10 +21,10 @@ from cflib.crazyflie.param import ParamTocElement
 from cflib.crazyflie.swarm import CachedCfFactory, Swarm
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
-from cfflock.mock import crtp
-from cfflock.mock.fleet import SimFleet
-from cfflock.mock.llc import LLC_MODELS
-from cfflock.mock.vcf import (
+from cfflock.sim.fleet import SimFleet
+from cfflock.sim.llc import LLC_MODELS
+from cfflock.sim.vcf import crtp
+from cfflock.sim.vcf.server import (
     VAR_BASE,
     VirtualFleet,
     grid_starts,
@@ -401,7 +401,7 @@ def test_delay_drop_and_scheduled_faults_over_raw_udp():
     """Faults at the CRTP level, seen by a bare UDP client (in-process fleet: no rate is measured here)."""
     import socket
 
-    from cfflock.mock.vcf import free_base_port
+    from cfflock.sim.vcf.server import free_base_port
 
     base = free_base_port(2)
     with VirtualFleet(2, base) as vf, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

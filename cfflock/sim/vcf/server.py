@@ -37,11 +37,11 @@ from typing import Any
 
 import numpy as np
 
-from cfflock.mock import crtp
-from cfflock.mock.crtp import LOG_TOC, PARAM_INDEX, PARAM_TOC
-from cfflock.mock.fleet import DroneMode, SimFleet
-from cfflock.mock.llc import LLC_MODELS
-from cfflock.mock.noise import LpsNoise
+from cfflock.sim.fleet import DroneMode, SimFleet
+from cfflock.sim.llc import LLC_MODELS
+from cfflock.sim.noise import LpsNoise
+from cfflock.sim.vcf import crtp
+from cfflock.sim.vcf.crtp import LOG_TOC, PARAM_INDEX, PARAM_TOC
 
 DEFAULT_BASE_PORT = 19850
 FAULT_KINDS = ("close", "silent", "delay", "drop")
@@ -925,7 +925,7 @@ def _run_vcf(args: argparse.Namespace) -> int:
     names = None
     if args.mission:
         from cfflock.mission import load_mission
-        from cfflock.mock.radio import build_fleet
+        from cfflock.sim.radio import build_fleet
 
         m = load_mission(args.mission, llc=args.llc, seed=args.seed)
         count = args.count if args.count is not None else m.n

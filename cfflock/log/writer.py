@@ -7,7 +7,7 @@ Why it looks like this:
   ``writer.flush()`` + ``os.fsync()`` every ``flush_interval_s`` so a SIGKILL loses at most that much
   (the Python writer otherwise keeps up to 1 MiB in memory and the header in an 8 KiB buffer).
 * The file is ``*.mcap.part`` until ``finish()`` succeeded, then renamed to ``*.mcap``: an unfinished
-  log is obvious from its name, and ``cfflock.replay`` recovers it by a linear scan.
+  log is obvious from its name, and ``cfflock.log.reader`` recovers it by a linear scan.
 * JSON has no inf/NaN: every non-finite float is written as ``null`` (documented in docs/logging.md).
 
 Memory: the deque is bounded (``queue_max`` messages); the mcap Writer keeps one ChunkIndex and the
@@ -32,8 +32,8 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from . import __version__
-from .foxglove import FOXGLOVE_SCHEMAS, log_message
+from cfflock import __version__
+from cfflock.log.foxglove import FOXGLOVE_SCHEMAS, log_message
 
 LOG_VERSION = "1.0"  # cfflock_log_version: bump the major on incompatible payload changes
 
@@ -421,7 +421,7 @@ def synthetic_run(rec: Recorder, duration_s: float = 4.0, n: int = 9, rate_hz: f
                   close: bool = True) -> dict:
     """Feed ``rec`` a plausible flock run (all topics) as fast as possible; for tests, benchmarks and
     a demo log to open in Foxglove. Returns what was logged (counts, violation times) for checks."""
-    from .foxglove import frame_transforms, log_message, scene_update
+    from cfflock.log.foxglove import frame_transforms, log_message, scene_update
 
     rng = np.random.default_rng(seed)
     names = [f"cf{i + 1}" for i in range(n)]

@@ -34,7 +34,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from .recorder import LOG_VERSION
+from cfflock.log.writer import LOG_VERSION
 
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_LIMIT = 256 * 2**20  # garbage lengths -> error instead of a huge allocation
@@ -807,7 +807,7 @@ def replay_command(args) -> int:
         elif not getattr(args, "watch", False):
             con.print(render_summary(s))
         if getattr(args, "plot", None):
-            from .plots import plot
+            from cfflock.log.plots import plot
             plot(target, args.plot)
             con.print(f"plot written to {args.plot}")
         if getattr(args, "watch", False):
@@ -824,7 +824,7 @@ def _watch(path: Path, speed: float, con) -> None:
     from rich.live import Live
 
     try:
-        from .dashboard import render_frame  # written elsewhere; optional here
+        from cfflock.dashboard import render_frame  # written elsewhere; optional here
     except Exception:
         render_frame = _simple_frame
     t0_wall = time.monotonic()

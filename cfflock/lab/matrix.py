@@ -17,7 +17,7 @@ from unittest.mock import patch
 
 import numpy as np
 
-from cfflock.mock.faults import FAULT_KINDS
+from cfflock.sim.faults import FAULT_KINDS
 
 ROOT = Path(__file__).resolve().parents[2]
 HOVER9 = ROOT / "missions" / "hover9.yaml"
@@ -187,11 +187,11 @@ class CaseResult:
 
 
 def build(mission: Any, extra_faults: list[Any]) -> tuple[Any, Any, Any]:
-    """Wire clock, injector, radio and loop exactly as `cfflock.session.run_mission` does in sim mode."""
+    """Wire clock, injector, radio and loop exactly as `cfflock.flight.session.run_mission` does in sim mode."""
     from cfflock.clock import SimClock
-    from cfflock.loop import FlightLoop
-    from cfflock.mock.faults import FaultInjector
-    from cfflock.session import PaperObserver, make_radio
+    from cfflock.flight.loop import FlightLoop
+    from cfflock.flight.session import PaperObserver, make_radio
+    from cfflock.sim.faults import FaultInjector
 
     clock = SimClock()
     faults = list(mission.spec.faults) + list(extra_faults)
@@ -206,7 +206,7 @@ def run_case(kind: str, phase: str, seed: int, *, tweak: Callable[[Any], None] |
              overrides: dict[str, Any] | None = None) -> CaseResult:
     """Fly `phase` with `kind` injected and judge it; `tweak(loop)` may patch the loop before it runs."""
     from cfflock.mission import FaultSpec, load_mission
-    from cfflock.mock.fleet import DroneMode
+    from cfflock.sim.fleet import DroneMode
 
     ph = PHASES[phase]
     mission = load_mission(ph.mission, drones=ph.drones, seed=seed,
@@ -227,7 +227,7 @@ def run_case(kind: str, phase: str, seed: int, *, tweak: Callable[[Any], None] |
         tweak(loop)
     spy = TruthSpy(radio, mission.fence_min, mission.fence_max, on_tick)
     if kind == "nonfinite_controller":
-        with patch("cfflock.loop.controller_batch", _nan_controller(loop, ids.index(ph.drone), ph.t, ph.t + 2.0)):
+        with patch("cfflock.flight.loop.controller_batch", _nan_controller(loop, ids.index(ph.drone), ph.t, ph.t + 2.0)):
             res = loop.run()
     else:
         res = loop.run()
@@ -254,8 +254,8 @@ def settle(loop: Any, radio: Any) -> None:
 
 
 def _nan_controller(loop: Any, i: int, t0: float, t1: float) -> Callable[..., np.ndarray]:
-    """A controller that outputs NaN for drone `i` during [t0, t1) (patched into cfflock.loop)."""
-    import cfflock.loop as loop_mod
+    """A controller that outputs NaN for drone `i` during [t0, t1) (patched into cfflock.flight.loop)."""
+    import cfflock.flight.loop as loop_mod
 
     real = loop_mod.controller_batch
 

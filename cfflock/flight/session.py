@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from cfflock.clock import SimClock, WallClock
-from cfflock.loop import FlightLoop, Observer, RunResult
+from cfflock.flight.loop import FlightLoop, Observer, RunResult
 from cfflock.mission import Mission
 from cfflock.radio.base import Radio
 
@@ -21,7 +21,7 @@ class PaperObserver(Observer):
     """The paper's sensing: each observer sees every drone with its own clipped Gaussian offset."""
 
     def __init__(self, mission: Mission, seed: int) -> None:
-        from cfflock.mock.noise import PaperNoise
+        from cfflock.sim.noise import PaperNoise
 
         nz = mission.spec.sim.noise
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EC]))
@@ -45,7 +45,7 @@ class RunOptions:
 
 def make_radio(mission: Mission, mode: str, clock: Any, injector: Any) -> Radio:
     if mode in ("sim", "mock"):
-        from cfflock.mock.radio import MockRadio
+        from cfflock.sim.radio import MockRadio
 
         return MockRadio(mission, clock, faults=injector)
     from cfflock.radio.cflibradio import CflibRadio
@@ -58,7 +58,7 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
     injector = None
     faults = list(mission.spec.faults) + list(opts.faults or [])
     if faults:
-        from cfflock.mock.faults import FaultInjector
+        from cfflock.sim.faults import FaultInjector
 
         injector = FaultInjector(mission, faults, clock)
     radio = opts.radio or make_radio(mission, opts.mode, clock, injector)
@@ -66,7 +66,7 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
         mission.spec.sim.noise.mode == "paper" and opts.mode != "real") else None
     rec = None
     if opts.log_dir is not None:
-        from cfflock.recorder import Recorder
+        from cfflock.log.writer import Recorder
 
         rec = Recorder(opts.log_dir, mission.name)
     loop = FlightLoop(mission, radio, clock, recorder=rec, observer=observer, on_frame=opts.on_frame,

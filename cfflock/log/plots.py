@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .replay import DEFAULT_THRESHOLDS, ReplayError, _guard, _load, _num
+from cfflock.log.reader import DEFAULT_THRESHOLDS, ReplayError, _guard, _load, _num
 
 _PHASE_COLORS = {"preflight": "#dddddd", "takeoff": "#cfe8ff", "flock": "#ffffff", "land": "#ffe9c7",
                  "landed": "#eeeeee", "aborted": "#ffc9c9"}

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-MISSION_DIR = Path(__file__).resolve().parent.parent / "missions"
+MISSION_DIR = Path(__file__).resolve().parents[2] / "missions"
 OBSTACLES = (0, 3, 11)
 DRONES = (4, 9, 15, 30)
 LLCS = ("A", "B")
@@ -96,7 +96,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     if spec.llc_model:
         row["llc_model"] = dict(spec.llc_model)
     try:
-        from cfflock.session import RunOptions, run_mission
+        from cfflock.flight.session import RunOptions, run_mission
 
         m = spec.load()
         cpu0 = time.process_time()
@@ -133,7 +133,7 @@ def _patched_llc(name: str, fields: dict[str, float]) -> Iterator[None]:
         return
     from dataclasses import replace
 
-    from cfflock.mock import llc
+    from cfflock.sim import llc
 
     old = llc.LLC_MODELS[name]
     llc.LLC_MODELS[name] = replace(old, **fields)
@@ -437,7 +437,7 @@ def register(sub: Any) -> None:
     b.add_argument("--dask", metavar="ADDRESS", help="run on an existing Dask scheduler, e.g. tcp://host:8786")
     b.add_argument("--llc-model", action="append", metavar="FIELD=VALUE",
                    help="diagnostic: change the mock LLC model of the selected LLC(s), e.g. zeta_xy=0.35 "
-                        "(fields of cfflock.mock.llc.LLCModel)")
+                        "(fields of cfflock.sim.llc.LLCModel)")
     b.add_argument("--no-figure", action="store_true", help="skip the PNG figure")
     b.add_argument("--from", dest="from_runs", metavar="RUNS.jsonl",
                    help="do not run: re-aggregate the rows of an earlier bench (table, claims, figure)")
@@ -462,7 +462,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     llc_model: dict[str, float] = {}
     from dataclasses import fields as dc_fields
 
-    from cfflock.mock.llc import LLCModel
+    from cfflock.sim.llc import LLCModel
 
     known = {f.name for f in dc_fields(LLCModel)}
     for item in args.llc_model or []:
@@ -532,7 +532,7 @@ def write_outputs(out: Path, plan: Plan, rows: list[dict[str, Any]], meta: dict[
     (out / "claims.md").write_text(f"<!-- {meta['command']} -->\n\n" + claims_markdown(aggs))
     (out / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     if figure:
-        from cfflock.bench_plot import plot_metrics
+        from cfflock.lab.bench_plot import plot_metrics
 
         plot_metrics(aggs, out / "metrics.png", title=meta["command"])
     return aggs
@@ -560,7 +560,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         plan = plan_from_args(args)
         validate(plan)  # MissionError / UsageError -> one line, exit 2 (cli.main)
         specs = plan.specs()
-        import cfflock.session  # noqa: F401 - forked workers then share the parent's code, not a later edit
+        import cfflock.flight.session  # noqa: F401 - forked workers then share the parent's code, not a later edit
 
         executor, close, where = make_executor(args)
         con.print(f"bench: {len(specs)} runs ({len(specs) // len(plan.seeds)} cells × {len(plan.seeds)} seeds) "
@@ -630,7 +630,7 @@ def _git_state() -> dict[str, Any]:
     """The code version that produced the numbers (a run is only reproducible against it)."""
     import subprocess
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "cfflock", "missions"],

@@ -17,14 +17,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cfflock.clock import Clock
-from cfflock.mock.fleet import SimFleet
-from cfflock.mock.llc import LLC_MODELS
-from cfflock.mock.noise import LpsNoise
 from cfflock.radio.base import Estimate, EstimateBatch, LinkInfo, LinkState
+from cfflock.sim.fleet import SimFleet
+from cfflock.sim.llc import LLC_MODELS
+from cfflock.sim.noise import LpsNoise
 
 if TYPE_CHECKING:
     from cfflock.mission import Mission
-    from cfflock.mock.faults import FaultInjector
+    from cfflock.sim.faults import FaultInjector
 
 
 def build_fleet(mission: Mission, rng: np.random.Generator) -> SimFleet:

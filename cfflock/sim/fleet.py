@@ -23,9 +23,9 @@ from enum import IntEnum
 
 import numpy as np
 
-from cfflock.mock.kernels import integrate, telemetry
-from cfflock.mock.llc import LLC_MODELS, LLCModel
-from cfflock.mock.noise import LpsNoise
+from cfflock.sim.kernels import integrate, telemetry
+from cfflock.sim.llc import LLC_MODELS, LLCModel
+from cfflock.sim.noise import LpsNoise
 
 G = 9.81
 WDT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE

@@ -1,6 +1,6 @@
 """CRTP packet helpers and the virtual Crazyflie's TOCs (cflib-notes §6).
 
-Pure functions over bytes: no sockets, no time. The virtual fleet (`cfflock.mock.vcf`) builds every reply
+Pure functions over bytes: no sockets, no time. The virtual fleet (`cfflock.sim.vcf.server`) builds every reply
 with these, and the tests use them to talk to a drone without cflib. Integers are little-endian, as on
 the Crazyflie.
 """

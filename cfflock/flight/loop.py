@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from cfflock import foxglove
 from cfflock import metrics as flock_metrics
 from cfflock.clock import Clock
 from cfflock.controller import controller_batch
 from cfflock.landing import SPOT_TOLERANCE_M, landing_spots, may_descend
+from cfflock.log import foxglove
 from cfflock.mission import Mission
 from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, EstimateBatch, LinkState, Radio
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
