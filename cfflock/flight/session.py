@@ -1,4 +1,8 @@
-"""Wiring one run: mission + radio + clock + recorder + loop. The CLI and the bench call `run_mission`."""
+"""Wiring one run: mission + clock + radio + faults + recorder + observers + loop, in one place.
+
+The CLI and the bench call `run_mission`. Whatever a caller wants to see or change in a run goes through
+`RunOptions` (observers, a controller, a radio and its clock, an LLC model); nothing reaches into the loop.
+"""
 
 from __future__ import annotations
 
@@ -6,29 +10,21 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from cfflock.clock import SimClock, WallClock
-from cfflock.flight.loop import FlightLoop, Observer, RunResult
+from cfflock.clock import Clock, SimClock, WallClock
+from cfflock.flight.control import Controller, PaperViews, mission_controller
+from cfflock.flight.loop import FlightLoop, Step
+from cfflock.flight.observers import FrameSink, Observer, RecorderSink
+from cfflock.flight.result import RunResult
 from cfflock.mission import Mission
 from cfflock.radio.base import Radio
 
+if TYPE_CHECKING:
+    from cfflock.sim.llc import LLCModel
 
-class PaperObserver(Observer):
-    """The paper's sensing: each observer sees every drone with its own clipped Gaussian offset."""
-
-    def __init__(self, mission: Mission, seed: int) -> None:
-        from cfflock.sim.noise import PaperNoise
-
-        nz = mission.spec.sim.noise
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EC]))
-        self.noise = PaperNoise(mission.n, sigma=nz.sigma, clip_sigma=nz.clip_sigma, hold_s=nz.hold_s, rng=rng)
-
-    def views(self, est: np.ndarray, t: float) -> np.ndarray:
-        return self.noise.views(est, t)
+__all__ = ["RunOptions", "RunResult", "make_radio", "run_mission"]
 
 
 @dataclass
@@ -40,38 +36,56 @@ class RunOptions:
     on_frame: Callable[[dict[str, Any]], None] | None = None
     on_preflight: Callable[[Any], None] | None = None  # receives the go/no-go report before take-off
     handle_sigint: bool = False
-    radio: Radio | None = None  # injected (tests, vcf)
+    radio: Radio | None = None  # injected (tests, vcf); built on `clock`
+    clock: Clock | None = None  # the clock an injected radio runs on; default SimClock (sim) or WallClock
+    controller: Controller | None = None  # default: the mission's SPC/PFC batch call
+    observers: list[Observer] = field(default_factory=list)  # after the run's own, in this order
+    llc_model: LLCModel | None = None  # the simulated drones' LLC instead of the mission's `sim.llc` entry
+    time_steps: bool = False  # each step's wall time in TickRecord.step_s (benchmarks/tick_split.py)
 
 
-def make_radio(mission: Mission, mode: str, clock: Any, injector: Any) -> Radio:
+def make_radio(mission: Mission, mode: str, clock: Clock, injector: Any = None,
+               llc_model: LLCModel | None = None) -> Radio:
+    """The mock radio over simulated drones (sim, mock), or cflib (real)."""
     if mode in ("sim", "mock"):
         from cfflock.sim.radio import MockRadio
 
-        return MockRadio(mission, clock, faults=injector)
+        return MockRadio(mission, clock, faults=injector, llc=llc_model)
     from cfflock.radio.cflibradio import CflibRadio
 
     return CflibRadio(mission, clock)
 
 
 def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
-    clock = SimClock() if opts.mode == "sim" else WallClock()
+    clock = opts.clock or (SimClock() if opts.mode == "sim" else WallClock())
+    controller = opts.controller or mission_controller(mission)
+    observers: list[Observer] = []
+    steps: list[Step] = []
     injector = None
     faults = list(mission.spec.faults) + list(opts.faults or [])
     if faults:
         from cfflock.sim.faults import FaultInjector
 
         injector = FaultInjector(mission, faults, clock)
-    radio = opts.radio or make_radio(mission, opts.mode, clock, injector)
-    observer = PaperObserver(mission, mission.seed) if (
+        controller = injector.wrap_controller(controller)
+        observers.append(injector)
+        steps = injector.loop_steps()
+    radio = opts.radio or make_radio(mission, opts.mode, clock, injector, opts.llc_model)
+    views = PaperViews(mission, mission.seed) if (
         mission.spec.sim.noise.mode == "paper" and opts.mode != "real") else None
     rec = None
     if opts.log_dir is not None:
         from cfflock.log.writer import Recorder
 
         rec = Recorder(opts.log_dir, mission.name)
-    loop = FlightLoop(mission, radio, clock, recorder=rec, observer=observer, on_frame=opts.on_frame,
-                      record_every=opts.record_every, injector=injector, mode=opts.mode,
-                      on_preflight=opts.on_preflight)
+        sink = RecorderSink(rec, mission, opts.record_every)
+        sink.log_mission(opts.mode)
+        observers.append(sink)
+    if opts.on_frame is not None:
+        observers.append(FrameSink(opts.on_frame, mission))
+    loop = FlightLoop(mission, radio, clock, controller=controller, views=views,
+                      observers=[*observers, *opts.observers], log=None if rec is None else rec.log,
+                      extra_steps=steps, time_steps=opts.time_steps, on_preflight=opts.on_preflight)
     old_handler = None
     if opts.handle_sigint and threading.current_thread() is threading.main_thread():
         def on_sigint(signum: int, frame: Any) -> None:
@@ -99,4 +113,3 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
             if result is not None:
                 result.log_path = str(path)
                 result.log_complete = bool(rec.complete)
-

@@ -1,37 +1,30 @@
 """Fault injection for simulated drones and for the ground station itself.
 
-Faults come from a mission's `faults:` list or from `--fault kind@t[:drone][:key=value,...]`. The mock
-radio asks the injector about every estimate and command; the loop asks it before the controller runs
-and after each tick. Every fault is a window [t, t + duration) (duration omitted: for good), so runs
-stay deterministic for a given seed.
+Faults come from a mission's `faults:` list or from `--fault kind@t[:drone][:key=value,...]` (the one
+grammar, `cfflock.vocab.parse_fault`). They wrap what the loop already calls instead of being hooks in
+it: the mock radio asks the injector about every estimate and command, `wrap_controller` wraps the
+controller callable (controller_exception), and `loop_steps` gives the loop one more step at the end of
+its tick (loop_stall: the ground station freezes). The injector learns mission time 0 as an observer
+(`on_start`). Every fault is a window [t, t + duration) (duration omitted: for good), so runs stay
+deterministic for a given seed.
 """
 
 from __future__ import annotations
 
 import math
-import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cfflock.errors import UsageError
 from cfflock.radio.base import LinkInfo, LinkState
+from cfflock.vocab import DRONE_FAULTS, FAULT_KINDS, parse_fault
 
 if TYPE_CHECKING:
     from cfflock.mission import FaultSpec, Mission
 
-FAULT_KINDS = (
-    "link_drop",  # the link dies (socket closed): LOST, no data either way
-    "silent_link",  # bound but mute: link looks up, no estimates, commands vanish
-    "estimate_freeze",  # estimates keep coming with the position frozen
-    "estimate_outliers",  # jumps of `magnitude` m with probability `rate` per estimate
-    "nonfinite_estimate",  # NaN positions
-    "latency_spike",  # `magnitude` s of extra latency both ways
-    "packet_loss",  # drop with probability `rate` both ways
-    "battery_sag",  # the battery reads `magnitude` V lower
-    "controller_exception",  # the controller raises while active
-    "loop_stall",  # the ground station freezes for `magnitude` s once
-)
-DRONE_FAULTS = FAULT_KINDS[:8]
+__all__ = ["DRONE_FAULTS", "FAULT_KINDS", "FaultInjector", "InjectedFault", "parse_fault_option"]
 
 
 class InjectedFault(RuntimeError):
@@ -40,27 +33,11 @@ class InjectedFault(RuntimeError):
 
 def parse_fault_option(spec: str) -> FaultSpec:
     """`kind@t[:drone][:key=value,...]`, e.g. `link_drop@20:cf03:duration=2`. Raises UsageError."""
-    from cfflock.errors import UsageError
     from cfflock.mission import FaultSpec
 
+    f = parse_fault(spec)
     try:
-        head, *rest = spec.split(":")
-        kind, t = head.split("@")
-        fields: dict[str, Any] = {"kind": kind, "t": float(t)}
-        for part in rest:
-            if "=" in part:
-                for kv in part.split(","):
-                    k, v = kv.split("=")
-                    fields[k] = float(v)
-            elif part:
-                fields["drone"] = part
-    except ValueError:
-        raise UsageError(f"--fault {spec!r}: expected kind@t[:drone][:key=value,...], "
-                         f"e.g. link_drop@20:cf03:duration=2") from None
-    if kind not in FAULT_KINDS:
-        raise UsageError(f"--fault {spec!r}: unknown kind {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
-    try:
-        return FaultSpec(**fields)
+        return FaultSpec(kind=f.kind, t=f.t, drone=f.drone, **f.fields)
     except Exception as exc:  # pydantic ValidationError
         raise UsageError(f"--fault {spec!r}: {str(exc).splitlines()[-1].strip()}") from None
 
@@ -70,14 +47,17 @@ class FaultInjector:
         self.clock = clock
         self.ids = [d.id for d in mission.drones]
         self.faults = list(faults)
-        self.t0: float | None = None  # mission time 0 on the clock, set by the loop's first tick
+        self.t0: float | None = None  # mission time 0 on the clock (`on_start`); no fault acts before it
         self.rng = np.random.default_rng(np.random.SeedSequence([mission.seed, 0xFA17]))
         self._frozen: dict[int, np.ndarray] = {}
         self._stalled: set[int] = set()
-        self._sagged: set[int] = set()
-        for f in self.faults:
-            if f.drone is None and f.kind in DRONE_FAULTS:
-                pass  # a drone fault without a drone applies to every drone
+
+    # ------------------------------------------------------------------ the loop's observer
+    def on_start(self, t_start: float) -> None:
+        self.t0 = t_start
+
+    def on_tick(self, rec: Any) -> None:
+        pass
 
     # ------------------------------------------------------------------ helpers
     def _mt(self, t_clock: float) -> float:
@@ -140,21 +120,26 @@ class FaultInjector:
         spike = self._active("latency_spike", i, t)
         return (spike[0].magnitude or 0.3) if spike else 0.0, False
 
-    # ------------------------------------------------------------------ ground-station hooks
-    def before_controller(self, t: float) -> None:
-        if self.t0 is None:
-            return
-        if self._active("controller_exception", None, self.t0 + t):
-            raise InjectedFault(f"injected controller exception at t = {t:.2f} s")
+    # ------------------------------------------------------------------ the ground station
+    def wrap_controller(self, controller: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
+        """The controller, raising InjectedFault while a controller_exception fault is active."""
 
-    def after_tick(self, loop: Any, t: float) -> None:
-        if self.t0 is None:
-            self.t0 = loop.t_start
+        def faulty(t: float, idx: np.ndarray, views: np.ndarray, target: np.ndarray,
+                   obstacles: np.ndarray) -> np.ndarray:
+            if self.t0 is not None and self._active("controller_exception", None, self.t0 + t):
+                raise InjectedFault(f"injected controller exception at t = {t:.2f} s")
+            return controller(t, idx, views, target, obstacles)
+
+        return faulty
+
+    def loop_steps(self) -> list[tuple[str, Callable[[float], None]]]:
+        """Steps for the end of the loop's tick: loop_stall, if the run has one."""
+        return [("loop_stall", self.stall)] if any(f.kind == "loop_stall" for f in self.faults) else []
+
+    def stall(self, t: float) -> None:
+        """Freeze the ground station once per loop_stall fault that is due: its clock runs on meanwhile
+        (simulated time jumps, a wall clock is slept through)."""
         for k, f in enumerate(self.faults):
             if f.kind == "loop_stall" and k not in self._stalled and t >= f.t:
                 self._stalled.add(k)
-                stall = f.magnitude or 1.0
-                if hasattr(self.clock, "advance"):
-                    self.clock.advance(stall)
-                else:
-                    time.sleep(stall)
+                self.clock.sleep_until(self.clock.now() + (f.magnitude or 1.0))

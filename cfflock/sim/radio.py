@@ -19,7 +19,7 @@ import numpy as np
 from cfflock.clock import Clock
 from cfflock.radio.base import Estimate, EstimateBatch, LinkInfo, LinkState
 from cfflock.sim.fleet import SimFleet
-from cfflock.sim.llc import LLC_MODELS
+from cfflock.sim.llc import LLC_MODELS, LLCModel
 from cfflock.sim.noise import LpsNoise
 
 if TYPE_CHECKING:
@@ -27,13 +27,15 @@ if TYPE_CHECKING:
     from cfflock.sim.faults import FaultInjector
 
 
-def build_fleet(mission: Mission, rng: np.random.Generator) -> SimFleet:
+def build_fleet(mission: Mission, rng: np.random.Generator, llc: LLCModel | None = None) -> SimFleet:
     """The simulated drones of a mission, on the ground at their spawn points.
 
-    The sensor gets its own generator (spawned from `rng`), so the noise mode never changes the LLC's
-    process-noise draws and paper-vs-lps comparisons stay paired per seed."""
+    `llc` replaces the mission's `sim.llc` table entry (the bench's "what if the LLC overshot more"); the
+    mission's `sim.accel_noise` still applies on top. The sensor gets its own generator (spawned from
+    `rng`), so the noise mode never changes the LLC's process-noise draws and paper-vs-lps comparisons stay
+    paired per seed."""
     sim = mission.spec.sim
-    llc = LLC_MODELS[sim.llc]
+    llc = LLC_MODELS[sim.llc] if llc is None else llc
     if sim.accel_noise is not None:
         from dataclasses import replace
 
@@ -53,12 +55,12 @@ class MockRadio:
     """Implements `cfflock.radio.base.Radio` over simulated drones."""
 
     def __init__(self, mission: Mission, clock: Clock, seed: int | None = None,
-                 faults: FaultInjector | None = None) -> None:
+                 faults: FaultInjector | None = None, llc: LLCModel | None = None) -> None:
         seq = np.random.SeedSequence(mission.seed if seed is None else seed)
         fleet_ss, link_ss = seq.spawn(2)
         self.mission = mission
         self.clock = clock
-        self.fleet = build_fleet(mission, np.random.default_rng(fleet_ss))
+        self.fleet = build_fleet(mission, np.random.default_rng(fleet_ss), llc)
         self.n = mission.n
         self._rng = np.random.default_rng(link_ss)
         lat = mission.spec.sim.latency

@@ -1,0 +1,266 @@
+"""The ground station's view of every drone and the rules that move it from state to state.
+
+Estimates come in (`ingest`), the state machine advances on them (`update`), the timeline and the safety
+layer's actions move drones (`take_off`, `join_flock`, `apply`), and a landing flock goes down column by
+column through the landing queue (`queue_landing`, `release_landings`), each drone handed over to its
+high-level commander (`land_drone`). Everything here talks to the radio only through `Radio`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cfflock.flight.journal import Journal
+from cfflock.landing import SPOT_TOLERANCE_M, landing_spots, may_descend
+from cfflock.mission import Mission
+from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, EstimateBatch, LinkState, Radio
+from cfflock.safety.layer import Action, SafetyLayer, Snapshot
+from cfflock.vocab import (
+    AIRBORNE_STATES,
+    ESTOP,
+    FINAL_STATES,
+    FLOCK,
+    GROUND,
+    HOVER,
+    LANDED,
+    LANDING,
+    LOST,
+    QUEUED,
+    TAKEOFF,
+    DroneState,
+)
+
+SPEED_WINDOW_S = 0.5  # the displayed speed is the displacement over at least this long: robust to LPS noise
+NEAR_GROUND_M = 0.35
+SMOOTH_TAU_S = 0.5  # time constant of the smoothed estimates used for landing decisions
+
+
+class FleetState:
+    """Per drone: the last accepted estimate, battery, supervisor bits, state and set-points."""
+
+    def __init__(self, mission: Mission, radio: Radio, safety: SafetyLayer, journal: Journal) -> None:
+        self.m = mission
+        self.radio = radio
+        self.safety = safety
+        self.journal = journal
+        n = self.n = mission.n
+        self.ids = [d.id for d in mission.drones]
+        self.hover = np.array([d.hover for d in mission.drones])
+        self.est = np.array([d.spawn for d in mission.drones], float)
+        self.est_t = np.full(n, -np.inf)  # receive time on the loop's clock
+        self.vbat = np.full(n, np.nan)
+        self.sup = np.zeros(n, dtype=np.int64)
+        self.state: list[DroneState] = [GROUND] * n
+        self.controller_on = False  # the flock members get the controller's set-points
+        self.t_start = 0.0  # mission time 0 on the clock: estimates from before it do not count as airborne
+        self.last_sent = self.hover.copy()
+        self.raw = np.full((n, 3), np.nan)
+        self.sent = np.full((n, 3), np.nan)
+        self.est_smooth = np.full((n, 3), np.nan)
+        self.speed = np.zeros(n)
+        self.land_duration = mission.spec.safety.land_duration_s  # the timeline's land event may set it
+        self._members_key: tuple[DroneState, ...] = ()
+        self._members = np.zeros(n, bool)
+        self._spot = np.full((n, 2), np.nan)  # side-step targets of queued drones, kept while they stay free
+        self._speed_ref_t = np.full(n, -np.inf)
+        self._speed_ref_p = self.est.copy()
+        self._queue_reason, self._queue_kind = "timeline", "timeline"
+
+    def members(self) -> np.ndarray:
+        key = tuple(self.state)  # states change a few times per flight; this is asked several times a tick
+        if key != self._members_key:
+            self._members_key, self._members = key, np.array([s == FLOCK for s in key], dtype=bool)
+        return self._members.copy()
+
+    # ------------------------------------------------------------------ estimates and the state machine
+    def ingest(self, b: EstimateBatch) -> None:
+        """Keep the newest estimate per drone; the safety layer accepts or rejects them all at once."""
+        if not len(b):
+            return
+        in_time = b.t_recv >= self.est_t[b.drone]  # late packets of a drone are dropped
+        d = b.drone
+        if in_time.all() and (len(d) < 2 or (d[1:] > d[:-1]).all()):  # the usual batch: take it whole
+            sel = slice(None)
+        else:
+            sel = np.flatnonzero(in_time)
+            d = b.drone[sel]
+            if len(d) > 1 and not (d[1:] > d[:-1]).all():  # a drone twice in one batch: its last packet wins
+                _, last = np.unique(d[::-1], return_index=True)
+                sel = np.sort(sel[len(d) - 1 - last])
+                d = b.drone[sel]
+        idx = d
+        pos = b.pos[sel]
+        t_recv = b.t_recv[sel]
+        var = None if b.var is None else b.var[sel]
+        ok = self.safety.on_estimates(idx, pos, t_recv, var, self.est[idx], self.est_t[idx])
+        self.vbat[idx] = b.vbat[sel]
+        self.sup[idx] = b.supervisor[sel]
+        good = idx[ok]
+        self.est[good] = pos[ok]
+        self.est_t[good] = t_recv[ok]
+        dt = self.est_t[good] - self._speed_ref_t[good]
+        due = good[dt >= SPEED_WINDOW_S]
+        if len(due):
+            span = self.est_t[due] - self._speed_ref_t[due]
+            self.speed[due] = np.linalg.norm(self.est[due] - self._speed_ref_p[due], axis=1) / span
+        fresh = good[~(dt < SPEED_WINDOW_S)]
+        self._speed_ref_t[fresh] = self.est_t[fresh]
+        self._speed_ref_p[fresh] = self.est[fresh]
+
+    def update(self, t: float) -> None:
+        """Smooth the estimates and move drones on what they report: airborne, on the ground, stopped."""
+        # landing decisions use smoothed estimates: one noisy LPS sample must not open a column
+        ok = np.isfinite(self.est).all(-1)
+        a = min(1.0, 1.0 / (self.m.rate_hz * SMOOTH_TAU_S))
+        if ok.all() and np.isfinite(self.est_smooth).all():  # the usual tick: every row known
+            self.est_smooth += a * (self.est - self.est_smooth)
+        else:
+            fresh = ok & ~np.isfinite(self.est_smooth).all(-1)
+            self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
+            self.est_smooth[fresh] = self.est[fresh]
+        st = self.state
+        if TAKEOFF not in st and LANDING not in st and LOST not in st and not (self.sup & SUP_LOCKED).any():
+            return  # nothing below can change (the usual flocking tick)
+        for i in range(self.n):
+            s = st[i]
+            if s in AIRBORNE_STATES and self.sup[i] & SUP_LOCKED and self.est_t[i] > self.t_start:
+                st[i] = ESTOP  # the firmware stopped it (watchdog, e-stop): it is down, motors off
+            elif s == LANDING or s == LOST:
+                flying = bool(self.sup[i] & SUP_FLYING)
+                down = not flying and self.est[i, 2] < 0.15 and self.est_t[i] > self.t_start
+                if down or (self.sup[i] & SUP_LOCKED):
+                    st[i] = LANDED if not self.sup[i] & SUP_LOCKED else ESTOP
+            elif s == TAKEOFF and t > 0 and self.est[i, 2] > 0.5 * self.hover[i, 2]:
+                st[i] = HOVER
+
+    def snapshot(self, t: float) -> Snapshot:
+        links = [self.radio.link(i).state for i in range(self.n)]
+        return Snapshot(t=t, est=self.est, est_t=self.est_t, vbat=self.vbat, sup=self.sup, states=self.state,
+                        links=links)
+
+    # ------------------------------------------------------------------ the timeline's moves
+    def take_off(self, height: float | None, duration: float) -> None:
+        for i in range(self.n):
+            if self.state[i] == GROUND:
+                self.radio.takeoff(i, height if height is not None else float(self.hover[i, 2]), duration)
+                self.state[i] = TAKEOFF
+
+    def go_to_start(self, duration: float) -> None:
+        for i in range(self.n):
+            if self.state[i] in (TAKEOFF, HOVER):
+                self.radio.go_to(i, self.hover[i], duration)
+                self.state[i] = HOVER
+
+    def join_flock(self) -> None:
+        self.controller_on = True
+        for i in range(self.n):
+            if self.state[i] in (TAKEOFF, HOVER):
+                self.state[i] = FLOCK
+                self.last_sent[i] = self.hover[i]
+
+    # ------------------------------------------------------------------ safety actions and landings
+    def apply(self, actions: list[Action]) -> None:
+        for act in actions:
+            idx = range(self.n) if act.drone is None else [act.drone]
+            if act.drone is None and act.kind == "land":  # one flock-wide event, so the verdict sees it
+                self.journal.event(act.cause, "land_all", act.reason)
+            for i in idx:
+                if act.kind == "estop":
+                    self.estop_drone(i, act.reason)
+                elif act.kind == "lost":
+                    if self.state[i] in (FLOCK, HOVER, TAKEOFF, QUEUED):
+                        # still try the HL handover: if packets get through, the drone lands itself
+                        self.land_drone(i, act.reason, kind="link")
+                        self.state[i] = LOST
+                elif act.drone is None:
+                    self.queue_landing(act.reason, act.cause)
+                    break
+                else:
+                    self.land_drone(i, act.reason, kind=act.cause)
+
+    def land_drone(self, i: int, reason: str, kind: str = "land") -> None:
+        """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land."""
+        if self.state[i] not in AIRBORNE_STATES or self.state[i] == LANDING:
+            return
+        if self.state[i] in (FLOCK, LOST, QUEUED):
+            self.radio.notify_setpoint_stop(i)
+        self.radio.land(i, 0.0, self.m.spec.safety.land_duration_s if kind != "timeline" else self.land_duration)
+        self.state[i] = LANDING
+        if kind != "timeline":
+            self.journal.event(kind, "land", reason, i)
+
+    def land_all_now(self, reason: str, kind: str) -> None:
+        """Every airborne drone straight to its commander, no queue (the loop itself failed)."""
+        for i in range(self.n):
+            self.land_drone(i, reason, kind=kind)
+
+    def queue_landing(self, reason: str, kind: str) -> None:
+        """Land the whole flock, lowest drone of each column first (cfflock.landing)."""
+        self.controller_on = False
+        for i in range(self.n):
+            if self.state[i] in (TAKEOFF, HOVER, FLOCK):
+                if self.state[i] == TAKEOFF and np.all(np.isfinite(self.est[i])):
+                    self.last_sent[i] = self.est[i]  # an aborted take-off holds where it is, not at the top
+                self.state[i] = QUEUED
+        self._queue_reason, self._queue_kind = reason, kind
+        self.release_landings()
+
+    def release_landings(self) -> None:
+        """Queued drones first move clear of drones already on the ground, then land column by column."""
+        if QUEUED not in self.state:
+            return
+        waiting = np.array([s == QUEUED for s in self.state])
+        # a drone about to touch down (landing, below NEAR_GROUND_M) no longer blocks its column: the drone
+        # above needs a whole land duration to come down; it does claim its touchdown spot. (Releasing the
+        # drone above as soon as the one below starts descending was tried: pairs came within 0.07 m.)
+        pos = self.est_smooth
+        landing = np.array([s == LANDING for s in self.state])
+        near = landing & (pos[:, 2] < NEAR_GROUND_M)
+        airborne = np.array([s in AIRBORNE_STATES for s in self.state]) & ~near
+        touchdown = np.array([s in FINAL_STATES for s in self.state]) | landing  # where drones come down
+        margin = self.m.spec.geofence.margin
+        bounds = (self.m.fence_min[:2] + margin, self.m.fence_max[:2] - margin)
+        spots = landing_spots(pos, waiting, pos[touchdown, :2], airborne, descending=landing, bounds=bounds,
+                              prefer=np.where(waiting[:, None], self._spot, np.nan))
+        self._spot = np.where(waiting[:, None], spots, np.nan)
+        has_spot = np.all(np.isfinite(spots), axis=1)
+        off = np.linalg.norm(spots - pos[:, :2], axis=1)
+        at_spot = has_spot & (off <= SPOT_TOLERANCE_M) | ~np.all(np.isfinite(pos), axis=1)
+        for i in np.flatnonzero(waiting & has_spot & ~at_spot):
+            if np.all(np.isfinite(self.last_sent[i])):
+                self.last_sent[i, :2] = spots[i]  # streamed by stream_holds at the held altitude
+        for i in np.flatnonzero(waiting & ~has_spot & np.isfinite(pos).all(-1)):
+            if np.all(np.isfinite(self.last_sent[i])):
+                self.last_sent[i, :2] = pos[i, :2]  # no free spot now: stop where it is, not at a stale target
+        for i in np.flatnonzero(may_descend(pos, waiting & at_spot, airborne)):
+            self.state[i] = FLOCK  # streaming until the handover below
+            self.land_drone(int(i), self._queue_reason, kind=self._queue_kind)
+
+    def estop_drone(self, i: int, reason: str) -> None:
+        if self.state[i] in FINAL_STATES or self.state[i] == GROUND:
+            return
+        self.radio.emergency_stop(i)
+        self.state[i] = ESTOP
+        self.journal.event("estop", "emergency_stop", reason, i)
+
+    def estop_airborne(self, reason: str) -> None:
+        for i in range(self.n):
+            if self.state[i] in AIRBORNE_STATES:
+                self.estop_drone(i, reason)
+
+    def stream_holds(self) -> None:
+        """Streaming drones outside the flock (lost, waiting to land) keep receiving their last set-point:
+        the firmware levels out after 0.5 s and cuts the motors after 2 s without one."""
+        for i in range(self.n):
+            if self.state[i] in (LOST, QUEUED) and self.radio.link(i).state is LinkState.UP:
+                if self.state[i] == QUEUED and not np.all(np.isfinite(self.last_sent[i])):
+                    continue
+                self.radio.send_position(i, self.last_sent[i], 0.0)
+
+    # ------------------------------------------------------------------ the end
+    def all_down(self) -> bool:
+        return all(s in FINAL_STATES or s == GROUND for s in self.state)
+
+    def not_down(self) -> str:
+        """The drones not (yet) safely on the ground, for a timed-out landing's reason."""
+        return ", ".join(f"{self.ids[i]} {s}" for i, s in enumerate(self.state) if s not in FINAL_STATES)
