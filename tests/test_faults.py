@@ -11,12 +11,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cfflock.flight.session import RunOptions, run_mission
+from cfflock.flight.session import RunOptions, run_mission, wire
 from cfflock.lab import matrix as M
 from cfflock.mission import load_mission
 from cfflock.sim.faults import FAULT_KINDS, parse_fault_option
 
 KINDS = M.FAULT_KINDS + M.EXTRA_KINDS + ("none",)
+
+
 def _case(kind: str, phase: str, seed: int):
     r = M.run_case(kind, phase, seed)
     assert r.ok, f"{kind} in {phase}, seed {seed}: " + "; ".join(r.problems)
@@ -71,30 +73,28 @@ def test_nonfinite_controller_output_is_held():
 
 
 def test_lost_drone_becomes_a_cylinder_for_the_others():
+    base = len(load_mission(M.HOVER9).obstacles)
     seen = []
 
-    def tweak(loop):
-        real = loop.safety.obstacles_with_gaps
+    def counting(inner):  # the controller sees the mission's obstacles plus one cylinder per lost drone
+        def controller(t, idx, views, target, obstacles):
+            seen.append(len(obstacles) - base)
+            return inner(t, idx, views, target, obstacles)
 
-        def spy(obstacles, states, est):
-            out = real(obstacles, states, est)
-            seen.append(len(out) - len(obstacles))
-            return out
+        return controller
 
-        loop.safety.obstacles_with_gaps = spy
-
-    r = M.run_case("link_drop", "hover", 0, tweak=tweak)
-    assert r.ok and max(seen) == 1
+    r = M.run_case("link_drop", "hover", 0, wrap=counting)
+    assert r.ok and max(seen) == 1 and seen[0] == 0
 
 
 def test_battery_sag_reads_lower():
     # regression: the injector used to set a negative offset, so a sag read as a higher voltage
     m = load_mission(M.HOVER9)
-    loop, radio, clock = M.build(m, [parse_fault_option("battery_sag@0:cf01:magnitude=0.5")])
-    loop.injector.t0 = 0.0
-    radio.open(1.0)
-    radio.poll()
-    v = radio.fleet.vbats()
+    run = wire(m, RunOptions(log_dir=None, faults=[parse_fault_option("battery_sag@0:cf01:magnitude=0.5")]))
+    run.injector.on_start(0.0)
+    run.radio.open(1.0)
+    run.radio.poll()
+    v = run.radio.fleet.vbats()
     assert v[0] == pytest.approx(v[1] - 0.5)
 
 

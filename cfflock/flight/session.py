@@ -24,7 +24,7 @@ from cfflock.radio.base import Radio
 if TYPE_CHECKING:
     from cfflock.sim.llc import LLCModel
 
-__all__ = ["RunOptions", "RunResult", "make_radio", "run_mission"]
+__all__ = ["Run", "RunOptions", "RunResult", "make_radio", "run_mission", "wire"]
 
 
 @dataclass
@@ -56,7 +56,20 @@ def make_radio(mission: Mission, mode: str, clock: Clock, injector: Any = None,
     return CflibRadio(mission, clock)
 
 
-def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
+@dataclass
+class Run:
+    """One wired run before it flies. `run_mission` flies it; a harness that must still act on the
+    simulated drones after the loop ends (cfflock.lab.matrix) runs `loop.run()` itself."""
+
+    loop: FlightLoop
+    radio: Radio
+    clock: Clock
+    injector: Any = None  # the FaultInjector, if the run has faults
+    recorder: Any = None
+
+
+def wire(mission: Mission, opts: RunOptions) -> Run:
+    """Clock, faults, radio, sensing, recorder and observers for `mission`, and the loop over them."""
     clock = opts.clock or (SimClock() if opts.mode == "sim" else WallClock())
     controller = opts.controller or mission_controller(mission)
     observers: list[Observer] = []
@@ -86,6 +99,12 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
     loop = FlightLoop(mission, radio, clock, controller=controller, views=views,
                       observers=[*observers, *opts.observers], log=None if rec is None else rec.log,
                       extra_steps=steps, time_steps=opts.time_steps, on_preflight=opts.on_preflight)
+    return Run(loop, radio, clock, injector, rec)
+
+
+def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
+    run = wire(mission, opts)
+    loop, radio, rec = run.loop, run.radio, run.recorder
     old_handler = None
     if opts.handle_sigint and threading.current_thread() is threading.main_thread():
         def on_sigint(signum: int, frame: Any) -> None:

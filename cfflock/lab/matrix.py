@@ -1,9 +1,11 @@
 """The fault matrix: inject one fault into a simulated flight and judge the run against ground truth.
 
 Shared by tests/test_faults.py and scripts/fault_matrix.py so the table in docs/safety.md and the tests
-prove the same thing. A `TruthSpy` wraps the mock radio's `truth()` (the loop calls it once per tick) and
-records the closest pair of drones and the largest fence excursion in ground truth; `expect()` states
-what the safety rules promise for each fault, and `check()` compares a run with it.
+prove the same thing. A `TruthSpy` observer records the closest pair of drones and the largest fence
+excursion in each tick's ground truth (and in the settling after the run); `expect()` states what the
+safety rules promise for each fault, and `check()` compares a run with it. The run is wired by
+`cfflock.flight.session.wire`, as every run is; scenarios act only through its public seams (an
+observer, a wrapped controller, the operator's abort).
 """
 
 from __future__ import annotations
@@ -13,11 +15,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from unittest.mock import patch
 
 import numpy as np
 
-from cfflock.sim.faults import FAULT_KINDS
+from cfflock.flight.control import Controller
+from cfflock.flight.observers import Observer, TickRecord
+from cfflock.vocab import FAULT_KINDS, LANDED
 
 ROOT = Path(__file__).resolve().parents[2]
 HOVER9 = ROOT / "missions" / "hover9.yaml"
@@ -97,8 +100,8 @@ def expect(kind: str) -> Expect:
         "controller_exception": Expect("flock", ("exception",), ("landed",)),
         "loop_stall": Expect("flock", ("overrun",), ("landed",)),
         "dead_man": Expect("flock", ("overrun",), ("estop",), locked=True),
-    "battery_critical": Expect("flock", ("battery_critical",), ("landed",)),
-    "none": Expect("none", (), ("landed",)),
+        "battery_critical": Expect("flock", ("battery_critical",), ("landed",)),
+        "none": Expect("none", (), ("landed",)),
         "operator_abort": Expect("flock", ("abort",), ("landed",)),
         "operator_abort_twice": Expect("flock", ("abort", "estop"), ("estop", "landed")),
         "nonfinite_controller": Expect("none", ("setpoint",), ("landed",)),
@@ -127,23 +130,25 @@ def fault_specs(kind: str, t: float, drone: str) -> list[dict[str, Any]]:
     return [{"kind": real, "t": t, **spec}]
 
 
-class TruthSpy:
-    """Wraps `radio.truth`: the closest pair and the worst fence excursion over every tick, in ground truth."""
+class TruthSpy(Observer):
+    """The closest pair and the worst fence excursion over every tick, in ground truth."""
 
-    def __init__(self, radio: Any, lo: np.ndarray, hi: np.ndarray,
-                 on_tick: Callable[[np.ndarray], None] | None = None) -> None:
-        self.radio, self.lo, self.hi = radio, lo, hi
-        self.inner = radio.truth
-        self.on_tick = on_tick
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, on_tick: Callable[[TickRecord], None] | None = None) -> None:
+        self.lo, self.hi = lo, hi
+        self.on_tick_cb = on_tick
         self.min_pair = math.inf  # pairs with at least one drone in flight (above FLIGHT_Z)
-        self.min_pair_t = math.nan
+        self.min_pair_t = math.nan  # mission time of min_pair (NaN: after the run, while settling)
         self.min_ground_pair = math.inf  # both below FLIGHT_Z: landing, touchdown, on the ground
         self.max_excursion = 0.0
         self.ticks = 0
-        radio.truth = self
 
-    def __call__(self) -> np.ndarray:
-        p = self.inner()
+    def on_tick(self, rec: TickRecord) -> None:
+        if rec.truth is not None:
+            self.see(rec.truth, rec.t)
+        if self.on_tick_cb is not None:
+            self.on_tick_cb(rec)
+
+    def see(self, p: np.ndarray, t: float = math.nan) -> None:
         self.ticks += 1
         d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
         d[np.diag_indices(len(p))] = np.inf
@@ -152,12 +157,9 @@ class TruthSpy:
         self.min_ground_pair = min(self.min_ground_pair, float(np.where(both_down, d, np.inf).min()))
         m = float(np.where(both_down, np.inf, d).min()) if len(p) > 1 else math.inf
         if m < self.min_pair:
-            self.min_pair, self.min_pair_t = m, self.radio.fleet.t
+            self.min_pair, self.min_pair_t = m, t
         out = np.maximum(self.lo - p, p - self.hi).max()
         self.max_excursion = max(self.max_excursion, float(out), 0.0)
-        if self.on_tick is not None:
-            self.on_tick(p)
-        return p
 
 
 @dataclass
@@ -186,25 +188,11 @@ class CaseResult:
         return sorted({e["kind"] for e in self.events})
 
 
-def build(mission: Any, extra_faults: list[Any]) -> tuple[Any, Any, Any]:
-    """Wire clock, injector, radio and loop exactly as `cfflock.flight.session.run_mission` does in sim mode."""
-    from cfflock.clock import SimClock
-    from cfflock.flight.loop import FlightLoop
-    from cfflock.flight.session import PaperObserver, make_radio
-    from cfflock.sim.faults import FaultInjector
-
-    clock = SimClock()
-    faults = list(mission.spec.faults) + list(extra_faults)
-    injector = FaultInjector(mission, faults, clock) if faults else None
-    radio = make_radio(mission, "sim", clock, injector)
-    observer = PaperObserver(mission, mission.seed) if mission.spec.sim.noise.mode == "paper" else None
-    loop = FlightLoop(mission, radio, clock, observer=observer, injector=injector, mode="sim")
-    return loop, radio, clock
-
-
-def run_case(kind: str, phase: str, seed: int, *, tweak: Callable[[Any], None] | None = None,
+def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], Controller] | None = None,
              overrides: dict[str, Any] | None = None) -> CaseResult:
-    """Fly `phase` with `kind` injected and judge it; `tweak(loop)` may patch the loop before it runs."""
+    """Fly `phase` with `kind` injected and judge it; `wrap(controller)` may wrap the run's controller."""
+    from cfflock.flight.control import mission_controller
+    from cfflock.flight.session import RunOptions, wire
     from cfflock.mission import FaultSpec, load_mission
     from cfflock.sim.fleet import DroneMode
 
@@ -212,27 +200,24 @@ def run_case(kind: str, phase: str, seed: int, *, tweak: Callable[[Any], None] |
     mission = load_mission(ph.mission, drones=ph.drones, seed=seed,
                            overrides={"timeline": ph.timeline, **(overrides or {})})
     specs = [FaultSpec(**f) for f in fault_specs(kind, ph.t, ph.drone)]
-    loop, radio, _ = build(mission, specs)
     ids = [d.id for d in mission.drones]
     faulty = [ids.index(ph.drone)] if expect(kind).scope == "drone" else list(range(mission.n))
-
-    def on_tick(_: np.ndarray) -> None:
-        t = loop._t
-        if kind.startswith("operator_abort") and t >= ph.t and loop.abort_requested == 0:
-            loop.request_abort()
-        if kind == "operator_abort_twice" and t >= ph.t + 1.0 and loop.abort_requested == 1:
-            loop.request_abort()
-
-    if tweak is not None:
-        tweak(loop)
-    spy = TruthSpy(radio, mission.fence_min, mission.fence_max, on_tick)
+    controller = mission_controller(mission)
     if kind == "nonfinite_controller":
-        with patch("cfflock.flight.loop.controller_batch", _nan_controller(loop, ids.index(ph.drone), ph.t, ph.t + 2.0)):
-            res = loop.run()
-    else:
-        res = loop.run()
-    settle(loop, radio)
-    modes = [DroneMode(int(m)).name for m in radio.fleet.mode]
+        controller = nan_controller(controller, ids.index(ph.drone), ph.t, ph.t + 2.0)
+    if wrap is not None:
+        controller = wrap(controller)
+    presses = {"operator_abort": (ph.t,), "operator_abort_twice": (ph.t, ph.t + 1.0)}.get(kind, ())
+
+    def operator(rec: TickRecord) -> None:  # Ctrl-C at the phase's fault time (and again 1 s later)
+        if len(presses) > run.loop.abort_requested and rec.t >= presses[run.loop.abort_requested]:
+            run.loop.request_abort()
+
+    spy = TruthSpy(mission.fence_min, mission.fence_max, operator)
+    run = wire(mission, RunOptions(mode="sim", log_dir=None, faults=specs, controller=controller, observers=[spy]))
+    res = run.loop.run()
+    settle(run, spy)
+    modes = [DroneMode(int(m)).name for m in run.radio.fleet.mode]
     out = CaseResult(kind, phase, seed, res.outcome, res.reason, spy.min_pair, spy.min_ground_pair, spy.max_excursion,
                      res.final_states, modes, res.events, faulty, mission.params.r_drone,
                      mission.spec.geofence.outside_tolerance)
@@ -240,29 +225,28 @@ def run_case(kind: str, phase: str, seed: int, *, tweak: Callable[[Any], None] |
     return out
 
 
-def settle(loop: Any, radio: Any) -> None:
+def settle(run: Any, spy: TruthSpy) -> None:
     """Let SETTLE_S of simulated time pass after the run, the ground station still keeping landed drones
     alive, so commands still in flight (the second abort's e-stops) and falls end before truth is judged."""
+    loop, radio = run.loop, run.radio
     period = 1.0 / loop.m.rate_hz
     for _ in range(int(SETTLE_S / period)):
-        loop.clock.advance(period)
+        run.clock.advance(period)
         for i in range(loop.n):
-            if loop.state[i] == "landed":
+            if loop.fleet.state[i] == LANDED:
                 radio.keepalive(i)
         radio.poll()
-        radio.truth()
+        spy.see(radio.truth())
 
 
-def _nan_controller(loop: Any, i: int, t0: float, t1: float) -> Callable[..., np.ndarray]:
-    """A controller that outputs NaN for drone `i` during [t0, t1) (patched into cfflock.flight.loop)."""
-    import cfflock.flight.loop as loop_mod
+def nan_controller(inner: Controller, i: int, t0: float, t1: float) -> Controller:
+    """`inner`, but NaN for drone `i` during [t0, t1)."""
 
-    real = loop_mod.controller_batch
-
-    def nan_batch(*args: Any, **kw: Any) -> np.ndarray:
-        out = real(*args, **kw)
-        if t0 <= loop._t < t1:
-            out[np.flatnonzero(np.flatnonzero(loop.members()) == i)] = np.nan
+    def nan_batch(t: float, idx: np.ndarray, views: np.ndarray, target: np.ndarray,
+                  obstacles: np.ndarray) -> np.ndarray:
+        out = inner(t, idx, views, target, obstacles)
+        if t0 <= t < t1:
+            out[idx == i] = np.nan
         return out
 
     return nan_batch
@@ -299,7 +283,7 @@ def check(r: CaseResult, e: Expect, ids: list[str]) -> list[str]:
         early = [ev for ev in r.events if ev["action"] == "land" and ev["drone"] in [ids[i] for i in others]]
         if early:
             bad.append(f"a healthy drone was landed: {early[0]}")
-        # _judge calls any emergency stop an abort, also the faulty drone's own dead-man switch
+        # the verdict calls any emergency stop an abort, also the faulty drone's own dead-man switch
         stopped = "emergency stop: " + ", ".join(ids[i] for i in r.faulty)
         if r.outcome != "completed" and not (e.locked and r.reason == stopped):
             bad.append(f"outcome {r.outcome} ({r.reason}), expected completed")
