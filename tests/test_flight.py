@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -12,60 +11,51 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli_env, run_cli
 
 from cfflock.cli import main
-from cfflock.flight.loop import FlightLoop
+from cfflock.clock import SimClock
+from cfflock.flight.observers import Observer
 from cfflock.flight.session import RunOptions, run_mission
 from cfflock.mission import load_mission
 from cfflock.sim.fleet import DroneMode
+from cfflock.sim.radio import MockRadio
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
 
 
-class TruthSpy(FlightLoop):
-    """Records the ground-truth minimum pair distance of airborne drones every tick (take-off to touchdown)."""
+class TruthSpy(Observer):
+    """The ground-truth minimum pair distance of airborne drones over every tick (take-off to touchdown)."""
 
     pair_min = np.inf
 
-    def _update_states(self, t):
-        super()._update_states(t)
-        truth = self.radio.truth()
-        air = truth[:, 2] > 0.3
+    def on_tick(self, rec):
+        air = rec.truth[:, 2] > 0.3
         if air.sum() >= 2:
-            p = truth[air]
+            p = rec.truth[air]
             d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p)) * 1e9
             self.pair_min = min(self.pair_min, float(d.min()))
 
 
 def _run_spy(mission):
-    import cfflock.flight.session as session
-
-    spy: dict = {}
-    orig = session.FlightLoop
-
-    class Capture(TruthSpy):
-        def __init__(self, *a, **kw):
-            super().__init__(*a, **kw)
-            spy["loop"] = self
-
-    session.FlightLoop = Capture
-    try:
-        res = run_mission(mission, RunOptions(mode="sim", log_dir=None))
-    finally:
-        session.FlightLoop = orig
-    return res, spy["loop"]
+    """Fly `mission` in simulated time on a mock radio built here, so its simulated drones can be inspected."""
+    clock = SimClock()
+    radio = MockRadio(mission, clock)
+    spy = TruthSpy()
+    res = run_mission(mission, RunOptions(mode="sim", log_dir=None, radio=radio, clock=clock, observers=[spy]))
+    return res, spy, radio
 
 
 def test_hover9_flies_and_lands_without_violation():
     m = load_mission(MISSIONS / "hover9.yaml")
-    res, loop = _run_spy(m)
+    res, spy, radio = _run_spy(m)
     assert res.outcome == "completed", res.reason
     assert res.final_states == ["landed"] * 9
     assert res.violations["dist_thr"] == 0
     assert res.worst["dist_min"] > m.thresholds.dist_thr
-    assert loop.pair_min > m.thresholds.dist_thr  # ground truth, not just estimates
-    fleet = loop.radio.fleet
+    assert spy.pair_min > m.thresholds.dist_thr  # ground truth, not just estimates
+    fleet = radio.fleet
     assert np.all(fleet.mode == int(DroneMode.LANDED))
     assert np.all(np.abs(fleet.pos[:, 2]) < 0.02)
     assert not fleet.locked.any() and not np.any(fleet.crashes)
@@ -94,9 +84,9 @@ def test_paper_scenarios_run_at_every_size(obstacles, drones):
 
 def test_paper_flock_reaches_the_last_target():
     m = load_mission(MISSIONS / "paper_obs3.yaml", drones=4)
-    res, loop = _run_spy(m)
+    res, _, radio = _run_spy(m)
     assert res.outcome == "completed"
-    centroid = loop.radio.fleet.pos[:, :2].mean(axis=0)
+    centroid = radio.fleet.pos[:, :2].mean(axis=0)
     assert np.linalg.norm(centroid - [5.0, 0.0]) < 0.6
 
 
@@ -125,21 +115,21 @@ def test_pfc_and_llc_b_flags_change_the_run(capsys):
     assert len(set(results.values())) == 3
 
 
-def _short_mission(tmp_path: Path, rate: float = 20.0) -> Path:
+def _short_mission(tmp_path: Path, land_at: float = 3.0) -> Path:
+    """hover9 in short: take-off, flocking on two targets, land at `land_at` (about 5 s to land all nine)."""
     text = (MISSIONS / "hover9.yaml").read_text()
     head = text.split("timeline:")[0]
     tail = "geofence:" + text.split("geofence:")[1]
-    timeline = """timeline:
-  - {t: 0.0, action: takeoff, height: 1.2, duration: 2.0}
-  - {t: 2.5, action: enable_controller}
-  - {t: 2.5, action: set_target, target: [0.0, 0.0, 1.4]}
-  - {t: 5.0, action: set_target, target: [0.3, 0.0, 1.4]}
-  - {t: 7.0, action: land, duration: 2.0}
+    timeline = f"""timeline:
+  - {{t: 0.0, action: takeoff, height: 1.2, duration: 1.5}}
+  - {{t: 1.5, action: enable_controller}}
+  - {{t: 1.5, action: set_target, target: [0.0, 0.0, 1.4]}}
+  - {{t: 2.2, action: set_target, target: [0.3, 0.0, 1.4]}}
+  - {{t: {land_at:g}, action: land, duration: 1.5}}
 
 """
     p = tmp_path / "short9.yaml"
-    p.write_text((head + timeline + tail).replace("name: hover9", "name: short9").replace(
-        "rate_hz: 20 ", f"rate_hz: {rate:g} "))
+    p.write_text((head + timeline + tail).replace("name: hover9", "name: short9"))
     return p
 
 
@@ -148,17 +138,18 @@ def test_fly_mock_real_time_lands_and_logs(tmp_path):
     mission = _short_mission(tmp_path)
     logs = tmp_path / "logs"
     t0 = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "cfflock.cli", "fly", str(mission), "--mock", "--no-dashboard",
-                          "--log-dir", str(logs)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    out = run_cli("fly", str(mission), "--mock", "--no-dashboard", "--log-dir", str(logs))
     wall = time.monotonic() - t0
     assert out.returncode == 0, out.stderr
-    assert 9.0 < wall < 60.0  # real time: the mission takes ~10 s of wall clock
     files = list(logs.glob("*.mcap"))
     assert len(files) == 1 and not list(logs.glob("*.part"))
     from cfflock.log.reader import summarize
 
     s = summarize(files[0])
     assert s["outcome"] == "completed" and s["log_complete"]
+    mission_s = s["duration_s"]
+    assert mission_s > 3.0 + 1.5  # take-off, flocking and landing: the whole timeline ran
+    assert mission_s < wall < mission_s + 60.0  # real time: the wall clock took at least the mission's time
     # wall clock on a shared 2-core CI machine: a scheduler hiccup may cost a tick, but never a stall that
     # trips the overrun rule (that would have landed the flock and failed the outcome above)
     assert s["timing"]["missed"] <= 0.02 * s["timing"]["ticks"]
@@ -167,12 +158,16 @@ def test_fly_mock_real_time_lands_and_logs(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_lands_everyone_and_finishes_the_log(tmp_path):
-    mission = _short_mission(tmp_path)
+    mission = _short_mission(tmp_path, land_at=30.0)  # only Ctrl-C ends it early
     logs = tmp_path / "logs"
-    proc = subprocess.Popen([sys.executable, "-m", "cfflock.cli", "fly", str(mission), "--mock", "--no-dashboard",
-                             "--log-dir", str(logs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    time.sleep(4.5)  # flocking by now
+    # not a terminal, no --no-dashboard: one status line a second, so Ctrl-C comes once the flock flies
+    proc = subprocess.Popen([sys.executable, "-m", "cfflock.cli", "fly", str(mission), "--mock",
+                             "--set", "safety.land_duration_s=1.5", "--log-dir", str(logs)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            env=cli_env(PYTHONUNBUFFERED="1"))
+    for line in proc.stdout:
+        if "phase=flock" in line:
+            break
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1, err  # aborted, not a crash
@@ -184,3 +179,4 @@ def test_ctrl_c_lands_everyone_and_finishes_the_log(tmp_path):
     s = summarize(files[0])
     assert s["outcome"] == "aborted" and "operator abort" in s["reason"]
     assert any(e["kind"] == "abort" for e in s["events"])
+    assert s["duration_s"] < 30.0  # it ended before the timeline's own landing

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from cfflock.clock import SimClock
+from cfflock.flight.observers import Observer
 from cfflock.mission import load_mission
 from cfflock.radio.base import Estimate, EstimateBatch
 from cfflock.sim.radio import MockRadio
@@ -49,33 +50,41 @@ def test_mock_batch_equals_its_per_packet_poll():
     assert sum(len(r[0]) for r in got[0]) >= 4 * 28  # one packet per drone and log period arrived
 
 
-def test_ingest_keeps_the_last_packet_of_a_drone_seen_twice(monkeypatch):
-    from cfflock.flight.session import RunOptions, run_mission
+class DoublingRadio:
+    """A radio that delivers every packet twice, the second copy 1 mm away (wraps any radio)."""
 
-    m = load_mission(MISSIONS / "paper_obs0.yaml", drones=4)
-    seen = {}
-    real = MockRadio.poll_batch
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.last: np.ndarray | None = None
 
-    def doubled(self):  # every packet arrives twice: the second copy, 1 mm away, must be the one kept
-        b = real(self)
+    def __getattr__(self, name):  # every other call goes to the wrapped radio
+        return getattr(self.inner, name)
+
+    def poll_batch(self) -> EstimateBatch:
+        b = self.inner.poll_batch()
         if not len(b):
             return b
         late = EstimateBatch(b.drone, b.t_recv, b.t_drone, b.pos + [0.001, 0.0, 0.0], b.vbat, b.supervisor)
-        seen["last"] = late.pos.copy()
+        self.last = late.pos.copy()
         return EstimateBatch.concat([b, late])
 
-    monkeypatch.setattr(MockRadio, "poll_batch", doubled)
-    from cfflock.flight import loop as loop_mod
 
-    grabbed = {}
-    orig = loop_mod.FlightLoop._ingest
+class LastEstimates(Observer):
+    est: np.ndarray | None = None
 
-    def spy(self, b):
-        orig(self, b)
-        if len(b):
-            grabbed["est"] = self.est.copy()
+    def on_tick(self, rec) -> None:
+        if len(rec.estimates):
+            self.est = rec.est.copy()
 
-    monkeypatch.setattr(loop_mod.FlightLoop, "_ingest", spy)
-    res = run_mission(m, RunOptions(log_dir=None))
+
+def test_ingest_keeps_the_last_packet_of_a_drone_seen_twice():
+    from cfflock.flight.session import RunOptions, run_mission
+
+    m = load_mission(MISSIONS / "paper_obs0.yaml", drones=4)
+    clock = SimClock()
+    radio = DoublingRadio(MockRadio(m, clock))
+    seen = LastEstimates()
+    res = run_mission(m, RunOptions(log_dir=None, radio=radio, clock=clock, observers=[seen]))
     assert res.outcome == "completed"
-    np.testing.assert_array_equal(grabbed["est"], seen["last"])
+    assert len(seen.est) == 4
+    np.testing.assert_array_equal(seen.est, radio.last)  # the second copy of each drone's packet was kept
