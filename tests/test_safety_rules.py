@@ -16,6 +16,35 @@ from cfflock.safety.layer import FENCE_HOLD_S, INVALID_HOLD_S, SafetyLayer, Snap
 LO, HI = np.array([-2.5, -2.5, 0.0]), np.array([2.5, 2.5, 2.8])
 
 
+# ----------------------------------------------------------------------------------------------- oracles
+# The rules in their plain numpy form. The tick runs them fused into compiled kernels
+# (`rules.accept_estimates`, `rules.tick_decisions`); these are what those kernels are held to.
+def stale(age: np.ndarray, timeout: float) -> np.ndarray:
+    """Drones whose last estimate is older than `timeout` (never heard counts as stale)."""
+    age = np.asarray(age, float)
+    return ~(age <= timeout)
+
+
+def implausible_jump(prev: np.ndarray, new: np.ndarray, dt: np.ndarray, max_speed: float,
+                     margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (m,3) whose new estimate is further from the previous one than the drone could fly, plus a
+    noise margin; non-finite new rows count as jumps, rows without a previous estimate never do.
+    Returns (jump mask, distance)."""
+    new, prev, dt = np.asarray(new, float), np.asarray(prev, float), np.asarray(dt, float)
+    known = np.isfinite(dt) & np.isfinite(prev).all(-1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = new - prev
+        dist = np.sqrt((v * v).sum(-1))  # NaN without a previous estimate: never "<=", masked by `known`
+        jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
+    return jump | ~np.isfinite(new).all(-1), dist
+
+
+def sustained(flag: np.ndarray, since: np.ndarray, t: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Debounce: a flag counts once it has been continuously true for `hold` s. Returns (fired, since)."""
+    since = np.where(flag, np.fmin(since, t), np.inf)  # since ≤ t when set, inf when not
+    return flag & (t - since >= hold), since
+
+
 # ----------------------------------------------------------------------------------------------- rules
 def test_sanitize_holds_non_finite_and_shortens_long_steps():
     est = np.array([[0, 0, 1.0], [0, 0, 0], [0, 0, 0]])
@@ -47,24 +76,24 @@ def test_outside_fence_tolerance_and_non_finite():
 
 
 def test_stale_counts_never_heard():
-    assert rules.stale(np.array([0.1, 0.31, np.inf, np.nan]), 0.3).tolist() == [False, True, True, True]
+    assert stale(np.array([0.1, 0.31, np.inf, np.nan]), 0.3).tolist() == [False, True, True, True]
 
 
 def test_implausible_jump():
     prev = np.array([[0, 0, 1], [0, 0, 1], [np.nan, np.nan, np.nan], [0, 0, 1]], float)
     new = np.array([[0.3, 0, 1], [1.5, 0, 1], [9, 9, 9], [np.nan, 0, 1]], float)
-    jump, dist = rules.implausible_jump(prev, new, np.array([0.05, 0.05, 0.05, 0.05]), 4.0, 0.35)
+    jump, dist = implausible_jump(prev, new, np.array([0.05, 0.05, 0.05, 0.05]), 4.0, 0.35)
     assert jump.tolist() == [False, True, False, True]  # 0.3 < 4·0.05 + 0.35; no previous: never a jump
     assert dist[1] == pytest.approx(1.5)
 
 
 def test_sustained_debounces():
     since = np.full(2, np.inf)
-    fired, since = rules.sustained(np.array([True, False]), since, 1.0, 0.5)
+    fired, since = sustained(np.array([True, False]), since, 1.0, 0.5)
     assert not fired.any()
-    fired, since = rules.sustained(np.array([True, True]), since, 1.5, 0.5)
+    fired, since = sustained(np.array([True, True]), since, 1.5, 0.5)
     assert fired.tolist() == [True, False]
-    fired, since = rules.sustained(np.array([False, True]), since, 2.0, 0.5)  # a gap resets the timer
+    fired, since = sustained(np.array([False, True]), since, 2.0, 0.5)  # a gap resets the timer
     assert fired.tolist() == [False, True] and since[0] == np.inf
 
 
@@ -285,14 +314,6 @@ def _ref_sanitize(raw, est, last_safe, max_step):  # the numpy formulation the k
     return out, ~finite, long
 
 
-def _ref_jump(prev, new, dt, max_speed, margin):
-    known = np.isfinite(dt) & np.all(np.isfinite(prev), axis=-1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        dist = np.linalg.norm(new - prev, axis=-1)
-        jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
-    return jump | ~np.all(np.isfinite(new), axis=-1), dist
-
-
 def _messy(rng, m):
     a = rng.normal(size=(m, 3)) * rng.choice([0.1, 1.0, 10.0, 1e200], size=(m, 1))
     a[rng.random((m, 3)) < 0.08] = np.nan
@@ -316,10 +337,6 @@ def test_compiled_rules_match_the_numpy_formulation_bit_for_bit():
         np.testing.assert_array_equal(changed, np.any(ref != sp, axis=-1))
         bad = np.any(est < lo - 0.3, axis=-1) | np.any(est > hi + 0.3, axis=-1) | ~np.all(np.isfinite(est), -1)
         np.testing.assert_array_equal(rules.outside_fence(est, lo, hi, 0.3), bad)
-        dt = rng.choice([0.02, 0.0, -0.01, np.inf, np.nan], size=m)
-        for got, ref in zip(rules.implausible_jump(last, est, dt, 4.0, 0.35), _ref_jump(last, est, dt, 4.0, 0.35),
-                            strict=True):
-            np.testing.assert_array_equal(got, ref)
 
 
 def test_fused_tick_decisions_equal_the_composed_rules():
@@ -342,15 +359,15 @@ def test_fused_tick_decisions_equal_the_composed_rules():
             now, est, est_t, heard, vbat, ctrl, air, was_lost, down, up, inv, frz, tuple(timers),
             link_timeout=0.3, invalid_hold=0.3, fence_lo=lo - 0.3, fence_hi=hi + 0.3, fence_hold=0.15,
             land_v=3.4, crit_v=3.1, sustain=2.0)
-        # the same decisions from the public rules
+        # the same decisions from the rules one by one
         ref_age = now - np.maximum(est_t, heard)
-        stale = rules.stale(ref_age, 0.3)
-        out, ref_timers[0] = rules.sustained(rules.outside_fence(est, lo, hi, 0.3), ref_timers[0], now, 0.15)
+        old = stale(ref_age, 0.3)
+        out, ref_timers[0] = sustained(rules.outside_fence(est, lo, hi, 0.3), ref_timers[0], now, 0.15)
         vb = np.where(np.isfinite(vbat), vbat, np.inf)
-        low, ref_timers[1] = rules.sustained(vb < 3.4, ref_timers[1], now, 2.0)
-        crit, ref_timers[2] = rules.sustained(vb < 3.1, ref_timers[2], now, 1.0)
+        low, ref_timers[1] = sustained(vb < 3.4, ref_timers[1], now, 2.0)
+        crit, ref_timers[2] = sustained(vb < 3.1, ref_timers[2], now, 1.0)
         expect = {
-            rules.LOST: (stale | down) & ctrl, rules.BACK: was_lost & ~stale & up,
+            rules.LOST: (old | down) & ctrl, rules.BACK: was_lost & ~old & up,
             rules.INVALID: ctrl & np.isfinite(inv) & (now - inv >= 0.3),
             rules.FROZEN: ctrl & np.isfinite(frz) & (now - frz >= 0.3),
             rules.OUTSIDE: out, rules.LOW: low, rules.CRITICAL: crit,
@@ -368,7 +385,7 @@ def test_fused_tick_decisions_equal_the_composed_rules():
 def _ref_accept(idx, pos, t_recv, var, prev, prev_t, st, max_speed=4.0, margin=0.35, max_var=0.01):
     """The numpy formulation of the estimate acceptance that `accept_estimates` compiles."""
     dt = t_recv - prev_t
-    jump, dist = _ref_jump(prev, pos, dt, max_speed, margin)
+    jump, dist = implausible_jump(prev, pos, dt, max_speed, margin)
     var_bad = (var > max_var).any(-1) if var is not None else np.zeros(len(idx), bool)
     bad = jump | var_bad
     frozen = np.all(pos == st["last_raw"][idx], axis=1)

@@ -19,6 +19,7 @@ import numpy as np
 
 from cfflock.radio.base import SUP_CAN_FLY, SUP_LOCKED, LinkState
 from cfflock.safety import rules
+from cfflock.vocab import AIRBORNE_STATES, CONTROLLED_STATES, LANDED, LANDING, LOST, DroneState
 
 if TYPE_CHECKING:
     from cfflock.mission import Mission
@@ -26,8 +27,6 @@ if TYPE_CHECKING:
 INVALID_HOLD_S = 0.3  # estimates rejected for this long → the drone is landed
 JUMP_MARGIN_M = 0.35  # noise allowance on top of max_speed·dt before an estimate counts as a jump
 FENCE_HOLD_S = 0.15  # outside the fence for this long (a few estimates) → land; one outlier is not a breach
-AIRBORNE = ("takeoff", "hover", "flock", "queued", "landing", "lost")
-CONTROLLED = ("takeoff", "hover", "flock", "queued")
 
 
 _REJECTED_BECAUSE = {
@@ -57,7 +56,7 @@ class Snapshot:
     est_t: np.ndarray  # receive time on the loop's clock (mission time + t_start)
     vbat: np.ndarray
     sup: np.ndarray
-    states: list[str]
+    states: list[DroneState]
     links: list[LinkState]
 
 
@@ -88,7 +87,7 @@ class SafetyLayer:
         self._done: set[tuple[str, int | None]] = set()
         self.t_offset = 0.0
         self.rejected_total = 0
-        self._states_key: tuple[str, ...] | None = None
+        self._states_key: tuple[DroneState, ...] | None = None
         self._links_key: tuple[LinkState, ...] | None = None
         self._state_cache: tuple[np.ndarray, np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
         self._link_cache: tuple[np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
@@ -118,14 +117,14 @@ class SafetyLayer:
         self._overrun_s = max(self._overrun_s, seconds)
 
     # ----------------------------------------------------------------- per-tick decisions
-    def _state_masks(self, states: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _state_masks(self, states: list[DroneState]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(controlled, airborne, lost) masks; states change a few times per flight, so they are cached."""
         key = tuple(states)
         if key != self._states_key:
             self._states_key = key
-            self._state_cache = (np.array([st in CONTROLLED for st in key], bool),
-                                 np.array([st in AIRBORNE for st in key], bool),
-                                 np.array([st == "lost" for st in key], bool))
+            self._state_cache = (np.array([st in CONTROLLED_STATES for st in key], bool),
+                                 np.array([st in AIRBORNE_STATES for st in key], bool),
+                                 np.array([st == LOST for st in key], bool))
         return self._state_cache
 
     def _link_masks(self, links: list[LinkState]) -> tuple[np.ndarray, np.ndarray]:
@@ -228,17 +227,17 @@ class SafetyLayer:
         self._filtering = bool(self._held.any() or self._short.any() or self._clamp.any())
         return sp, events
 
-    def keepalives_due(self, t: float, states: list[str]) -> list[int]:
+    def keepalives_due(self, t: float, states: list[DroneState]) -> list[int]:
         """The emergency-stop watchdog keep-alive, sent by the safety layer, not the controller."""
         if not self.cfg.watchdog or t + 1e-9 < self._next_keepalive:
             return []
         period = 1.0 / self.cfg.keepalive_hz  # a fixed schedule: no drift from float steps or late ticks
         self._next_keepalive = max(self._next_keepalive + period, t + 0.5 * period)
         # landed drones too: once armed, the firmware watchdog would lock them on the ground 1 s after landing
-        return [i for i, st in enumerate(states) if st in AIRBORNE or st == "landed"]
+        return [i for i, st in enumerate(states) if st in AIRBORNE_STATES or st == LANDED]
 
-    def obstacles_with_gaps(self, obstacles: np.ndarray, states: list[str], est: np.ndarray) -> np.ndarray:
-        gone = [i for i, st in enumerate(states) if st in ("landing", "lost")]
+    def obstacles_with_gaps(self, obstacles: np.ndarray, states: list[DroneState], est: np.ndarray) -> np.ndarray:
+        gone = [i for i, st in enumerate(states) if st in (LANDING, LOST)]
         if not gone:
             return obstacles
         return np.vstack([obstacles, rules.gap_obstacles(est[gone], self.cfg.lost_drone_radius)])

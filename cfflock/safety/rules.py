@@ -120,27 +120,6 @@ def outside_fence(est: np.ndarray, lo: np.ndarray, hi: np.ndarray, tolerance: fl
     return out
 
 
-def stale(age: np.ndarray, timeout: float) -> np.ndarray:
-    """Drones whose last estimate is older than `timeout` (never heard counts as stale)."""
-    age = np.asarray(age, float)
-    return ~(age <= timeout)
-
-
-def implausible_jump(prev: np.ndarray, new: np.ndarray, dt: np.ndarray, max_speed: float,
-                     margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """Rows (m,3) whose new estimate is further from the previous one than the drone could fly, plus a
-    noise margin; non-finite new rows count as jumps, rows without a previous estimate never do.
-    Returns (jump mask, distance). The tick runs this rule inside `accept_estimates`; this is its
-    stand-alone numpy form (the tests hold the compiled one to it)."""
-    new, prev, dt = np.asarray(new, float), np.asarray(prev, float), np.asarray(dt, float)
-    known = np.isfinite(dt) & np.isfinite(prev).all(-1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        v = new - prev
-        dist = np.sqrt((v * v).sum(-1))  # NaN without a previous estimate: never "<=", masked by `known`
-        jump = known & ~(dist <= max_speed * np.maximum(np.where(known, dt, 0.0), 0.0) + margin)
-    return jump | ~np.isfinite(new).all(-1), dist
-
-
 # codes of `accept_estimates`, in the order a rejection is explained
 ACCEPTED, BAD_VARIANCE, NON_FINITE, JUMP = 0, 1, 2, 3
 
@@ -189,9 +168,11 @@ def accept_estimates(idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: 
                      prev: np.ndarray, prev_t: np.ndarray, *, max_speed: float, margin: float, max_variance: float,
                      last_raw: np.ndarray, heard_t: np.ndarray, frozen_since: np.ndarray,
                      invalid_since: np.ndarray, speed: np.ndarray) -> np.ndarray:
-    """Judge new estimates of distinct drones `idx` (codes above); `implausible_jump` plus the variance
-    limit, a frozen-estimate timer (bit-for-bit repeats), the invalid-since timer and the speed, updated in
-    place on the per-drone arrays."""
+    """Judge new estimates of distinct drones `idx` (codes above): a jump further than the drone could fly
+    since its previous estimate (plus a noise margin; non-finite positions count, a drone without a previous
+    estimate never jumps), the variance limit, a frozen-estimate timer (bit-for-bit repeats), the
+    invalid-since timer and the speed, updated in place on the per-drone arrays. The tests hold this to its
+    numpy formulation."""
     m = len(idx)
     code = np.empty(m, np.int64)
     v = np.zeros((0, 3)) if var is None else _rows(var)
@@ -199,12 +180,6 @@ def accept_estimates(idx: np.ndarray, pos: np.ndarray, t_recv: np.ndarray, var: 
             _rows(prev), _arr(prev_t, (m,)), float(max_speed), float(margin), last_raw, heard_t, frozen_since,
             invalid_since, speed, code)
     return code
-
-
-def sustained(flag: np.ndarray, since: np.ndarray, t: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
-    """Debounce: a flag counts once it has been continuously true for `hold` s. Returns (fired, since)."""
-    since = np.where(flag, np.fmin(since, t), np.inf)  # since ≤ t when set, inf when not
-    return flag & (t - since >= hold), since
 
 
 # ----------------------------------------------------------------------------- per-tick decisions, fused
@@ -238,7 +213,7 @@ def _tick(now, est, est_t, heard_t, vbat, ctrl, air, was_lost, link_down, link_u
         inside = True
         for c in range(3):
             inside = inside and (est[i, c] >= lo[c]) and (est[i, c] <= hi[c])
-        # debounced conditions, as `sustained`: the start time is kept while the condition holds
+        # debounced conditions: the start time is kept while the condition holds, reset when it does not
         out_since[i] = min(out_since[i], now) if not inside else math.inf
         if not inside and now - out_since[i] >= fence_hold:
             f |= 16
@@ -262,8 +237,9 @@ def tick_decisions(now: float, est: np.ndarray, est_t: np.ndarray, heard_t: np.n
                    timers: tuple[np.ndarray, np.ndarray, np.ndarray], *, link_timeout: float, invalid_hold: float,
                    fence_lo: np.ndarray, fence_hi: np.ndarray, fence_hold: float, land_v: float, crit_v: float,
                    sustain: float) -> tuple[bool, np.ndarray, np.ndarray]:
-    """Every per-drone condition of one tick in one pass: `stale`, `outside_fence` and `sustained` applied
-    to the flock's state (fence bounds already widened by the tolerance).
+    """Every per-drone condition of one tick in one pass: a stale link (no packet for `link_timeout`, never
+    heard counts), `outside_fence` and the debounced fence and battery conditions, applied to the flock's
+    state (fence bounds already widened by the tolerance). The tests hold it to the composed numpy rules.
 
     `timers` = (outside, battery low, battery critical) start times, updated in place. Returns
     (anything set, flags (n,) of the bits above, age of the last packet heard (n,)).
