@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from cfflock.flight.loop import FlightLoop  # noqa: E402
+from cfflock.flight.observers import Observer, TickRecord  # noqa: E402
 from cfflock.flight.session import RunOptions, run_mission  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
 
@@ -33,34 +33,36 @@ WIDE = ([("missions/paper_obs3.yaml", 30, s, None, None) for s in range(20)]
         + [("missions/hover9.yaml", None, s, None, None) for s in range(6)])
 
 
-class LandingSpy(FlightLoop):
-    found: dict[str, float] = {}
+class LandingSpy(Observer):
+    """The closest pair in ground truth during the land phase: with one drone airborne, and any two. The
+    phase counts from the tick after the land event (that tick still shows the flock in formation)."""
 
-    def _update_states(self, t: float) -> None:
-        super()._update_states(t)
-        if self.phase != "land":
+    def __init__(self) -> None:
+        self.found: dict[str, float] = {}
+        self._landing = False
+
+    def on_tick(self, rec: TickRecord) -> None:
+        landing, self._landing = self._landing, rec.phase == "land"
+        if not landing or rec.truth is None:
             return
-        truth = self.radio.truth()
+        truth = rec.truth
         d = np.linalg.norm(truth[:, None] - truth[None], axis=-1) + np.eye(len(truth)) * 9.0
         air = truth[:, 2] > 0.05
-        f = LandingSpy.found
+        f = self.found
         if air.any():
             f["air"] = min(f.get("air", 9.0), float(d[air].min()))
         f["all"] = min(f.get("all", 9.0), float(d.min()))
 
 
 def main() -> None:
-    import cfflock.flight.session as session
-
-    session.FlightLoop = LandingSpy
     wide = "--wide" in sys.argv[1:]
     cases = WIDE if wide else [(p, n, s, None, None) for p, n, s in CASES]
     worst, below, slow, failed = 9.0, 0, 0, 0
     for path, n, seed, llc, ctl in cases:
-        LandingSpy.found = {}
         m = load_mission(path, drones=n, seed=seed, llc=llc, controller=ctl)
-        r = run_mission(m, RunOptions(log_dir=None))
-        f = LandingSpy.found
+        spy = LandingSpy()
+        r = run_mission(m, RunOptions(log_dir=None, observers=[spy]))
+        f = spy.found
         worst = min(worst, f["all"])
         below += f["all"] < m.thresholds.dist_thr
         slow += r.mission_time > 150.0
