@@ -51,6 +51,7 @@ class FleetState:
         self.vbat = np.full(n, np.nan)
         self.sup = np.zeros(n, dtype=np.int64)
         self.state: list[DroneState] = [GROUND] * n
+        self.links: list[LinkState] = [LinkState.CLOSED] * n  # as of the last safety snapshot
         self.controller_on = False  # the flock members get the controller's set-points
         self.t_start = 0.0  # mission time 0 on the clock: estimates from before it do not count as airborne
         self.last_sent = self.hover.copy()
@@ -134,9 +135,10 @@ class FleetState:
                 st[i] = HOVER
 
     def snapshot(self, t: float) -> Snapshot:
-        links = [self.radio.link(i).state for i in range(self.n)]
+        """What the safety layer judges; its link states are also what the tick records."""
+        self.links = [self.radio.link(i).state for i in range(self.n)]
         return Snapshot(t=t, est=self.est, est_t=self.est_t, vbat=self.vbat, sup=self.sup, states=self.state,
-                        links=links)
+                        links=self.links)
 
     # ------------------------------------------------------------------ the timeline's moves
     def take_off(self, height: float | None, duration: float) -> None:

@@ -73,6 +73,7 @@ class FlightLoop:
         self._truth_fn = getattr(radio, "truth", None)  # the cflib radio has no ground truth
         self._batch = _NO_ESTIMATES
         self._truth: np.ndarray | None = None
+        self._members = np.zeros(self.n, bool)
         self._metrics_now: dict[str, Any] = {}
         fleet = self.fleet
         self.steps: list[Step] = [
@@ -173,7 +174,7 @@ class FlightLoop:
 
     def _measure(self, t: float) -> None:
         self._truth = self._truth_fn() if self._truth_fn is not None else None
-        mem = self.fleet.members()
+        mem = self._members = self.fleet.members()
         pos = (self._truth if self._truth is not None else self.fleet.est)[mem]
         self._metrics_now = measure(t, pos, self.m.obstacles, self.window, mem)
 
@@ -204,7 +205,7 @@ class FlightLoop:
         return TickRecord(
             tick=tick, t=t, t_start=self.t_start, lag=lag, duration=duration, missed=missed, late=late,
             phase=self.journal.phase, target=self.target, states=tuple(f.state),
-            links=tuple(self.radio.link(i).state for i in range(self.n)), members=f.members(), est=f.est,
+            links=f.links, members=self._members, est=f.est,
             est_t=f.est_t, vbat=f.vbat, speed=f.speed, raw=f.raw, sent=f.sent, truth=self._truth,
             metrics=self._metrics_now, estimates=self._batch, events=self.journal.events, step_s=step_s)
 

@@ -38,7 +38,7 @@ class TickRecord:
     phase: Phase
     target: np.ndarray | None  # the flock target, None before the first set_target
     states: tuple[DroneState, ...]
-    links: tuple[LinkState, ...]
+    links: list[LinkState]  # as the safety layer saw them this tick
     members: np.ndarray  # (n,) bool: flocking under the controller
     est: np.ndarray  # (n, 3) last accepted estimates
     est_t: np.ndarray  # (n,) their receive times (clock)
@@ -78,7 +78,8 @@ class MetricsWindow(Observer):
 
     def __init__(self, mission: Mission) -> None:
         thr = mission.thresholds
-        self._rules = [(r, getattr(thr, r.threshold)) for r in METRIC_RULES]
+        # (metric, threshold key, threshold, lower bound?): the rules' directions, unrolled for the hot path
+        self._rules = [(r.metric, r.threshold, getattr(thr, r.threshold), r.below_is_bad) for r in METRIC_RULES]
         self.worst: dict[str, float] = {r.metric: r.best_start for r in METRIC_RULES}
         self.violations: dict[str, int] = {r.threshold: 0 for r in METRIC_RULES}
 
@@ -86,10 +87,17 @@ class MetricsWindow(Observer):
         m = rec.metrics
         if not m["in_window"]:
             return
-        for rule, thr in self._rules:
-            v = m[rule.metric]
-            self.worst[rule.metric] = rule.worse(self.worst[rule.metric], v)
-            self.violations[rule.threshold] += rule.violated(v, thr)
+        worst, viol = self.worst, self.violations
+        for metric, key, thr, below in self._rules:
+            v = m[metric]  # NaN never becomes the worst value nor counts as a violation
+            if below:
+                if v < worst[metric]:
+                    worst[metric] = v
+                viol[key] += v < thr
+            else:
+                if v > worst[metric]:
+                    worst[metric] = v
+                viol[key] += v > thr
 
 
 def _finite(x: float) -> float | None:
