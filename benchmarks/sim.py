@@ -7,7 +7,7 @@ Run: python benchmarks/sim.py            (about 2-3 min: RTF at 9 and 30 drones 
 Real-time factor (RTF) = simulated mission time / wall time of `run_mission` (best of --reps), with
 log_dir=None (no recorder), and once with the MCAP recorder writing into a temporary directory.
 
-Baseline, measured in the same run: the same mission with the controller replaced by the plain per-drone
+Baseline, measured in the same run: the same mission with the run's controller the plain per-drone
 Python translation of SPC from benchmarks/controller.py (`baseline_views_tick`: loops over observers,
 neighbours and candidates, `math` only, on the same (n,n,3) per-observer views). It flies the same
 scenario (set-points agree with `spc_batch` to ~1e-12; the trajectory is chaotic, so the run is not
@@ -33,7 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import cfflock.flight.loop as loop_mod  # noqa: E402
+from cfflock.flight.control import mission_controller  # noqa: E402
+from cfflock.flight.observers import Observer, TickRecord  # noqa: E402
 from cfflock.flight.session import RunOptions, run_mission  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
 
@@ -55,14 +56,15 @@ def rtf(mission, reps: int, log_dir: str | None = None) -> tuple[float, float, o
 
 
 def with_python_controller(mission) -> float:
-    """RTF of one run with loop.controller_batch replaced by the plain-Python per-drone SPC."""
+    """RTF of one run with the plain-Python per-drone SPC as the run's controller (RunOptions.controller)."""
     from controller import baseline_tick, baseline_views_tick
 
-    real = loop_mod.controller_batch
+    params = mission.params
+    native = mission_controller(mission)
 
-    def python_controller(kind, views, target, obstacles, params):
-        if kind != "spc":
-            return real(kind, views, target, obstacles, params)
+    def python_controller(t, idx, views, target, obstacles):
+        if mission.controller != "spc":
+            return native(t, idx, views, target, obstacles)
         obs = [] if obstacles is None else [tuple(map(float, o)) for o in np.asarray(obstacles).reshape(-1, 3)]
         tgt = tuple(map(float, target))
         v = np.asarray(views, float)
@@ -72,14 +74,19 @@ def with_python_controller(mission) -> float:
             out = baseline_tick([tuple(r) for r in v.tolist()], tgt, obs, params)
         return np.array(out, float).reshape(-1, 3)
 
-    loop_mod.controller_batch = python_controller
-    try:
-        c0 = time.process_time()
-        res = run_mission(mission, RunOptions(log_dir=None))
-        cpu = time.process_time() - c0
-    finally:
-        loop_mod.controller_batch = real
+    c0 = time.process_time()
+    res = run_mission(mission, RunOptions(log_dir=None, controller=python_controller))
+    cpu = time.process_time() - c0
     return res.mission_time / cpu  # CPU-time RTF: compared with "RTF cpu"
+
+
+class MaxLateness(Observer):
+    """RunResult has p50 and p99 lateness; the maximum comes from the ticks themselves."""
+
+    max = 0.0
+
+    def on_tick(self, rec: TickRecord) -> None:
+        self.max = max(self.max, rec.lag)
 
 
 def lateness_run(full: bool) -> dict[str, float]:
@@ -103,21 +110,10 @@ def lateness_run(full: bool) -> dict[str, float]:
               {"t": 16.0, "action": "land", "duration": 3.0}]
     m = load_mission(ROOT / "missions/hover9.yaml",
                      overrides={"controller.rate_hz": 50, "radio.log_rate_hz": 50, "timeline": tl})
-    captured: dict[str, float] = {}
-    real_result = loop_mod.FlightLoop._result
-
-    def _result(self, *a, **kw):  # RunResult has no max lateness; read the list the loop passes here
-        lateness = kw.get("lateness", a[-1] if a else None)
-        captured["max"] = float(max(lateness)) if lateness else 0.0
-        return real_result(self, *a, **kw)
-
-    loop_mod.FlightLoop._result = _result
-    try:
-        r = run_mission(m, RunOptions(mode="mock", log_dir=None))
-    finally:
-        loop_mod.FlightLoop._result = real_result
+    worst = MaxLateness()
+    r = run_mission(m, RunOptions(mode="mock", log_dir=None, observers=[worst]))
     return {"outcome": r.outcome, "mission_s": r.mission_time, "ticks": r.ticks, "missed": r.missed_ticks,
-            "late": r.late_ticks, "p50": r.lateness_p50, "p99": r.lateness_p99, "max": captured.get("max", math.nan)}
+            "late": r.late_ticks, "p50": r.lateness_p50, "p99": r.lateness_p99, "max": worst.max}
 
 
 def main() -> None:

@@ -166,8 +166,8 @@ class RecorderSink(Observer):
         rec.log("/setpoint/raw", t, {"t": round(t, 4), "setpoints": _rows(r.raw)})
         rec.log("/setpoint/sent", t, {"t": round(t, 4), "setpoints": _rows(r.sent)})
         m = dict(r.metrics)
-        for key in ("dist_min", "comp_max", "clear_obj"):
-            m[key] = _finite(m[key]) if m else None
+        for rule in METRIC_RULES:
+            m[rule.metric] = _finite(m[rule.metric])
         rec.log("/metrics", t, m)
         rec.log("/loop/timing", t, {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag,
                                     "missed_total": r.missed, "late_total": r.late})
@@ -191,8 +191,7 @@ class FrameSink(Observer):
         self.ids = [d.id for d in mission.drones]
         self.every_s = every_s
         self._next = 0.0
-        thr = mission.thresholds
-        self._thresholds = {"dist_thr": thr.dist_thr, "clear_thr": thr.clear_thr, "comp_thr": thr.comp_thr}
+        self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
 
     def on_tick(self, r: TickRecord) -> None:
         if r.t < self._next:
