@@ -7,27 +7,13 @@ import json
 import sys
 from typing import Any
 
-import yaml
-
 from cfflock import __version__
-from cfflock.errors import UsageError
-
-EXIT_USAGE = 2
+from cfflock.errors import EXIT_USAGE, UsageError
 
 
 def _die(msg: str) -> int:
     print(f"cfflock: error: {msg}", file=sys.stderr)
     return EXIT_USAGE
-
-
-def _parse_set(items: list[str] | None) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise UsageError(f"--set {item!r}: expected KEY=VALUE, e.g. --set controller.rate_hz=50")
-        key, value = item.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
-    return out
 
 
 def _parse_faults(items: list[str] | None) -> list[Any]:
@@ -38,8 +24,9 @@ def _parse_faults(items: list[str] | None) -> list[Any]:
 
 def _load(args: argparse.Namespace, **kw: Any):
     from cfflock.mission import load_mission
+    from cfflock.mission.load import parse_overrides
 
-    return load_mission(args.mission, overrides=_parse_set(getattr(args, "set", None)), **kw)
+    return load_mission(args.mission, overrides=parse_overrides(getattr(args, "set", None)), **kw)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -218,17 +205,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_replay)
 
     # registered explicitly: an import error in one fails the command loudly instead of hiding it
-    from cfflock.lab import bench
+    from cfflock.lab import bench_cli
     from cfflock.sim.vcf import server as vcf
 
     vcf.register(sub)
-    bench.register(sub)
+    bench_cli.register(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    from cfflock.mission import MissionError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -236,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except (MissionError, UsageError) as exc:
+    except UsageError as exc:  # MissionError and LogError too: a user mistake is one line, exit 2
         return _die(str(exc))
     except KeyboardInterrupt:
         print("cfflock: interrupted", file=sys.stderr)

@@ -14,22 +14,25 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-STATE_STYLE = {
-    "flock": "green", "hover": "cyan", "takeoff": "cyan", "landing": "yellow", "landed": "dim",
-    "ground": "dim", "lost": "bold red", "estop": "bold red",
+from cfflock.vocab import METRIC_RULES, DroneState, MetricRule
+
+STATE_STYLE: dict[str, str] = {
+    DroneState.FLOCK: "green", DroneState.HOVER: "cyan", DroneState.TAKEOFF: "cyan", DroneState.QUEUED: "yellow",
+    DroneState.LANDING: "yellow", DroneState.LANDED: "dim", DroneState.GROUND: "dim", DroneState.LOST: "bold red",
+    DroneState.ESTOP: "bold red",
 }
+assert set(STATE_STYLE) == set(DroneState), "every drone state needs a style"
 
 
 def _fmt_vec(v: list[float] | None) -> str:
     return "—" if v is None else " ".join(f"{x:6.2f}" for x in v)
 
 
-def _metric(name: str, value: float | None, thr: float, below_is_bad: bool) -> Text:
+def _metric(rule: MetricRule, value: float | None, thr: float) -> Text:
     if value is None or not math.isfinite(value):
-        return Text(f"{name} —", style="dim")
-    bad = value < thr if below_is_bad else value > thr
-    limit = "min" if below_is_bad else "max"
-    return Text(f"{name} {value:5.2f} m ({limit} {thr:.2f}{' VIOLATED' if bad else ''})",
+        return Text(f"{rule.metric} —", style="dim")
+    bad = rule.violated(value, thr)
+    return Text(f"{rule.metric} {value:5.2f} m ({rule.worst_of} {thr:.2f}{' VIOLATED' if bad else ''})",
                 style="bold red" if bad else "green")
 
 
@@ -48,11 +51,7 @@ def render_frame(frame: dict[str, Any]) -> Group:
         (str(frame.get("phase", "?")), "bold magenta"), "  controller ",
         str(controller or "?"), "  target ", _fmt_vec(frame.get("target")),
     )
-    metrics = Text("  ").join([
-        _metric("dist_min", m.get("dist_min"), thr.get("dist_thr", 0.2), True),
-        _metric("comp_max", m.get("comp_max"), thr.get("comp_thr", 4.0), False),
-        _metric("clear_obj", m.get("clear_obj"), thr.get("clear_thr", 0.28), True),
-    ])
+    metrics = Text("  ").join([_metric(r, m.get(r.metric), thr.get(r.threshold, r.default)) for r in METRIC_RULES])
     table = Table(expand=False, box=None, header_style="bold", pad_edge=False)
     for col, just in (("drone", "left"), ("state", "left"), ("position", "right"), ("set-point", "right"),
                       ("speed", "right"), ("battery", "right"), ("age", "right"), ("link", "left")):

@@ -10,6 +10,8 @@ from numba import njit
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
+from cfflock.vocab import DEFAULT_THRESHOLDS, METRIC_RULES
+
 __all__ = [
     "Metrics", "Thresholds", "dist_min", "comp_max", "clear_obj", "flock_metrics", "violations",
     "comp_thr_size_aware",
@@ -125,13 +127,14 @@ def flock_metrics(pos: ArrayLike, obstacles: ArrayLike | None) -> Metrics:
 class Thresholds:
     """dist_min must stay >= dist_thr, clear_obj >= clear_thr, comp_max <= comp_thr (spc-notes §5)."""
 
-    dist_thr: float = 0.20
-    clear_thr: float = 0.28
-    comp_thr: float = 4.0
+    dist_thr: float = DEFAULT_THRESHOLDS["dist_thr"]
+    clear_thr: float = DEFAULT_THRESHOLDS["clear_thr"]
+    comp_thr: float = DEFAULT_THRESHOLDS["comp_thr"]
 
     @classmethod
     def from_radii(
-        cls, r_drone: float = 0.07, r_obstacle: float = 0.15, r_safety: float = 0.06, comp_thr: float = 4.0
+        cls, r_drone: float = 0.07, r_obstacle: float = 0.15, r_safety: float = 0.06,
+        comp_thr: float = DEFAULT_THRESHOLDS["comp_thr"]
     ) -> Thresholds:
         """dist_thr = 2 r_drone + r_safety; clear_thr = r_drone + r_k + r_safety (on centre distance)."""
         return cls(2.0 * r_drone + r_safety, r_drone + r_obstacle + r_safety, comp_thr)
@@ -139,11 +142,7 @@ class Thresholds:
 
 def violations(m: Metrics, thr: Thresholds) -> dict[str, bool]:
     """Which metrics break their threshold (strictly); keys dist_min, comp_max, clear_obj."""
-    return {
-        "dist_min": m.dist_min < thr.dist_thr,
-        "comp_max": m.comp_max > thr.comp_thr,
-        "clear_obj": m.clear_obj < thr.clear_thr,
-    }
+    return {r.metric: r.violated(getattr(m, r.metric), getattr(thr, r.threshold)) for r in METRIC_RULES}
 
 
 def comp_thr_size_aware(n: int) -> float:

@@ -8,7 +8,9 @@ from concurrent.futures import ProcessPoolExecutor
 import pytest
 
 from cfflock.lab import bench
-from cfflock.lab.bench import SHORT_TIMELINE, Plan, aggregate, comparable, markdown_table, run_plan
+from cfflock.lab import bench_report
+from cfflock.lab.bench import SHORT_TIMELINE, Plan, comparable, run_plan
+from cfflock.lab.bench_report import aggregate, markdown_table
 
 TINY = Plan(obstacles=[3], drones=[4], llcs=["A"], controllers=["spc", "pfc"], seeds=[1],
             overrides={"timeline": SHORT_TIMELINE})
@@ -129,17 +131,17 @@ def test_claims_on_hand_made_rows() -> None:
         for seed in range(3):
             rows.append(_row("spc", seed, 0.30, 1.0, 0.35, llc=llc))
             rows.append(_row("pfc", seed, pfc_d if seed else 0.18, 2.0, 0.26, llc=llc))
-    claims = {c["claim"]: c for c in bench.check_claims(aggregate(rows))}
+    claims = {c["claim"]: c for c in bench_report.check_claims(aggregate(rows))}
     assert all(claims[n]["holds"] for n in (1, 2, 3, 4)), claims
     assert "PFC with LLC B worse" in claims[2]["evidence"]
     rows.append(_row("spc", 3, 0.10, 4.2, 0.20, llc="A"))
     rows.append(_row("spc", 4, 0.10, 4.2, 0.20, llc="A"))
     rows.append(_row("spc", 5, 0.10, 4.2, 0.20, llc="A"))
     rows.append(_row("spc", 6, 0.10, 4.2, 0.20, llc="A"))
-    claims = {c["claim"]: c for c in bench.check_claims(aggregate(rows))}
+    claims = {c["claim"]: c for c in bench_report.check_claims(aggregate(rows))}
     assert claims[1]["holds"] is True  # one bad scenario of two is allowed
     assert claims[3]["holds"] is False and claims[4]["holds"] is False
-    assert "| **no** |" in bench.claims_markdown(aggregate(rows))
+    assert "| **no** |" in bench_report.claims_markdown(aggregate(rows))
 
 
 def test_llc_model_patch_changes_the_run_and_is_restored() -> None:

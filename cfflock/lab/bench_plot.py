@@ -9,8 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-ROWS = [("min_dist_min", "min dist_min [m]", "dist_thr", True), ("max_comp_max", "max comp_max [m]", "comp_thr", False),
-        ("min_clear_obj", "min clear_obj [m]", "clear_thr", True)]
+from cfflock.vocab import METRIC_RULES
+
+#: one row per metric: (row key, axis label, threshold key, True if below the threshold is bad)
+ROWS = [(r.summary_key, r.label, r.threshold, r.below_is_bad) for r in METRIC_RULES]
 STYLE = {"spc": ("tab:blue", "o", -0.17), "pfc": ("tab:red", "s", 0.17)}
 
 

@@ -1,0 +1,166 @@
+"""From a validated mission file to a `Mission`: drones placed, presets applied, and the checks that span
+several keys (geometry against the fence, the timeline's order, fault drones, radio budgets)."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from cfflock.controller import preset
+from cfflock.errors import MissionError
+from cfflock.metrics import Thresholds
+from cfflock.mission.location import locate
+from cfflock.mission.model import Drone, Mission
+from cfflock.mission.schema import GridLayout, MissionFile
+from cfflock.radio.base import VAR_RATE_HZ
+from cfflock.vocab import FAULT_KINDS
+
+#: Crazyradio budget (packets per second per dongle, each direction; cflib-notes §8) and the ping rate
+#: cflib adds per link.
+RADIO_BUDGET_PPS = 500.0
+PING_PPS = 10.0
+
+
+def _grid(layout: GridLayout, n: int) -> np.ndarray:
+    i = np.arange(n)
+    return np.stack(
+        [(i % layout.columns) * layout.spacing + layout.origin[0],
+         (i // layout.columns) * layout.spacing + layout.origin[1]],
+        axis=1,
+    )
+
+
+def _make_drones(spec: MissionFile) -> tuple[Drone, ...]:
+    if spec.drones is not None:
+        takeoff = next((e.height for e in spec.timeline if e.action == "takeoff" and e.height), 1.0)
+        return tuple(
+            Drone(d.id, d.uri, np.array(d.initial_position, float), np.array([*d.initial_position[:2], takeoff]))
+            for d in spec.drones
+        )
+    f = spec.flock
+    assert f is not None
+    lay = f.layouts[f.size]
+    rng = np.random.default_rng(spec.sim.seed + 7919)  # the start jitter is part of the seeded scenario
+    spawn_xy, hover_xy = _grid(lay.spawn, f.size), _grid(lay.hover, f.size)
+    jitter = rng.uniform(-f.jitter, f.jitter, size=(f.size, 3))
+    out = []
+    for i in range(f.size):
+        hover = np.array([*(hover_xy[i] + jitter[i, :2]), f.hover_z + f.z_alternate * (i % 2) + jitter[i, 2]])
+        out.append(Drone(f.id_template.format(i=i), f.uri_template.format(i=i), np.array([*spawn_xy[i], 0.0]), hover))
+    return tuple(out)
+
+
+def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) -> Mission:
+    """The validated file as a Mission, after every check that spans several keys."""
+    def fail(loc: tuple[Any, ...], msg: str) -> MissionError:
+        return MissionError(f"{locate(path, loc, root)}: {msg}")
+
+    drones = _make_drones(spec)
+    dkey = "drones" if spec.drones is not None else "flock"
+    ids: dict[str, int] = {}
+    uris: dict[str, int] = {}
+    for i, d in enumerate(drones):
+        if d.id in ids:
+            raise fail((dkey, i, "id"), f"duplicate drone id {d.id!r} (also drone {ids[d.id]}); ids must be unique")
+        if d.uri in uris:
+            raise fail((dkey, i, "uri"), f"duplicate URI {d.uri!r} (also drone {uris[d.uri]}); each drone needs "
+                       "its own radio address")
+        ids[d.id], uris[d.uri] = i, i
+
+    c = spec.controller
+    name = spec.sim.llc if c.preset == "auto" else c.preset
+    try:
+        params = preset(name, **c.params)
+    except (TypeError, ValueError) as exc:
+        raise fail(("controller", "params"), str(exc)) from None
+    r_obs = spec.obstacles[0].radius if spec.obstacles else 0.15
+    thresholds = Thresholds.from_radii(params.r_drone, r_obs, spec.safety.r_safety, spec.safety.comp_thr)
+
+    fence = spec.geofence
+    lo, hi = np.array(fence.min, float), np.array(fence.max, float)
+    inner_lo, inner_hi = lo + fence.margin, hi - fence.margin
+    for i, d in enumerate(drones):
+        for what, p in (("initial_position", d.spawn), ("start (hover) position", d.hover)):
+            ground_ok = what == "initial_position"
+            check_lo = np.array([inner_lo[0], inner_lo[1], lo[2] if ground_ok else inner_lo[2]])
+            if np.any(p < check_lo) or np.any(p > inner_hi):
+                where = (dkey, i, "initial_position") if spec.drones is not None else ("flock", "layouts")
+                raise fail(where, f"{what} {np.round(p, 3).tolist()} of drone {d.id} is outside the geofence "
+                           f"(min {list(fence.min)}, max {list(fence.max)}, margin {fence.margin} m)")
+    for what, pts in (("initial_position", np.array([d.spawn for d in drones])),
+                      ("start (hover) position", np.array([d.hover for d in drones]))):
+        if len(pts) > 1:
+            dist = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
+            a, b = np.unravel_index(np.argmin(dist), dist.shape)
+            if dist[a, b] < thresholds.dist_thr:
+                where = (dkey, int(max(a, b))) if spec.drones is not None else ("flock", "layouts")
+                raise fail(where, f"{what}s of {drones[a].id} and {drones[b].id} are {dist[a, b]:.3f} m apart; "
+                           f"expected at least dist_thr = {thresholds.dist_thr:.2f} m")
+
+    times = [e.t for e in spec.timeline]
+    for i in range(1, len(times)):
+        if times[i] < times[i - 1]:
+            raise fail(("timeline", i, "t"), f"events must be in time order ({times[i]} s after {times[i - 1]} s)")
+    actions = [e.action for e in spec.timeline]
+    if actions[0] != "takeoff":
+        raise fail(("timeline", 0, "action"), "the first event must be takeoff")
+    if "land" not in actions:
+        raise fail(("timeline",), "the timeline must end with a land event")
+    if actions.index("land") != len(actions) - 1:
+        raise fail(("timeline", actions.index("land")), "land must be the last event")
+    for i, e in enumerate(spec.timeline):
+        if e.action == "set_target":
+            assert e.target is not None
+            tgt = np.array(e.target)
+            if np.any(tgt < inner_lo) or np.any(tgt > inner_hi):
+                raise fail(("timeline", i, "target"), f"target {list(e.target)} is outside the geofence "
+                           f"(min {list(fence.min)}, max {list(fence.max)}, margin {fence.margin} m)")
+            if "enable_controller" not in actions[:i + 1]:
+                raise fail(("timeline", i), "set_target before enable_controller; enable the controller first")
+
+    for i, o in enumerate(spec.obstacles):
+        if not (lo[0] <= o.x <= hi[0] and lo[1] <= o.y <= hi[1]):
+            raise fail(("obstacles", i), f"obstacle at ({o.x}, {o.y}) is outside the geofence")
+    for i, f in enumerate(spec.faults):
+        if f.drone is not None and f.drone not in ids:
+            raise fail(("faults", i, "drone"), f"no drone with id {f.drone!r}; ids: {', '.join(ids)}")
+    _check_faults(spec, fail)
+    _check_radio_budget(spec, drones, fail)
+
+    obstacles = np.array([[o.x, o.y, o.radius] for o in spec.obstacles], float).reshape(-1, 3)
+    return Mission(path, text, spec, drones, params, thresholds, obstacles, lo, hi, tuple(spec.timeline))
+
+
+def _check_faults(spec: MissionFile, fail) -> None:
+    for i, f in enumerate(spec.faults):
+        if f.kind not in FAULT_KINDS:
+            raise fail(("faults", i, "kind"),
+                       f"unknown fault kind {f.kind!r}; expected one of {', '.join(FAULT_KINDS)}")
+
+
+def _check_radio_budget(spec: MissionFile, drones: tuple[Drone, ...], fail) -> None:
+    """Per Crazyradio and direction, the packets of all its drones must fit the dongle's budget.
+
+    Up: set-points, emergency-stop keep-alives, pings. Down: the estimate log block, the variance block
+    (at most 10 Hz, cfflock.radio.cflibradio), ping echoes."""
+    per_radio: Counter[str] = Counter()
+    for d in drones:
+        m = re.match(r"^radio://([^/]+)/", d.uri)
+        if m:
+            per_radio[m.group(1)] += 1
+    rate = spec.controller.rate_hz
+    log_rate = spec.radio.log_rate_hz
+    up = rate + (spec.safety.keepalive_hz if spec.safety.watchdog else 0.0) + PING_PPS
+    down = log_rate + min(log_rate, VAR_RATE_HZ) + PING_PPS
+    for dongle, count in per_radio.items():
+        pps = count * max(up, down)
+        if pps > RADIO_BUDGET_PPS:
+            raise fail(("controller", "rate_hz"), f"Crazyradio {dongle} carries {count} drones x {max(up, down):g} "
+                       f"packets/s (up: {rate:g} Hz set-points + keep-alives + pings; down: {log_rate:g} Hz log + "
+                       f"variance + pings) = {pps:.0f} packets/s; expected at most {RADIO_BUDGET_PPS:.0f}: "
+                       "lower the rates or spread the drones over more radios")
