@@ -17,39 +17,51 @@ def _die(msg: str) -> int:
 
 
 def _parse_faults(items: list[str] | None) -> list[Any]:
-    from cfflock.sim.faults import parse_fault_option
+    """`--fault` options in the one fault grammar (cfflock.vocab), typed as the mission's FaultSpec."""
+    from cfflock.mission import FaultSpec
+    from cfflock.vocab import parse_fault
 
-    return [parse_fault_option(s) for s in items or []]
+    out = []
+    for spec in items or []:
+        f = parse_fault(spec)
+        out.append(FaultSpec(kind=f.kind, t=f.t, drone=f.drone, **f.fields))
+    return out
 
 
 def _load(args: argparse.Namespace, **kw: Any):
     from cfflock.mission import load_mission
-    from cfflock.mission.load import parse_overrides
+    from cfflock.mission.overrides import parse_overrides
 
     return load_mission(args.mission, overrides=parse_overrides(getattr(args, "set", None)), **kw)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
+    from cfflock.mission.schema import RADIO_URI
+
     m = _load(args)
-    con = Console()
-    con.print(f"[bold]{m.name}[/bold] ({m.path}): OK — {m.n} drones, controller {m.controller} "
-              f"at {m.rate_hz:g} Hz, preset eps={m.params.eps} N*={m.params.n_star} r_H={m.params.r_neigh}")
+    con = Console(highlight=False)
+    con.print(f"[bold]{escape(m.name)}[/bold] ({escape(str(m.path))}): OK — {m.n} drones, controller "
+              f"{m.controller} at {m.rate_hz:g} Hz, preset eps={m.params.eps} N*={m.params.n_star} "
+              f"r_H={m.params.r_neigh}")
     radios: dict[str, int] = {}
     for d in m.drones:
-        key = d.uri.split("/")[2] if d.uri.startswith("radio://") else d.uri.split("://")[0]
+        r = RADIO_URI.match(d.uri)
+        key = f"Crazyradio {r['dongle']}" if r else d.uri.split("://")[0]
         radios[key] = radios.get(key, 0) + 1
-    con.print("radios: " + ", ".join(f"{k}: {v} drones" for k, v in radios.items()))
-    con.print(f"geofence: min {m.fence_min.tolist()} max {m.fence_max.tolist()} margin {m.spec.geofence.margin} m; "
-              f"{len(m.obstacles)} obstacles; thresholds dist {m.thresholds.dist_thr:.2f} clear "
-              f"{m.thresholds.clear_thr:.2f} comp {m.thresholds.comp_thr:.1f} m")
+    con.print(escape("radios: " + ", ".join(f"{k}: {v} drones" for k, v in radios.items())))
+    thr = m.thresholds
+    con.print(escape(f"geofence: min {m.fence_min.tolist()} max {m.fence_max.tolist()} margin "
+                     f"{m.spec.geofence.margin} m; {len(m.obstacles)} obstacles; thresholds dist "
+                     f"{thr.dist_thr:.2f} clear {thr.clear_thr:.2f} comp {thr.comp_thr:.1f} m"))
     t = Table("t [s]", "action", "detail", box=None)
     for e in m.timeline:
         detail = f"target {list(e.target)}" if e.target else (f"{e.duration:g} s" if e.action in (
             "takeoff", "goto_start", "land") else "")
-        t.add_row(f"{e.t:g}", e.action, detail)
+        t.add_row(f"{e.t:g}", e.action, escape(detail))
     con.print(t)
     return 0
 
@@ -85,17 +97,46 @@ def _print_result(res: Any, as_json: bool) -> None:
         con.print(f"log: {res.log_path}" + ("" if res.log_complete else "  [red](incomplete: records dropped)[/red]"))
 
 
+def _check_log_dir(path: str) -> None:
+    """Refuse an unwritable --log-dir before take-off, not after the flight when the log cannot be kept."""
+    import tempfile
+    from pathlib import Path
+
+    d = Path(path)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=d, prefix=".cfflock-probe-"):
+            pass
+    except FileExistsError:
+        raise UsageError(f"--log-dir {path}: is a file, expected a directory (or --no-log)") from None
+    except OSError as exc:
+        raise UsageError(f"--log-dir {path}: cannot write a log there ({exc.strerror or exc}); "
+                         "give another directory or --no-log") from None
+
+
 def _run(args: argparse.Namespace, mode: str) -> int:
     from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission.schema import MAX_DRONES
 
+    if args.seed is not None and not 0 <= args.seed < 2**32:
+        raise UsageError(f"--seed {args.seed}: expected an integer from 0 to {2**32 - 1}")
+    if getattr(args, "drones", None) is not None and not 1 <= args.drones <= MAX_DRONES:
+        raise UsageError(f"--drones {args.drones}: expected a flock size from 1 to {MAX_DRONES}")
     kw: dict[str, Any] = {"seed": args.seed}
     if mode == "sim":
         kw.update(drones=args.drones, controller=args.controller, llc=args.llc)
-    m = _load(args, **kw)
     faults = _parse_faults(getattr(args, "fault", None))
-    live = None
+    m = _load(args, **kw)
     if faults and mode == "real":
         raise UsageError("--fault needs --mock: faults are injected into simulated drones only")
+    ids = [d.id for d in m.drones]
+    for spec, f in zip(args.fault or [], faults, strict=True):
+        if f.drone is not None and f.drone not in ids:
+            raise UsageError(f"--fault {spec!r}: no drone {f.drone!r} in {m.name}; ids: {', '.join(ids[:12])}"
+                             + (" ..." if len(ids) > 12 else ""))
+    if not args.no_log:
+        _check_log_dir(args.log_dir)
+    live = None
     opts = RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
                       handle_sigint=mode != "sim")
     if mode != "sim":
@@ -162,8 +203,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return _die(str(exc))
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad command line as one line (its usage is one `--help` away)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"cfflock: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cfflock", description="Fly a Crazyflie flock with Spatial Predictive Control.")
+    p = _Parser(prog="cfflock", description="Fly a Crazyflie flock with Spatial Predictive Control.")
     p.add_argument("--version", action="version", version=f"cfflock {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -215,7 +263,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version and bad command lines (one line, exit 2)
+        return int(exc.code or 0)
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE

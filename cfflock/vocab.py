@@ -77,6 +77,10 @@ DRONE_FAULTS = FAULT_KINDS[:8]
 #: the faults the virtual Crazyflie fleet (`cfflock vcf`) can inject on its UDP links
 VCF_FAULT_KINDS = ("link_drop", "silent_link", "latency_spike", "packet_loss")
 FAULT_FIELDS = ("duration", "magnitude", "rate")
+MAX_FAULT_S = 3600.0  # a fault time or duration (no flight is longer)
+#: key -> (lowest, highest, whether the lowest is allowed)
+FAULT_LIMITS: dict[str, tuple[float, float, bool]] = {
+    "duration": (0.0, MAX_FAULT_S, False), "magnitude": (0.0, 100.0, True), "rate": (0.0, 1.0, True)}
 FAULT_GRAMMAR = "kind@t[:drone][:key=value,...]"
 
 
@@ -104,6 +108,9 @@ def parse_fault(spec: str, kinds: tuple[str, ...] = FAULT_KINDS, example: str = 
         t = float(t_text)
     except ValueError:
         raise UsageError(usage) from None
+    if not 0.0 <= t <= MAX_FAULT_S:  # also refuses nan
+        raise UsageError(f"{option} {spec!r}: the time after @ expected seconds from 0 to {MAX_FAULT_S:g}, "
+                         f"got {t_text!r}")
     drone: str | None = None
     fields: dict[str, float] = {}
     for part in rest:
@@ -115,10 +122,19 @@ def parse_fault(spec: str, kinds: tuple[str, ...] = FAULT_KINDS, example: str = 
                 if k not in FAULT_FIELDS:
                     raise UsageError(f"{option} {spec!r}: unknown key {k!r}; expected {', '.join(FAULT_FIELDS)}")
                 try:
-                    fields[k] = float(v)
+                    x = float(v)
                 except ValueError:
                     raise UsageError(f"{option} {spec!r}: {k} expected a number, got {v!r}") from None
+                lo, hi, lo_ok = FAULT_LIMITS[k]
+                if not ((lo <= x if lo_ok else lo < x) and x <= hi):
+                    raise UsageError(f"{option} {spec!r}: {k} expected a number {'from' if lo_ok else 'above'} "
+                                     f"{lo:g} {'to' if lo_ok else 'up to'} {hi:g}, got {v!r}")
+                fields[k] = x
+        elif part in FAULT_FIELDS:
+            raise UsageError(f"{option} {spec!r}: {part} needs a value, e.g. {part}=2")
         elif part:
+            if drone is not None:
+                raise UsageError(f"{option} {spec!r}: two drones ({drone!r}, {part!r}); one fault names one drone")
             drone = part
     return FaultText(kind, t, drone, fields)
 

@@ -74,7 +74,7 @@ CASES = [
     ("loss of one", HOVER9, [(("sim", "loss"), 1.0)], ["sim.loss", "less than 1"]),
     ("sim dt too large", HOVER9, [(("sim", "dt"), 0.02)], ["sim.dt", "less than or equal to 0.005"]),
     ("drones and flock", HOVER9, [(("flock",), PAPER["flock"])], ["exactly one of drones"]),
-    ("empty drones", HOVER9, [(("drones",), [])], ["drones: needs at least one"]),
+    ("empty drones", HOVER9, [(("drones",), [])], ["drones: expected at least one drone"]),
     ("unknown flock size", PAPER, [(("flock", "size"), 7)], ["flock", "size 7 has no layout"]),
     ("obstacle radius", PAPER, [(("obstacles", 0, "radius"), 0)], ["obstacles[0].radius", "greater than 0"]),
     ("obstacle outside", PAPER, [(("obstacles", 1, "x"), 50.0)], ["obstacles[1]", "outside the geofence"]),

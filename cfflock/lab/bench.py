@@ -36,7 +36,7 @@ SHORT_TIMELINE: list[dict[str, Any]] = [
     {"t": 5.0, "action": "enable_controller"},
     {"t": 5.5, "action": "set_target", "target": [0.0, 0.0, 2.0]},
     {"t": 8.0, "action": "metrics_start"},
-    {"t": 9.0, "action": "set_target", "target": [0.0, 3.0, 2.0]},
+    {"t": 9.0, "action": "set_target", "target": [0.0, 4.0, 2.0]},  # beyond obstacle 2 of paper_obs3, not on it
     {"t": 16.0, "action": "metrics_stop"},
     {"t": 16.5, "action": "land", "duration": 3.0},
 ]

@@ -17,7 +17,7 @@ from typing import Any
 from cfflock.errors import UsageError
 from cfflock.lab.bench import CONTROLLERS, DRONES, LLCS, OBSTACLES, SHORT_TIMELINE, SWEEPS, Plan, run_plan, validate
 from cfflock.lab.bench_report import aggregate, claims_markdown, markdown_table, rich_table, write_csv
-from cfflock.mission.load import parse_overrides
+from cfflock.mission.overrides import parse_overrides
 
 
 def _int_list(s: str) -> list[int]:
@@ -126,7 +126,7 @@ def make_executor(args: argparse.Namespace) -> tuple[Executor, Callable[[], None
         return ex, close, f"dask {args.dask}"
     from concurrent.futures import ProcessPoolExecutor
 
-    jobs = args.jobs or os.cpu_count() or 1
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     if jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {jobs}")
     pool = ProcessPoolExecutor(max_workers=jobs)

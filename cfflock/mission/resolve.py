@@ -3,7 +3,6 @@ several keys (geometry against the fence, the timeline's order, fault drones, ra
 
 from __future__ import annotations
 
-import re
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -14,9 +13,9 @@ import yaml
 from cfflock.controller import preset
 from cfflock.errors import MissionError
 from cfflock.metrics import Thresholds
-from cfflock.mission.location import locate
 from cfflock.mission.model import Drone, Mission
-from cfflock.mission.schema import GridLayout, MissionFile
+from cfflock.mission.schema import RADIO_URI, GridLayout, MissionFile
+from cfflock.mission.yamlfile import locate
 from cfflock.radio.base import VAR_RATE_HZ
 from cfflock.vocab import FAULT_KINDS
 
@@ -102,6 +101,12 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
                 raise fail(where, f"{what}s of {drones[a].id} and {drones[b].id} are {dist[a, b]:.3f} m apart; "
                            f"expected at least dist_thr = {thresholds.dist_thr:.2f} m")
 
+    _check_obstacles(spec, drones, params.r_drone, fail)
+    for i, e in enumerate(spec.timeline):
+        if e.action == "takeoff" and e.height is not None and not inner_lo[2] <= e.height <= inner_hi[2]:
+            raise fail(("timeline", i, "height"), f"take-off height {e.height} m is outside the geofence's "
+                       f"heights ({inner_lo[2]:g} to {inner_hi[2]:g} m inside the {fence.margin} m margin)")
+
     times = [e.t for e in spec.timeline]
     for i in range(1, len(times)):
         if times[i] < times[i - 1]:
@@ -120,6 +125,10 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
             if np.any(tgt < inner_lo) or np.any(tgt > inner_hi):
                 raise fail(("timeline", i, "target"), f"target {list(e.target)} is outside the geofence "
                            f"(min {list(fence.min)}, max {list(fence.max)}, margin {fence.margin} m)")
+            for k, o in enumerate(spec.obstacles):
+                if np.hypot(tgt[0] - o.x, tgt[1] - o.y) < o.radius + params.r_drone:
+                    raise fail(("timeline", i, "target"), f"target {list(e.target)} is inside obstacle {k} at "
+                               f"({o.x}, {o.y}) with radius {o.radius} m; the flock could never reach it")
             if "enable_controller" not in actions[:i + 1]:
                 raise fail(("timeline", i), "set_target before enable_controller; enable the controller first")
 
@@ -136,6 +145,22 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
     return Mission(path, text, spec, drones, params, thresholds, obstacles, lo, hi, tuple(spec.timeline))
 
 
+def _check_obstacles(spec: MissionFile, drones: tuple[Drone, ...], r_drone: float, fail) -> None:
+    """Obstacles are infinitely tall cylinders: no drone may start, or be sent to start, inside one plus its
+    own radius and the safety margin (clear_thr on the centre distance)."""
+    for k, o in enumerate(spec.obstacles):
+        need = o.radius + r_drone + spec.safety.r_safety
+        for what, pts in (("initial_position", np.array([d.spawn for d in drones])),
+                          ("start (hover) position", np.array([d.hover for d in drones]))):
+            dist = np.hypot(pts[:, 0] - o.x, pts[:, 1] - o.y)
+            j = int(np.argmin(dist))
+            if dist[j] < need:
+                where = ("drones", j, "initial_position") if spec.drones is not None else ("flock", "layouts")
+                raise fail(where, f"{what} of {drones[j].id} is {dist[j]:.2f} m from the centre of obstacle {k} "
+                           f"at ({o.x}, {o.y}) with radius {o.radius} m; expected at least {need:.2f} m "
+                           "(radius + r_drone + r_safety)")
+
+
 def _check_faults(spec: MissionFile, fail) -> None:
     for i, f in enumerate(spec.faults):
         if f.kind not in FAULT_KINDS:
@@ -150,9 +175,9 @@ def _check_radio_budget(spec: MissionFile, drones: tuple[Drone, ...], fail) -> N
     (at most 10 Hz, cfflock.radio.cflibradio), ping echoes."""
     per_radio: Counter[str] = Counter()
     for d in drones:
-        m = re.match(r"^radio://([^/]+)/", d.uri)
+        m = RADIO_URI.match(d.uri)
         if m:
-            per_radio[m.group(1)] += 1
+            per_radio[m["dongle"].upper()] += 1  # an index and a serial may name the same dongle: not known here
     rate = spec.controller.rate_hz
     log_rate = spec.radio.log_rate_hz
     up = rate + (spec.safety.keepalive_hz if spec.safety.watchdog else 0.0) + PING_PPS

@@ -1,24 +1,68 @@
 """The mission file's schema (pydantic v2): every key, its type, bounds and default.
 
-Unknown keys are errors (`extra="forbid"`); models are frozen. Cross-checks that need more than one key
-(geometry, the timeline's order, radio budgets) live in `cfflock.mission.resolve`.
+Unknown keys are errors (`extra="forbid"`); models are frozen. Every number is finite (no NaN, no inf:
+`allow_inf_nan=False`), never a YAML boolean (`yes` is not 1.0), and bounded by what a flight can be
+(the `LIMITS` below), so a typo can neither pass as unsafe nor keep a simulation running for ever.
+Cross-checks that need more than one key (geometry, the timeline's order, radio budgets) live in
+`cfflock.mission.resolve`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
+import types
+import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from cfflock.controller import SPCParams
 
-Vec3 = tuple[float, float, float]
-Vec2 = tuple[float, float]
+#: what a flight can be: beyond these a value is a typo, not a plan
+MAX_MISSION_S = 3600.0  # a timeline event, fault time or duration (a Crazyflie battery lasts ~7 min)
+MAX_MOVE_S = 120.0  # one take-off, go-to or landing
+MAX_COORD_M = 1000.0  # any coordinate
+MAX_DRONES = 1000
+
+Coord = Annotated[float, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Vec3 = tuple[Coord, Coord, Coord]
+Vec2 = tuple[Coord, Coord]
+
+#: controller.params: field -> (lowest, highest); r_neigh may also be .inf (a global neighbourhood)
+PARAM_LIMITS: dict[str, tuple[float, float]] = {
+    "w_coh": (0.0, 1e4), "w_sep": (0.0, 1e4), "w_tar": (0.0, 1e4), "w_obs": (0.0, 1e4), "r_drone": (0.01, 1.0),
+    "r_neigh": (0.05, MAX_COORD_M), "eps": (1e-4, 1.0), "n_star": (1, 100), "pfc_gain": (0.0, 1.0),
+    "hat0": (1e-12, 1.0), "pfc_max_step": (1e-3, 10.0),
+}
+
+#: radio://<index or serial>/<channel>/<datarate>/<address>[?rate_limit=N] (cflib's radiodriver.parse_uri)
+RADIO_URI = re.compile(r"^radio://(?P<dongle>[0-9]{1,2}|[0-9A-Fa-f]{8,16})/(?P<channel>[0-9]{1,3})/"
+                       r"(?P<rate>250K|1M|2M)/(?P<address>[0-9A-Fa-f]{1,10})(\?rate_limit=[0-9]+)?$")
+UDP_URI = re.compile(r"^udp://(?P<host>[A-Za-z0-9_.:-]+):(?P<port>[0-9]{1,5})$")
+OTHER_URI = re.compile(r"^(usb://[0-9]{1,2}|sim://[0-9]{1,4})$")
+
+
+def _takes_bool(annotation: Any) -> bool:
+    if annotation is bool:
+        return True
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return any(_takes_bool(a) for a in typing.get_args(annotation))
+    return annotation is Any
+
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, v: Any, info: ValidationInfo) -> Any:
+        """YAML reads yes/no/on/off as booleans; pydantic would take them as 1.0 and 0.0."""
+        if isinstance(v, bool) and info.field_name and not _takes_bool(cls.model_fields[info.field_name].annotation):
+            raise ValueError(f"expected a value, not the boolean {str(v).lower()}")
+        return v
 
 
 class MissionInfo(_Model):
@@ -37,14 +81,19 @@ class DroneSpec(_Model):
     @field_validator("uri")
     @classmethod
     def _uri(cls, v: str) -> str:
-        if not re.match(r"^(radio|udp|usb|sim|tcp)://", v):
-            raise ValueError("a cflib URI such as radio://0/80/2M/E7E7E7E701, udp://127.0.0.1:19850 or sim://0")
-        return v
+        m = RADIO_URI.match(v)
+        if m and int(m["channel"]) <= 125:
+            return v
+        u = UDP_URI.match(v)
+        if (u and 0 < int(u["port"]) < 65536) or OTHER_URI.match(v):
+            return v
+        raise ValueError(f"expected a cflib URI such as radio://0/80/2M/E7E7E7E701 (dongle index or serial, "
+                         f"channel 0-125, 250K/1M/2M, address), udp://127.0.0.1:19850 or sim://0, got {v!r}")
 
 
 class GridLayout(_Model):
-    columns: Annotated[int, Field(gt=0)]
-    spacing: Annotated[float, Field(gt=0)]
+    columns: Annotated[int, Field(gt=0, le=MAX_DRONES)]
+    spacing: Annotated[float, Field(gt=0, le=100)]
     origin: Vec2
 
 
@@ -56,13 +105,13 @@ class SizeLayout(_Model):
 class FlockGenerator(_Model):
     """Drones generated per flock size, as in the paper's scenarios (spc-notes §5.2)."""
 
-    size: Annotated[int, Field(gt=0)]
+    size: Annotated[int, Field(gt=0, le=MAX_DRONES)]
     layouts: dict[int, SizeLayout]
     uri_template: str = "sim://{i}"
     id_template: str = "cf{i:02d}"
-    hover_z: float = 2.0
-    z_alternate: float = 0.2
-    jitter: Annotated[float, Field(ge=0)] = 0.15
+    hover_z: Annotated[float, Field(gt=0, le=100)] = 2.0
+    z_alternate: Annotated[float, Field(ge=-10, le=10)] = 0.2
+    jitter: Annotated[float, Field(ge=0, le=1)] = 0.15
 
     @model_validator(mode="after")
     def _size_known(self) -> FlockGenerator:
@@ -80,21 +129,41 @@ class ControllerConfig(_Model):
     @field_validator("params")
     @classmethod
     def _params(cls, v: dict[str, Any]) -> dict[str, Any]:
-        known = {f.name for f in dataclasses.fields(SPCParams)}
-        for key in v:
-            if key not in known:
-                raise ValueError(f"unknown controller parameter {key!r}; known: {', '.join(sorted(known))}")
+        fields = {f.name: f for f in dataclasses.fields(SPCParams)}
+        for key, value in v.items():
+            if key not in fields:
+                raise ValueError(f"unknown controller parameter {key!r}; known: {', '.join(sorted(fields))}")
+            _check_param(key, value, str(fields[key].type))
         return v
 
 
+def _check_param(key: str, value: Any, typ: str) -> None:
+    """One controller parameter against its SPCParams field type and PARAM_LIMITS (raises ValueError)."""
+    if typ == "bool":
+        if not isinstance(value, bool):
+            raise ValueError(f"{key}: expected true or false, got {value!r}")
+        return
+    if typ not in ("float", "int"):
+        return  # a choice (dyn_n_from): SPCParams names the allowed values
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{key}: expected a number, got {value!r}")
+    if key == "r_neigh" and value == math.inf:
+        return  # a global neighbourhood
+    lo, hi = PARAM_LIMITS.get(key, (-MAX_COORD_M, MAX_COORD_M))
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise ValueError(f"{key}: expected a number from {lo:g} to {hi:g}, got {value!r}")
+    if typ == "int" and int(value) != value:
+        raise ValueError(f"{key}: expected a whole number, got {value!r}")
+
+
 class Event(_Model):
-    t: Annotated[float, Field(ge=0)]
+    t: Annotated[float, Field(ge=0, le=MAX_MISSION_S)]
     action: Literal[
         "takeoff", "goto_start", "enable_controller", "set_target", "metrics_start", "metrics_stop", "land"
     ]
     target: Vec3 | None = None
-    height: Annotated[float, Field(gt=0)] | None = None
-    duration: Annotated[float, Field(gt=0)] = 3.0
+    height: Annotated[float, Field(gt=0, le=100)] | None = None
+    duration: Annotated[float, Field(gt=0, le=MAX_MOVE_S)] = 3.0
 
     @model_validator(mode="after")
     def _target(self) -> Event:
@@ -108,16 +177,16 @@ class Event(_Model):
 class Obstacle(_Model):
     """An infinitely tall cylinder (the paper's obstacles), projected to xy."""
 
-    x: float
-    y: float
-    radius: Annotated[float, Field(gt=0)] = 0.15
+    x: Coord
+    y: Coord
+    radius: Annotated[float, Field(gt=0, le=MAX_COORD_M)] = 0.15
 
 
 class Geofence(_Model):
     min: Vec3
     max: Vec3
-    margin: Annotated[float, Field(ge=0)] = 0.2
-    outside_tolerance: Annotated[float, Field(ge=0)] = 0.3
+    margin: Annotated[float, Field(ge=0, le=5)] = 0.2
+    outside_tolerance: Annotated[float, Field(ge=0, le=1)] = 0.3
     on_breach: Literal["land_drone", "land_all"] = "land_drone"
 
     @model_validator(mode="after")
@@ -129,20 +198,22 @@ class Geofence(_Model):
 
 
 class SafetyConfig(_Model):
-    r_safety: Annotated[float, Field(ge=0)] = 0.06
-    comp_thr: Annotated[float, Field(gt=0)] = 4.0
-    max_step: Annotated[float, Field(gt=0)] = 1.0
-    link_timeout_s: Annotated[float, Field(gt=0)] = 0.3
-    max_speed: Annotated[float, Field(gt=0)] = 4.0
-    max_variance: Annotated[float, Field(gt=0)] = 0.05
-    battery_launch_v: Annotated[float, Field(gt=0)] = 3.8
-    battery_land_v: Annotated[float, Field(gt=0)] = 3.3
-    battery_critical_v: Annotated[float, Field(gt=0)] = 3.1
-    battery_sustain_s: Annotated[float, Field(ge=0)] = 2.0
-    loop_overrun_s: Annotated[float, Field(gt=0)] = 0.3
+    r_safety: Annotated[float, Field(ge=0, le=1)] = 0.06
+    comp_thr: Annotated[float, Field(gt=0, le=MAX_COORD_M)] = 4.0
+    max_step: Annotated[float, Field(gt=0, le=5)] = 1.0  # m per tick a set-point may move
+    # the firmware levels out after 0.5 s and cuts the motors 2 s after the last set-point: a drone silent
+    # for longer than 2 s is on the floor whatever the ground station believes
+    link_timeout_s: Annotated[float, Field(gt=0, le=2)] = 0.3
+    max_speed: Annotated[float, Field(gt=0, le=20)] = 4.0
+    max_variance: Annotated[float, Field(gt=0, le=1)] = 0.05
+    battery_launch_v: Annotated[float, Field(ge=2.5, le=4.5)] = 3.8
+    battery_land_v: Annotated[float, Field(ge=2.5, le=4.5)] = 3.3
+    battery_critical_v: Annotated[float, Field(ge=2.5, le=4.5)] = 3.1
+    battery_sustain_s: Annotated[float, Field(ge=0, le=60)] = 2.0
+    loop_overrun_s: Annotated[float, Field(gt=0, le=2)] = 0.3
     keepalive_hz: Annotated[float, Field(gt=1, le=20)] = 10.0  # 1 s firmware timeout: ~9 losses in a row
-    land_duration_s: Annotated[float, Field(gt=0)] = 3.0
-    lost_drone_radius: Annotated[float, Field(gt=0)] = 0.25
+    land_duration_s: Annotated[float, Field(gt=0, le=MAX_MOVE_S)] = 3.0
+    lost_drone_radius: Annotated[float, Field(gt=0, le=5)] = 0.25
     watchdog: bool = True
 
     @model_validator(mode="after")
@@ -154,12 +225,12 @@ class SafetyConfig(_Model):
 
 class NoiseConfig(_Model):
     mode: Literal["paper", "lps", "none"] = "lps"
-    sigma: Annotated[float, Field(ge=0)] = 0.10
-    clip_sigma: Annotated[float, Field(gt=0)] = 5.0
-    hold_s: Annotated[float, Field(ge=0)] = 0.0
-    tau: Annotated[float, Field(gt=0)] = 0.3
+    sigma: Annotated[float, Field(ge=0, le=1)] = 0.10
+    clip_sigma: Annotated[float, Field(gt=0, le=100)] = 5.0
+    hold_s: Annotated[float, Field(ge=0, le=60)] = 0.0
+    tau: Annotated[float, Field(gt=0, le=60)] = 0.3
     outlier_rate: Annotated[float, Field(ge=0, le=1)] = 0.007
-    bias: Annotated[float, Field(ge=0)] = 0.04
+    bias: Annotated[float, Field(ge=0, le=1)] = 0.04
 
 
 class LatencyConfig(_Model):
@@ -170,21 +241,21 @@ class LatencyConfig(_Model):
 
 class SimConfig(_Model):
     llc: Literal["A", "B"] = "A"
-    seed: int = 0
-    dt: Annotated[float, Field(gt=0, le=0.005)] = 0.005
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    dt: Annotated[float, Field(ge=1e-4, le=0.005)] = 0.005
     noise: NoiseConfig = NoiseConfig()
     latency: LatencyConfig = LatencyConfig()
     loss: Annotated[float, Field(ge=0, lt=1)] = 0.01
-    accel_noise: Annotated[float, Field(ge=0)] | None = None
+    accel_noise: Annotated[float, Field(ge=0, le=100)] | None = None
 
 
 class RadioConfig(_Model):
     """Link settings shared by the real radio and the mocks (the mock delivers estimates at log_rate_hz)."""
 
     log_rate_hz: Annotated[float, Field(ge=1, le=100)] = 20.0
-    connect_timeout_s: Annotated[float, Field(gt=0)] = 10.0
+    connect_timeout_s: Annotated[float, Field(gt=0, le=300)] = 10.0
     positioning: Literal["tdoa3", "tdoa2", "twr", "any"] = "tdoa3"
-    estimator_timeout_s: Annotated[float, Field(gt=0)] = 10.0
+    estimator_timeout_s: Annotated[float, Field(gt=0, le=300)] = 10.0
     cache_dir: str | None = None
 
 
@@ -192,16 +263,16 @@ class FaultSpec(_Model):
     """One injected fault (mock radio / simulation only); interpreted by cfflock.sim.faults."""
 
     kind: str
-    t: Annotated[float, Field(ge=0)]
+    t: Annotated[float, Field(ge=0, le=MAX_MISSION_S)]
     drone: str | None = None
-    duration: Annotated[float, Field(gt=0)] | None = None
-    magnitude: float | None = None
+    duration: Annotated[float, Field(gt=0, le=MAX_MISSION_S)] | None = None
+    magnitude: Annotated[float, Field(ge=0, le=100)] | None = None
     rate: Annotated[float, Field(ge=0, le=1)] | None = None
 
 
 class MissionFile(_Model):
     mission: MissionInfo
-    drones: list[DroneSpec] | None = None
+    drones: Annotated[list[DroneSpec], Field(max_length=MAX_DRONES)] | None = None
     flock: FlockGenerator | None = None
     controller: ControllerConfig = ControllerConfig()
     timeline: list[Event]
@@ -210,15 +281,28 @@ class MissionFile(_Model):
     safety: SafetyConfig = SafetyConfig()
     sim: SimConfig = SimConfig()
     radio: RadioConfig = RadioConfig()
-    metrics_window: tuple[float, float] | None = None
+    metrics_window: tuple[Annotated[float, Field(ge=0, le=MAX_MISSION_S)],
+                          Annotated[float, Field(ge=0, le=MAX_MISSION_S)]] | None = None
     faults: list[FaultSpec] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _drones_xor_flock(self) -> MissionFile:
         if (self.drones is None) == (self.flock is None):
             raise ValueError("give exactly one of drones: (a list) or flock: (a generator)")
-        if self.drones is not None and not self.drones:
-            raise ValueError("drones: needs at least one drone")
-        if not self.timeline:
-            raise ValueError("timeline: needs at least one event")
+        if self.metrics_window is not None and not self.metrics_window[0] < self.metrics_window[1]:
+            raise ValueError(f"metrics_window {list(self.metrics_window)}: expected [start, end] with start < end")
         return self
+
+    @field_validator("drones")
+    @classmethod
+    def _some_drones(cls, v: list[DroneSpec] | None) -> list[DroneSpec] | None:
+        if v is not None and not v:
+            raise ValueError("expected at least one drone")
+        return v
+
+    @field_validator("timeline")
+    @classmethod
+    def _some_events(cls, v: list[Event]) -> list[Event]:
+        if not v:
+            raise ValueError("expected at least one event (takeoff first, land last)")
+        return v

@@ -1,0 +1,89 @@
+mission:
+  name: hover9
+  description: 3x3 take-off, flock hover, three target moves inside the fence, land
+    (about a minute)
+  source: hardware parameters of Brandstaetter et al. 2022 (eps 0.025, N* 3, global
+    neighbourhood)
+drones: []
+controller:
+  type: spc
+  preset: hardware
+  params:
+    w_obs: 12.0
+  rate_hz: 20
+radio:
+  log_rate_hz: 20
+  connect_timeout_s: 10
+  positioning: tdoa3
+timeline:
+- t: 0.0
+  action: takeoff
+  height: 1.2
+  duration: 3.0
+- t: 4.0
+  action: enable_controller
+- t: 4.0
+  action: set_target
+  target:
+  - 0.0
+  - 0.0
+  - 1.4
+- t: 10.0
+  action: metrics_start
+- t: 20.0
+  action: set_target
+  target:
+  - 0.0
+  - 1.0
+  - 1.4
+- t: 35.0
+  action: set_target
+  target:
+  - 1.0
+  - 0.0
+  - 1.4
+- t: 50.0
+  action: set_target
+  target:
+  - 0.0
+  - 0.0
+  - 1.4
+- t: 62.0
+  action: metrics_stop
+- t: 62.0
+  action: land
+  duration: 3.0
+geofence:
+  min:
+  - -2.5
+  - -2.5
+  - 0.0
+  max:
+  - 2.5
+  - 2.5
+  - 2.8
+  margin: 0.2
+  outside_tolerance: 0.3
+  on_breach: land_drone
+safety:
+  r_safety: 0.06
+  comp_thr: 4.0
+  max_step: 0.5
+  link_timeout_s: 0.3
+  battery_launch_v: 3.8
+  battery_land_v: 3.3
+  battery_critical_v: 3.1
+sim:
+  llc: A
+  seed: 1
+  noise:
+    mode: lps
+    sigma: 0.1
+    tau: 0.3
+    outlier_rate: 0.005
+    bias: 0.04
+  latency:
+    observation_s: 0.02
+    setpoint_s: 0.02
+    jitter_s: 0.01
+  loss: 0.01

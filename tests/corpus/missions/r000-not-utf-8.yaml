@@ -1,0 +1,2 @@
+# é
+mission: {name: x}

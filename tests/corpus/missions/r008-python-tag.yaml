@@ -1,0 +1,1 @@
+mission: !!python/object/apply:os.getcwd []
