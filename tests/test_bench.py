@@ -7,8 +7,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from cfflock.lab import bench
-from cfflock.lab import bench_report
+from cfflock.lab import bench, bench_report
 from cfflock.lab.bench import SHORT_TIMELINE, Plan, comparable, run_plan
 from cfflock.lab.bench_report import aggregate, markdown_table
 
