@@ -75,7 +75,7 @@ CASES = [
     ("sim dt too large", HOVER9, [(("sim", "dt"), 0.02)], ["sim.dt", "less than or equal to 0.005"]),
     ("drones and flock", HOVER9, [(("flock",), PAPER["flock"])], ["exactly one of drones"]),
     ("empty drones", HOVER9, [(("drones",), [])], ["drones: expected at least one drone"]),
-    ("unknown flock size", PAPER, [(("flock", "size"), 7)], ["flock", "size 7 has no layout"]),
+    ("flock too big for the fence", PAPER, [(("flock", "size"), 1000)], ["flock.size", "geofence", "1000 drones"]),
     ("obstacle radius", PAPER, [(("obstacles", 0, "radius"), 0)], ["obstacles[0].radius", "greater than 0"]),
     ("obstacle outside", PAPER, [(("obstacles", 1, "x"), 50.0)], ["obstacles[1]", "outside the geofence"]),
     ("fault unknown drone", HOVER9, [(("faults",), [{"kind": "link_drop", "t": 20, "drone": "cf42"}])],
@@ -133,8 +133,8 @@ def test_missing_file(capsys):
 
 
 def test_bad_cli_override(capsys):
-    assert main(["sim", "missions/paper_obs0.yaml", "--drones", "5", "--no-log"]) == 2
-    assert "size 5 has no layout" in capsys.readouterr().err
+    assert main(["sim", "missions/paper_obs0.yaml", "--drones", "1000", "--no-log"]) == 2
+    assert "enlarge geofence" in capsys.readouterr().err
     assert main(["sim", "missions/hover9.yaml", "--drones", "4", "--no-log"]) == 2
     assert "--drones needs a mission with a flock" in capsys.readouterr().err
     assert main(["sim", "missions/hover9.yaml", "--set", "rate", "--no-log"]) == 2

@@ -18,6 +18,8 @@ from cfflock.mission.resolve import resolve
 from cfflock.mission.schema import MissionFile
 from cfflock.mission.yamlfile import key_path, locate, read_yaml
 
+UNION_TAGS = ("drone-list", "drone-file")  # pydantic's names for the branches of `drones:`
+
 
 def _explain(err: dict[str, Any]) -> str:
     typ, msg = err["type"], err["msg"]
@@ -56,7 +58,7 @@ def load_mission(
         spec = MissionFile.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = tuple(k for k in err["loc"] if not (isinstance(k, str) and "[" in k))
+        loc = tuple(k for k in err["loc"] if not (isinstance(k, str) and ("[" in k or k in UNION_TAGS)))
         if err["type"] == "missing" and loc and isinstance(loc[-1], int):
             loc, err = loc[:-1], {**err, "type": "value_error", "msg": f"expected a list of more values "
                                   f"(item {loc[-1]} is missing), e.g. [x, y, z]"}

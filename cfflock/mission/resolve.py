@@ -13,8 +13,9 @@ import yaml
 from cfflock.controller import preset
 from cfflock.errors import MissionError
 from cfflock.metrics import Thresholds
+from cfflock.mission.drones import Where, make_drones
 from cfflock.mission.model import Drone, Mission
-from cfflock.mission.schema import RADIO_URI, GridLayout, MissionFile
+from cfflock.mission.schema import RADIO_URI, MissionFile
 from cfflock.mission.yamlfile import locate
 from cfflock.radio.base import VAR_RATE_HZ
 from cfflock.vocab import FAULT_KINDS
@@ -25,51 +26,10 @@ RADIO_BUDGET_PPS = 500.0
 PING_PPS = 10.0
 
 
-def _grid(layout: GridLayout, n: int) -> np.ndarray:
-    i = np.arange(n)
-    return np.stack(
-        [(i % layout.columns) * layout.spacing + layout.origin[0],
-         (i // layout.columns) * layout.spacing + layout.origin[1]],
-        axis=1,
-    )
-
-
-def _make_drones(spec: MissionFile) -> tuple[Drone, ...]:
-    if spec.drones is not None:
-        takeoff = next((e.height for e in spec.timeline if e.action == "takeoff" and e.height), 1.0)
-        return tuple(
-            Drone(d.id, d.uri, np.array(d.initial_position, float), np.array([*d.initial_position[:2], takeoff]))
-            for d in spec.drones
-        )
-    f = spec.flock
-    assert f is not None
-    lay = f.layouts[f.size]
-    rng = np.random.default_rng(spec.sim.seed + 7919)  # the start jitter is part of the seeded scenario
-    spawn_xy, hover_xy = _grid(lay.spawn, f.size), _grid(lay.hover, f.size)
-    jitter = rng.uniform(-f.jitter, f.jitter, size=(f.size, 3))
-    out = []
-    for i in range(f.size):
-        hover = np.array([*(hover_xy[i] + jitter[i, :2]), f.hover_z + f.z_alternate * (i % 2) + jitter[i, 2]])
-        out.append(Drone(f.id_template.format(i=i), f.uri_template.format(i=i), np.array([*spawn_xy[i], 0.0]), hover))
-    return tuple(out)
-
-
 def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) -> Mission:
     """The validated file as a Mission, after every check that spans several keys."""
     def fail(loc: tuple[Any, ...], msg: str) -> MissionError:
         return MissionError(f"{locate(path, loc, root)}: {msg}")
-
-    drones = _make_drones(spec)
-    dkey = "drones" if spec.drones is not None else "flock"
-    ids: dict[str, int] = {}
-    uris: dict[str, int] = {}
-    for i, d in enumerate(drones):
-        if d.id in ids:
-            raise fail((dkey, i, "id"), f"duplicate drone id {d.id!r} (also drone {ids[d.id]}); ids must be unique")
-        if d.uri in uris:
-            raise fail((dkey, i, "uri"), f"duplicate URI {d.uri!r} (also drone {uris[d.uri]}); each drone needs "
-                       "its own radio address")
-        ids[d.id], uris[d.uri] = i, i
 
     c = spec.controller
     name = spec.sim.llc if c.preset == "auto" else c.preset
@@ -79,29 +39,41 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
         raise fail(("controller", "params"), str(exc)) from None
     r_obs = spec.obstacles[0].radius if spec.obstacles else 0.15
     thresholds = Thresholds.from_radii(params.r_drone, r_obs, spec.safety.r_safety, spec.safety.comp_thr)
-
+    obstacles = np.array([[o.x, o.y, o.radius] for o in spec.obstacles], float).reshape(-1, 3)
     fence = spec.geofence
     lo, hi = np.array(fence.min, float), np.array(fence.max, float)
     inner_lo, inner_hi = lo + fence.margin, hi - fence.margin
+    drones, where = make_drones(path, spec, root, thresholds.dist_thr, params.r_drone + spec.safety.r_safety,
+                                inner_lo, inner_hi, obstacles)
+
+    ids: dict[str, int] = {}
+    uris: dict[str, int] = {}
+    for i, d in enumerate(drones):
+        if d.id in ids:
+            raise MissionError(f"{where(i, 'id')}: duplicate drone id {d.id!r} (also drone {ids[d.id]}); ids must "
+                               "be unique")
+        if d.uri in uris:
+            raise MissionError(f"{where(i, 'uri')}: duplicate URI {d.uri!r} (also drone {uris[d.uri]}); each "
+                               "drone needs its own radio address")
+        ids[d.id], uris[d.uri] = i, i
+
     for i, d in enumerate(drones):
         for what, p in (("initial_position", d.spawn), ("start (hover) position", d.hover)):
             ground_ok = what == "initial_position"
             check_lo = np.array([inner_lo[0], inner_lo[1], lo[2] if ground_ok else inner_lo[2]])
             if np.any(p < check_lo) or np.any(p > inner_hi):
-                where = (dkey, i, "initial_position") if spec.drones is not None else ("flock", "layouts")
-                raise fail(where, f"{what} {np.round(p, 3).tolist()} of drone {d.id} is outside the geofence "
-                           f"(min {list(fence.min)}, max {list(fence.max)}, margin {fence.margin} m)")
+                raise MissionError(f"{where(i, 'initial_position')}: {what} {np.round(p, 3).tolist()} of drone "
+                                   f"{d.id} is outside the geofence (min {list(fence.min)}, max {list(fence.max)}, "
+                                   f"margin {fence.margin} m)")
     for what, pts in (("initial_position", np.array([d.spawn for d in drones])),
                       ("start (hover) position", np.array([d.hover for d in drones]))):
         if len(pts) > 1:
-            dist = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
-            a, b = np.unravel_index(np.argmin(dist), dist.shape)
-            if dist[a, b] < thresholds.dist_thr:
-                where = (dkey, int(max(a, b))) if spec.drones is not None else ("flock", "layouts")
-                raise fail(where, f"{what}s of {drones[a].id} and {drones[b].id} are {dist[a, b]:.3f} m apart; "
-                           f"expected at least dist_thr = {thresholds.dist_thr:.2f} m")
-
-    _check_obstacles(spec, drones, params.r_drone, fail)
+            a, b, dmin = _closest_pair(pts)
+            if dmin < thresholds.dist_thr:
+                raise MissionError(f"{where(max(a, b), 'initial_position')}: {what}s of {drones[a].id} and "
+                                   f"{drones[b].id} are {dmin:.3f} m apart; expected at least dist_thr = "
+                                   f"{thresholds.dist_thr:.2f} m")
+    _check_obstacles(spec, drones, params.r_drone, where)
     for i, e in enumerate(spec.timeline):
         if e.action == "takeoff" and e.height is not None and not inner_lo[2] <= e.height <= inner_hi[2]:
             raise fail(("timeline", i, "height"), f"take-off height {e.height} m is outside the geofence's "
@@ -137,15 +109,25 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
             raise fail(("obstacles", i), f"obstacle at ({o.x}, {o.y}) is outside the geofence")
     for i, f in enumerate(spec.faults):
         if f.drone is not None and f.drone not in ids:
-            raise fail(("faults", i, "drone"), f"no drone with id {f.drone!r}; ids: {', '.join(ids)}")
+            raise fail(("faults", i, "drone"), f"no drone with id {f.drone!r}; ids: {', '.join(list(ids)[:12])}"
+                       + (" ..." if len(ids) > 12 else ""))
     _check_faults(spec, fail)
     _check_radio_budget(spec, drones, fail)
 
-    obstacles = np.array([[o.x, o.y, o.radius] for o in spec.obstacles], float).reshape(-1, 3)
     return Mission(path, text, spec, drones, params, thresholds, obstacles, lo, hi, tuple(spec.timeline))
 
 
-def _check_obstacles(spec: MissionFile, drones: tuple[Drone, ...], r_drone: float, fail) -> None:
+def _closest_pair(pts: np.ndarray) -> tuple[int, int, float]:
+    """The closest pair of points (a KD-tree: a 1000-drone flock has half a million pairs)."""
+    from scipy.spatial import cKDTree
+
+    d, j = cKDTree(pts).query(pts, k=2)
+    a = int(np.argmin(d[:, 1]))
+    b = int(j[a, 1]) if j[a, 1] != a else int(j[a, 0])  # two drones on one spot: either may come first
+    return a, b, float(d[a, 1])
+
+
+def _check_obstacles(spec: MissionFile, drones: tuple[Drone, ...], r_drone: float, where: Where) -> None:
     """Obstacles are infinitely tall cylinders: no drone may start, or be sent to start, inside one plus its
     own radius and the safety margin (clear_thr on the centre distance)."""
     for k, o in enumerate(spec.obstacles):
@@ -155,10 +137,9 @@ def _check_obstacles(spec: MissionFile, drones: tuple[Drone, ...], r_drone: floa
             dist = np.hypot(pts[:, 0] - o.x, pts[:, 1] - o.y)
             j = int(np.argmin(dist))
             if dist[j] < need:
-                where = ("drones", j, "initial_position") if spec.drones is not None else ("flock", "layouts")
-                raise fail(where, f"{what} of {drones[j].id} is {dist[j]:.2f} m from the centre of obstacle {k} "
-                           f"at ({o.x}, {o.y}) with radius {o.radius} m; expected at least {need:.2f} m "
-                           "(radius + r_drone + r_safety)")
+                raise MissionError(f"{where(j, 'initial_position')}: {what} of {drones[j].id} is {dist[j]:.2f} m "
+                                   f"from the centre of obstacle {k} at ({o.x}, {o.y}) with radius {o.radius} m; "
+                                   f"expected at least {need:.2f} m (radius + r_drone + r_safety)")
 
 
 def _check_faults(spec: MissionFile, fail) -> None:

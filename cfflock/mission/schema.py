@@ -16,7 +16,7 @@ import types
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationInfo, field_validator, model_validator
 
 from cfflock.controller import SPCParams
 
@@ -103,21 +103,33 @@ class SizeLayout(_Model):
 
 
 class FlockGenerator(_Model):
-    """Drones generated per flock size, as in the paper's scenarios (spc-notes §5.2)."""
+    """Drones generated per flock size: the paper's grids where `layouts` names the size (spc-notes §5.2),
+    a generated grid for any other size (cfflock.mission.layout)."""
 
     size: Annotated[int, Field(gt=0, le=MAX_DRONES)]
-    layouts: dict[int, SizeLayout]
+    layouts: dict[Annotated[int, Field(gt=0, le=MAX_DRONES)], SizeLayout] = Field(default_factory=dict)
+    spacing: Annotated[float, Field(ge=0.1, le=100)] | None = None  # generated grids; default >= 0.5 m
+    centre: Vec2 | None = None  # of generated grids; default: the first target, else the fence's centre
     uri_template: str = "sim://{i}"
     id_template: str = "cf{i:02d}"
     hover_z: Annotated[float, Field(gt=0, le=100)] = 2.0
     z_alternate: Annotated[float, Field(ge=-10, le=10)] = 0.2
     jitter: Annotated[float, Field(ge=0, le=1)] = 0.15
 
-    @model_validator(mode="after")
-    def _size_known(self) -> FlockGenerator:
-        if self.size not in self.layouts:
-            raise ValueError(f"size {self.size} has no layout; known sizes: {sorted(self.layouts)}")
-        return self
+    @field_validator("uri_template", "id_template")
+    @classmethod
+    def _template(cls, v: str) -> str:
+        """Only `{i}` or `{i:03d}`-style fields: a format string may otherwise reach into Python objects."""
+        fields = re.findall(r"\{[^}]*\}", v)
+        if not fields or any(not re.fullmatch(r"\{i(:0?[0-9]?d)?\}", x) for x in fields):
+            raise ValueError(f"expected a template with {{i}} (or {{i:02d}}) for the drone's index, got {v!r}")
+        return v
+
+
+class CrazyswarmDrones(_Model):
+    """`drones: {crazyswarm: crazyflies.yaml}`: the drones of a lab's Crazyswarm2 file (relative to the mission)."""
+
+    crazyswarm: Annotated[str, Field(min_length=1)]
 
 
 class ControllerConfig(_Model):
@@ -272,7 +284,11 @@ class FaultSpec(_Model):
 
 class MissionFile(_Model):
     mission: MissionInfo
-    drones: Annotated[list[DroneSpec], Field(max_length=MAX_DRONES)] | None = None
+    drones: Annotated[
+        Annotated[Annotated[list[DroneSpec], Field(max_length=MAX_DRONES)], Tag("drone-list")]
+        | Annotated[CrazyswarmDrones, Tag("drone-file")],
+        Discriminator(lambda v: "drone-file" if isinstance(v, dict | CrazyswarmDrones) else "drone-list"),
+    ] | None = None
     flock: FlockGenerator | None = None
     controller: ControllerConfig = ControllerConfig()
     timeline: list[Event]
@@ -295,8 +311,8 @@ class MissionFile(_Model):
 
     @field_validator("drones")
     @classmethod
-    def _some_drones(cls, v: list[DroneSpec] | None) -> list[DroneSpec] | None:
-        if v is not None and not v:
+    def _some_drones(cls, v: list[DroneSpec] | CrazyswarmDrones | None) -> list[DroneSpec] | CrazyswarmDrones | None:
+        if isinstance(v, list) and not v:
             raise ValueError("expected at least one drone")
         return v
 
