@@ -19,8 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from cfflock.lab.synthetic import synthetic_run  # noqa: E402
 from cfflock.log import reader as replay  # noqa: E402
-from cfflock.log.writer import Recorder, synthetic_run  # noqa: E402
+from cfflock.log.writer import Recorder  # noqa: E402
 
 
 class NullRecorder:

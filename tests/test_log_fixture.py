@@ -11,7 +11,8 @@ from datetime import datetime
 import pytest
 from conftest import ROOT, run_cli
 
-from cfflock.log.reader import frames, list_runs, summarize
+from cfflock.log.playback import frames
+from cfflock.log.summary import list_runs, summarize
 
 DATA = ROOT / "tests" / "data"
 LOG = DATA / "log-v1.0.mcap"

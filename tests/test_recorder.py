@@ -6,6 +6,7 @@ import errno
 import io
 import json
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -13,7 +14,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from cfflock.log.writer import Recorder, synthetic_run
+from cfflock.lab.synthetic import synthetic_run
+from cfflock.log.writer import Recorder
 
 START = 1_700_000_000_000_000_000
 
@@ -122,14 +124,19 @@ def test_exception_in_context_manager_gives_finished_aborted_file(tmp_path):
     assert sum(c.topic == "/metrics" for _, c, _ in msgs) == 50
 
 
-class SlowFile(io.BytesIO):
-    """A disk that stalls: every write blocks until `stall_until` (monotonic), then it is fast again."""
+class StuckFile(io.BytesIO):
+    """A disk that stalls: while `gate` is closed every write blocks (and says so on `stuck`)."""
 
-    stall_until = 0.0
+    def __init__(self) -> None:
+        super().__init__()
+        self.gate = threading.Event()
+        self.gate.set()
+        self.stuck = threading.Event()
 
     def write(self, b):
-        while time.monotonic() < self.stall_until:
-            time.sleep(0.01)
+        if not self.gate.is_set():
+            self.stuck.set()
+            self.gate.wait()
         return super().write(b)
 
     def close(self):  # keep the bytes readable after Recorder.close()
@@ -149,52 +156,59 @@ class FullDisk(io.BytesIO):
         return super().write(b)
 
 
-def _hammer(rec: Recorder, n: int) -> float:
-    worst = 0.0
+def _hammer(rec: Recorder, n: int) -> None:
     for k in range(n):
-        t0 = time.perf_counter()
         rec.log("/drone/state", k * 0.001, {"t": k * 0.001, "drone": "cf1", "index": 0,
                                             "pos": [0.0, 0.0, 1.0], "truth": None, "setpoint": None,
                                             "speed": 0.0, "vbat": 4.0,
-                                            "state": "flying", "link": "up", "age_s": 0.0, "member": True})
-        worst = max(worst, time.perf_counter() - t0)
-        assert rec.queued <= rec.queue_max
-    return worst
+                                            "state": "flock", "link": "up", "age_s": 0.0, "member": True})
+        assert rec.queued <= rec.queue_max  # memory stays bounded
 
 
-def test_slow_disk_never_blocks_and_counts_drops(tmp_path):
-    files = []
+def _wait_for(cond, what: str) -> None:
+    """Wait for the writer thread to reach a state; the deadline only turns a hang into a failure."""
+    deadline = time.monotonic() + 60
+    while not cond():
+        assert time.monotonic() < deadline, f"the writer thread never got to: {what}"
+        time.sleep(0.01)
+
+
+def test_stuck_disk_never_blocks_and_counts_drops(tmp_path):
+    files: list[StuckFile] = []
 
     def opener(path):
-        files.append(SlowFile())
+        files.append(StuckFile())
         return files[-1]
 
     rec = Recorder(tmp_path, "slow", start_unix_ns=START, queue_max=500, opener=opener, flush_interval_s=0.05)
+    disk = files[0]
+    disk.gate.clear()  # from now on the disk hangs until the test lets it go
+    release = threading.Timer(60, disk.gate.set)  # never a hang, even if log() did block
+    release.start()
     rec.log("/phase", 0.0, {"t": 0.0, "phase": "preflight", "detail": ""})
-    files[0].stall_until = time.monotonic() + 1.5  # the next flush blocks for ~1.5 s
-    time.sleep(0.2)
-    worst = _hammer(rec, 20_000)
-    assert worst < 0.05  # an enqueue, not a write: microseconds in practice
-    dropped = rec.dropped.get("/drone/state", 0)
-    assert dropped > 0 and not rec.complete
+    assert disk.stuck.wait(60), "the writer thread never wrote"
+    _hammer(rec, 20_000)  # the writer is stuck in a write: everything past the queue must be dropped
+    assert not disk.gate.is_set(), "log() waited for the stuck disk"
+    assert rec.queued == 500 and rec.dropped == {"/drone/state": 20_000 - 500} and not rec.complete
+    disk.gate.set()
+    release.cancel()
     rec.close({"outcome": "completed"})
-    data = files[0].getvalue()
-    with io.BytesIO(data) as f:
+    with io.BytesIO(disk.getvalue()) as f:
         r = make_reader(f)
         summ = json.loads(next(m.data for _, c, m in r.iter_messages(topics="/summary")))
         n = r.get_summary().statistics.channel_message_counts
-    assert summ["complete"] is False and summ["dropped"]["/drone/state"] == dropped
-    assert sum(n.values()) - 2 + dropped == 20_000  # everything is either in the file or counted
+    assert summ["complete"] is False and summ["dropped"] == {"/drone/state": 19_500}
+    assert sum(n.values()) == 1 + 500 + 1  # /phase, the queued states, /summary: the rest is counted
 
 
 def test_full_disk_counts_errors_and_keeps_part(tmp_path):
     rec = Recorder(tmp_path, "full", start_unix_ns=START, opener=lambda p: FullDisk(20_000), chunk_size=4096,
                    flush_interval_s=0.05)
-    worst = _hammer(rec, 5000)
-    time.sleep(0.2)
-    worst = max(worst, _hammer(rec, 5000))
-    assert worst < 0.05
+    _hammer(rec, 5000)
+    _wait_for(lambda: rec.errors, "the disk-full error")
+    _hammer(rec, 5000)  # after the error: log() still takes messages, and every one is counted as dropped
     path = rec.close({"outcome": "completed"})
     assert path.name.endswith(".mcap.part")  # never finished -> stays .part
     assert rec.errors and "No space left" in rec.errors[0]
-    assert not rec.complete and rec.dropped["/drone/state"] > 0
+    dropped = rec.dropped["/drone/state"]
+    assert 5000 <= dropped and rec.messages_written + dropped == 10_000 and not rec.complete

@@ -1,5 +1,6 @@
 """Replay: summaries of real logs, recovery of unfinished logs (incl. a SIGKILLed recorder), repair,
-fuzzing with truncations and bit flips, run tables, plots, the replay command."""
+fuzzing with truncations and bit flips, run tables, plots, the replay command. Every log is a real MCAP file
+written by the real Recorder and read back by the real reader."""
 
 from __future__ import annotations
 
@@ -15,12 +16,19 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import ROOT, cli_env
 from mcap.reader import make_reader
 
-from cfflock.log import reader as replay
-from cfflock.log import writer as recmod
-from cfflock.log.reader import ReplayError
-from cfflock.log.writer import Recorder, synthetic_run
+from cfflock.errors import LogError, UsageError
+from cfflock.lab.synthetic import synthetic_run
+from cfflock.log import writer
+from cfflock.log.command import replay_command
+from cfflock.log.playback import frames
+from cfflock.log.reader import load
+from cfflock.log.render import render_run_table
+from cfflock.log.repair import repair
+from cfflock.log.summary import analyse, list_runs, summarize
+from cfflock.log.writer import Recorder
 
 START = 1_700_000_000_000_000_000
 
@@ -37,7 +45,7 @@ def logs(tmp_path_factory):
 
 def test_summarize_numbers(logs):
     _, big, _ = logs
-    s = replay.summarize(big["path"])
+    s = summarize(big["path"])
     assert s["mission"] == "nine" and s["controller"] == "spc" and len(s["drones"]) == 9
     assert s["outcome"] == "completed" and s["log_complete"] and not s["recovered"] and s["finished"]
     assert s["duration_s"] == pytest.approx(3.95)
@@ -64,14 +72,14 @@ def test_unfinished_log_is_recovered_and_stats_match(logs, tmp_path):
     data = small["path"].read_bytes()
     part = tmp_path / "cut.mcap.part"
     part.write_bytes(data[: int(len(data) * 0.6)])
-    s = replay.summarize(part)
+    s = summarize(part)
     assert s["recovered"] and not s["finished"] and s["outcome"] == "unfinished" and not s["log_complete"]
     assert "unfinished log, recovered up to t = " in s["note"]
     assert 0.3 < s["recovered_up_to_s"] < 1.95
     assert s["drone_stats"]["cf1"]["states"] > 0  # recomputed from the messages (no /summary)
-    full = replay.summarize(small["path"])
+    full = summarize(small["path"])
     assert full["drone_stats"]["cf1"]["states"] == 40
-    redo = replay._analyse(replay._load(small["path"], None))  # same numbers from the raw messages
+    redo = analyse(load(small["path"], None))  # same numbers from the raw messages
     assert redo["drone_stats"]["cf1"]["vbat_min"] == pytest.approx(full["drone_stats"]["cf1"]["vbat_min"])
 
 
@@ -81,21 +89,21 @@ def test_repair_gives_indexed_file(logs, tmp_path):
     part = tmp_path / "cut.mcap.part"
     part.write_bytes(data[: int(len(data) * 0.7)])
     out = tmp_path / "fixed.mcap"
-    res = replay.repair(part, out)
+    res = repair(part, out)
     assert res["messages"] > 0
     with open(out, "rb") as f:
         r = make_reader(f)
         summ = r.get_summary()
         assert summ is not None and summ.chunk_indexes
         assert summ.statistics.message_count == res["messages"] == sum(1 for _ in r.iter_messages())
-    s = replay.summarize(out)
+    s = summarize(out)
     assert s["finished"] and not s["recovered"]
     assert s["recovered_up_to_s"] is None and s["mission"] == "small"
 
 
 def test_frames_for_playback(logs):
     _, big, _ = logs
-    fr = list(replay.frames(big["path"]))
+    fr = list(frames(big["path"]))
     assert len(fr) == 80
     f = fr[40]
     assert f["t"] == pytest.approx(2.0) and f["phase"] == "flock" and len(f["drones"]) == 9
@@ -108,24 +116,25 @@ def test_bad_inputs_give_one_line_errors(tmp_path, monkeypatch):
     cases = {"text.mcap": b"hello world, not mcap\n", "empty.mcap": b"", "magic.mcap": b"\x89MCAP0\r\n"}
     for name, data in cases.items():
         (tmp_path / name).write_bytes(data)
-        with pytest.raises(ReplayError) as ei:
-            replay.summarize(tmp_path / name)
+        with pytest.raises(LogError) as ei:
+            summarize(tmp_path / name)
         assert "\n" not in str(ei.value)
-    with pytest.raises(ReplayError, match="no such file"):
-        replay.summarize(tmp_path / "missing.mcap")
-    monkeypatch.setattr(recmod, "LOG_VERSION", "2.0")
+    with pytest.raises(LogError, match="no such file") as ei:
+        summarize(tmp_path / "missing.mcap")
+    assert isinstance(ei.value, UsageError)  # the CLI's one-line error, exit 2
+    monkeypatch.setattr(writer, "LOG_VERSION", "2.0")  # what a future cfflock writes
     fut = synthetic_run(Recorder(tmp_path / "future", "future", start_unix_ns=START), duration_s=0.5)
-    with pytest.raises(ReplayError, match="newer"):
-        replay.summarize(fut["path"])
+    with pytest.raises(LogError, match="newer"):
+        summarize(fut["path"])
 
 
 def _exercise(path: Path) -> None:
-    """Every reader entry point: ReplayError or a result, nothing else."""
-    for fn in (replay.summarize, lambda p: list(replay.frames(p)),
-               lambda p: replay.repair(p, p.with_name("rep.mcap"))):
+    """Every reader entry point: LogError or a result, nothing else."""
+    for fn in (summarize, lambda p: list(frames(p)),
+               lambda p: repair(p, p.with_name("rep.mcap"))):
         try:
             fn(path)
-        except ReplayError as e:
+        except LogError as e:
             assert str(e) and "\n" not in str(e)
 
 
@@ -159,7 +168,7 @@ def test_list_runs_mixed_directory(logs, tmp_path):
     (tmp_path / "20231114-221321_small.mcap.part").write_bytes(cut[: len(cut) // 2])
     (tmp_path / "garbage.mcap").write_bytes(os.urandom(500))
     (tmp_path / "notes.txt").write_text("ignored")
-    runs = replay.list_runs(tmp_path)
+    runs = list_runs(tmp_path)
     assert len(runs) == 3
     by = {Path(r.path).name: r for r in runs}
     fin = by[big["path"].name]
@@ -171,7 +180,7 @@ def test_list_runs_mixed_directory(logs, tmp_path):
     assert by["garbage.mcap"].error and "not an MCAP file" in by["garbage.mcap"].error
     from rich.console import Console
 
-    Console(file=open(os.devnull, "w"), width=150).print(replay.render_run_table(runs))
+    Console(file=open(os.devnull, "w"), width=150).print(render_run_table(runs))
 
 
 def test_plot_writes_png(logs, tmp_path):
@@ -190,55 +199,69 @@ def _ns(**kw):
 
 def test_replay_command(logs, tmp_path, capsys):
     d, big, _ = logs
-    assert replay.replay_command(_ns(target=str(big["path"]), json=True)) == 0
+    assert replay_command(_ns(target=str(big["path"]), json=True)) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["metrics"]["dist_min"]["violations"] == [pytest.approx([1.8, 2.15])]
-    assert replay.replay_command(_ns(target=str(d), json=True)) == 0
+    assert replay_command(_ns(target=str(d), json=True)) == 0
     assert len(json.loads(capsys.readouterr().out)) == 2
-    assert replay.replay_command(_ns(target=str(big["path"]))) == 0
+    assert replay_command(_ns(target=str(big["path"]))) == 0
     assert "dist_min" in capsys.readouterr().out
     (tmp_path / "bad.mcap").write_bytes(b"junk")
-    assert replay.replay_command(_ns(target=str(tmp_path / "bad.mcap"))) == 2
+    assert replay_command(_ns(target=str(tmp_path / "bad.mcap"))) == 2
     assert "not an MCAP file" in capsys.readouterr().err
-    assert replay.replay_command(_ns(target=str(big["path"]), watch=True, speed=50.0)) == 0
+    assert replay_command(_ns(target=str(big["path"]), watch=True, speed=50.0)) == 0
 
 
 KILL_CHILD = textwrap.dedent("""
     import sys, time
     from cfflock.log.writer import Recorder
-    rec = Recorder(sys.argv[1], "killme")
-    t0 = time.monotonic()
-    print(t0, rec.path, flush=True)
-    k = 0
-    while True:
-        t = time.monotonic() - t0
-        rec.log("/metrics", t, {"t": t, "dist_min": 0.5, "comp_max": 1.0, "clear_obj": 1.0,
-                                "in_window": True, "n_members": 9})
+    rec = Recorder(sys.argv[1], "killme")  # flush_interval_s 0.5, 1 MiB chunks: only the flush gets data out
+    n = int(sys.argv[2])
+    print(rec.path, flush=True)
+    for k in range(n):
+        rec.log("/metrics", k * 0.002, {"t": k * 0.002, "dist_min": 0.5, "comp_max": 1.0, "clear_obj": 1.0,
+                                        "in_window": True, "n_members": 9})
+    print("logged", flush=True)
+    k = n
+    while True:  # still recording when the kill comes
+        rec.log("/loop/timing", k * 0.002, {"t": k * 0.002, "tick": k, "duration_s": 0.001, "lateness_s": 0.0,
+                                            "missed_total": 0, "late_total": 0})
         k += 1
         time.sleep(0.002)
 """)
 
 
-@pytest.mark.slow
-def test_sigkill_loses_at_most_one_second(tmp_path):
-    p = subprocess.Popen([sys.executable, "-c", KILL_CHILD, str(tmp_path)], stdout=subprocess.PIPE, text=True,
-                         cwd=Path(__file__).resolve().parents[1])
+def _metrics_on_disk(path: Path) -> int:
     try:
-        t0_s, path_s = p.stdout.readline().split()
-        t0 = float(t0_s)
-        time.sleep(2.5)
-        t_kill = time.monotonic() - t0
+        return len(load(path, ("/metrics",)).payloads("/metrics"))
+    except LogError:  # nothing but the header yet
+        return 0
+
+
+@pytest.mark.slow
+def test_sigkill_keeps_everything_flushed(tmp_path):
+    """A SIGKILLed recorder leaves a .part holding everything up to its last flush: 1000 messages (~120 kB,
+    far from a full 1 MiB chunk, so only the periodic flush can have written them) all recovered, none lost.
+    How long the loss window is in seconds is a figure of benchmarks/recorder.py."""
+    n = 1000
+    p = subprocess.Popen([sys.executable, "-c", KILL_CHILD, str(tmp_path), str(n)], stdout=subprocess.PIPE,
+                         text=True, cwd=ROOT, env=cli_env())
+    try:
+        path = Path(p.stdout.readline().strip())
+        assert p.stdout.readline().strip() == "logged"
+        deadline = time.monotonic() + 60  # the flush comes 0.5 s after; the deadline only ends a hang
+        while _metrics_on_disk(path) < n and time.monotonic() < deadline:
+            time.sleep(0.05)
         os.kill(p.pid, signal.SIGKILL)
         p.wait(10)
     finally:
         if p.poll() is None:
             p.kill()
-    path = Path(path_s)
     assert path.name.endswith(".mcap.part") and path.exists()
-    data = replay.load(path, ("/metrics",))
+    data = load(path, ("/metrics", "/loop/timing"))
     assert data.recovered and "unfinished log, recovered up to t = " in data.note
-    ts = [m["t"] for m in data.payloads("/metrics")]
-    assert len(ts) > 400  # ~500 msg/s
-    assert t_kill - 1.0 <= max(ts) <= t_kill
-    s = replay.summarize(path)
-    assert s["outcome"] == "unfinished" and s["recovered_up_to_s"] == pytest.approx(max(ts), abs=1e-6)
+    assert [m["t"] for m in data.payloads("/metrics")] == [k * 0.002 for k in range(n)]
+    up_to = data.t(data.last_ns)
+    assert up_to >= (n - 1) * 0.002
+    s = summarize(path)
+    assert s["outcome"] == "unfinished" and s["recovered_up_to_s"] == pytest.approx(up_to, abs=1e-9)

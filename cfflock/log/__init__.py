@@ -1,0 +1,14 @@
+"""Flight logs (MCAP, Foxglove-ready); docs/logging.md is the user's view. The rooms, each importing only
+those listed before it:
+
+    foxglove  Foxglove schema documents and message builders (pure)
+    schema    the format: version, topics, JSON schemas and conventions, per-drone statistics (DroneStats)
+    writer    Recorder, the writer thread the flight loop logs into
+    reader    reading a finished, unfinished or damaged file (seeking, linear recovery); guard, load, stream
+    summary   the analysis of a run: summarize(path), list_runs(dir)
+    repair    repair(path, out): an indexed copy of what is readable
+    playback  frames(path) for the dashboard
+    render    rich tables and summary text
+    plots     plot(path, out_png)
+    command   replay_command(args), the CLI half of ``cfflock replay``
+"""

@@ -7,48 +7,50 @@ from pathlib import Path
 
 import numpy as np
 
-from cfflock.log.reader import DEFAULT_THRESHOLDS, ReplayError, _guard, _load, _num
+from cfflock.errors import LogError
+from cfflock.log.reader import guard, load
+from cfflock.log.schema import REPORT_RULES, REPORT_THRESHOLDS, num
 
 _PHASE_COLORS = {"preflight": "#dddddd", "takeoff": "#cfe8ff", "flock": "#ffffff", "land": "#ffe9c7",
                  "landed": "#eeeeee", "aborted": "#ffc9c9"}
+_YLABEL = {"dist_min": "min distance [m]", "clear_obj": "obstacle clearance [m]", "comp_max": "compactness [m]"}
 
 
-@_guard
+@guard
 def plot(path: str | Path, out_png: str | Path) -> Path:
-    """Write the two-panel figure; raises ReplayError on unreadable input."""
+    """Write the two-panel figure; raises LogError on unreadable input."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
-    data = _load(path, ("/metrics", "/phase", "/truth", "/drone/state"))
+    data = load(path, ("/metrics", "/phase", "/truth", "/drone/state"))
     mission = (data.payloads("/mission") or [{}])[0]
-    thr = {**DEFAULT_THRESHOLDS, **(mission.get("thresholds") or {})}
+    thr = {**REPORT_THRESHOLDS, **(mission.get("thresholds") or {})}
     met = data.payloads("/metrics")
     if not met and not data.payloads("/drone/state"):
-        raise ReplayError(f"{path}: nothing to plot (no metrics, no drone states)")
+        raise LogError(f"{path}: nothing to plot (no metrics, no drone states)")
 
     fig = plt.figure(figsize=(13, 6.5))
     gs = fig.add_gridspec(3, 2, width_ratios=[1.6, 1.0])
     axes = [fig.add_subplot(gs[i, 0]) for i in range(3)]
     top = fig.add_subplot(gs[:, 1])
-    t = np.array([_num(m.get("t")) or np.nan for m in met], dtype=float)
+    t = np.array([num(m.get("t")) or np.nan for m in met], dtype=float)
     t_end = float(np.nanmax(t)) if t.size and np.isfinite(t).any() else 0.0
-    phases = sorted((_num(p.get("t")) or 0.0, str(p.get("phase"))) for p in data.payloads("/phase"))
-    for ax, (name, tkey, label) in zip(axes, [("dist_min", "dist_thr", "min distance [m]"),
-                                             ("clear_obj", "clear_thr", "obstacle clearance [m]"),
-                                             ("comp_max", "comp_thr", "compactness [m]")], strict=True):
+    phases = sorted((num(p.get("t")) or 0.0, str(p.get("phase"))) for p in data.payloads("/phase"))
+    for ax, rule in zip(axes, REPORT_RULES, strict=True):
+        name = rule.metric
         for k, (t0, ph) in enumerate(phases):
             t1 = phases[k + 1][0] if k + 1 < len(phases) else t_end
             ax.axvspan(t0, t1, color=_PHASE_COLORS.get(ph, "#f4f4f4"), alpha=0.8, lw=0, zorder=0)
-        y = np.array([np.nan if _num(m.get(name)) is None else _num(m.get(name)) for m in met],
+        y = np.array([np.nan if num(m.get(name)) is None else num(m.get(name)) for m in met],
                      dtype=float)
         ax.plot(t, y, lw=1.0, color="tab:blue", zorder=2)
-        th = _num(thr.get(tkey))
+        th = num(thr.get(rule.threshold))
         if th is not None:
             ax.axhline(th, color="tab:red", ls="--", lw=1.0, zorder=3)
-        ax.set_ylabel(label, fontsize=8)
+        ax.set_ylabel(_YLABEL[name], fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("mission time [s]")
     if phases:

@@ -1,0 +1,68 @@
+"""Dashboard frames from a log, one per logged tick: what ``cfflock replay FILE --watch`` plays back.
+
+A frame is the dashboard's input, ``{t, phase, mission, drones, metrics, thresholds, events}``, rebuilt from
+``/drone/state``, ``/metrics``, ``/phase`` and ``/safety/event`` in log-time order. Damage mid-file ends the
+playback there instead of raising: a crashed run is worth watching up to the crash.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+from cfflock.log.reader import LogData, guard, load, stream
+from cfflock.log.schema import REPORT_THRESHOLDS
+from cfflock.vocab import Phase
+
+FRAME_TOPICS = ("/mission", "/phase", "/drone/state", "/metrics", "/safety/event")
+
+
+
+@guard
+def frames(path: str | Path) -> Iterator[dict]:
+    """Dashboard frames, one per logged tick: {t, phase, mission, drones, metrics, thresholds, events}."""
+    data = load(path, ("/mission",))
+    return _frames(Path(path), data)
+
+
+def _frames(path: Path, head: LogData) -> Iterator[dict]:
+    mission = (head.payloads("/mission") or [{}])[0]
+    thr = {**REPORT_THRESHOLDS, **(mission.get("thresholds") or {})}
+    start = head.start_ns or 0
+    order = [str(d.get("id")) for d in mission.get("drones") or [] if isinstance(d, dict)]
+    drones: dict[str, dict] = {}
+    metrics: dict = {}
+    events: list[dict] = []
+    phase = Phase.PREFLIGHT.value
+    cur = None
+    dirty = False
+
+    def frame(lt: int) -> dict:
+        ids = order + sorted(k for k in drones if k not in order)
+        return {"t": (lt - start) / 1e9, "phase": phase, "mission": mission,
+                "drones": [drones[k] for k in ids if k in drones], "metrics": dict(metrics),
+                "thresholds": thr, "events": list(events[-20:])}
+
+    try:
+        for topic, lt, p in stream(path, FRAME_TOPICS):
+            if cur is not None and lt != cur and dirty:
+                yield frame(cur)
+                dirty = False
+            cur = lt
+            if topic == "/drone/state":
+                drones[str(p.get("drone"))] = p
+                dirty = True
+            elif topic == "/metrics":
+                metrics = p
+                dirty = True
+            elif topic == "/phase":
+                phase = str(p.get("phase"))
+            elif topic == "/safety/event":
+                events.append(p)
+    except Exception:  # damaged content mid-stream (LogError included): end playback there
+        pass
+    if cur is not None and dirty:
+        yield frame(cur)
+
+
+__all__ = ["FRAME_TOPICS", "frames"]
