@@ -17,6 +17,7 @@ import numpy as np
 from cfflock import __version__
 from cfflock.log.foxglove import frame_transforms, log_message, scene_update
 from cfflock.log.schema import REPORT_THRESHOLDS
+from cfflock.vocab import FLOCK
 
 
 class RecorderLike(Protocol):
@@ -82,7 +83,7 @@ def synthetic_run(rec: RecorderLike, duration_s: float = 4.0, n: int = 9, rate_h
             log("/drone/state", t, {
                 "t": t, "drone": nm, "index": i, "pos": est[i].tolist(), "truth": truth[i].tolist(),
                 "setpoint": sp[i].tolist(), "speed": 0.1, "vbat": 4.1 - 0.05 * t / duration_s - 0.01 * i,
-                "state": "flying", "link": "up", "age_s": 0.004 + 0.001 * i, "member": True})
+                "state": FLOCK.value, "link": "up", "age_s": 0.004 + 0.001 * i, "member": True})
         log("/truth", t, {"t": t, "pos": truth.tolist()})
         log("/setpoint/raw", t, {"t": t, "setpoints": sp.tolist()})
         log("/setpoint/sent", t, {"t": t, "setpoints": [None] + sp[1:].tolist()})

@@ -1,0 +1,118 @@
+"""cfflock.log.schema, the format both sides share: one DroneStats for the writer's /summary and the reader's
+recomputation, the JSON conventions, the metric rules from cfflock.vocab; and the rooms of cfflock/log
+importing only those below them."""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from cfflock import vocab
+from cfflock.lab.synthetic import synthetic_run
+from cfflock.log.reader import load
+from cfflock.log.schema import (
+    ALL_SCHEMAS,
+    REPORT_RULES,
+    REPORT_THRESHOLDS,
+    TOPIC_SCHEMAS,
+    DroneStats,
+    encode_json,
+    finite_json,
+    num,
+)
+from cfflock.log.writer import Recorder
+
+START = 1_700_000_000_000_000_000
+FIXTURE = ROOT / "tests" / "data" / "log-v1.0.mcap"
+
+
+def _written_and_recomputed(path: Path) -> tuple[dict, dict]:
+    data = load(path, None)
+    written = data.payloads("/summary")[-1]["drone_stats"]
+    return written, DroneStats.of_messages(data.payloads("/drone/state"), data.payloads("/estimate"))
+
+
+@pytest.mark.parametrize("source", ["synthetic", "v1.0 fixture"])
+def test_writer_summary_equals_the_readers_recomputation(source, tmp_path):
+    """The figures the writer put in /summary are exactly what the reader computes from the messages (a log
+    without /summary shows the same numbers as a finished one)."""
+    if source == "synthetic":
+        path = synthetic_run(Recorder(tmp_path, "stats", start_unix_ns=START), duration_s=2.0, n=4)["path"]
+    else:
+        path = FIXTURE  # written by the 1.0 writer's own per-drone code, before there was one class
+    written, recomputed = _written_and_recomputed(path)
+    assert written == recomputed and list(recomputed) == sorted(written)
+    assert all(s["states"] > 0 and s["estimates"] > 0 for s in written.values())
+
+
+def test_drone_stats_by_hand():
+    stats: dict[str, DroneStats] = {}
+    for p in ({"drone": "cf1", "vbat": 4.0, "age_s": 0.01}, {"drone": "cf1", "vbat": 3.5, "age_s": 0.3},
+              {"drone": "cf1", "vbat": None, "age_s": None}, {"drone": "cf1", "vbat": True, "age_s": math.inf}):
+        DroneStats.add(stats, "/drone/state", p)
+    for t in (1.0, 3.0, 2.0, math.nan, "x"):
+        DroneStats.add(stats, "/estimate", {"drone": "cf1", "t_recv": t})
+    DroneStats.add(stats, "/estimate", {"t_recv": 1.0})  # no drone: skipped
+    DroneStats.add(stats, "/metrics", {"drone": "cf1", "t": 1.0})  # other topics: ignored
+    s = stats["cf1"].as_summary()
+    assert list(stats) == ["cf1"]
+    assert s == {"vbat_min": 3.5, "vbat_mean": 3.75, "age_max_s": 0.3, "states": 4, "estimates": 3,
+                 "t_first_estimate": 1.0, "t_last_estimate": 3.0}
+    assert DroneStats.report(s)["estimate_rate_hz"] == 1.0  # (3 - 1) estimates over 2 s
+    empty = DroneStats().as_summary()
+    assert empty["vbat_min"] is None and empty["vbat_mean"] is None
+    assert DroneStats.report(empty)["estimate_rate_hz"] is None
+
+
+def test_json_conventions():
+    assert [num(v) for v in (1, 2.5, True, None, "3", math.inf, math.nan)] == [1.0, 2.5, None, None, None, None,
+                                                                                 None]
+    payload = {"a": math.inf, "b": [1.0, math.nan], "c": np.array([1.0, np.inf]), "d": np.float64(2.0),
+               "e": (1, 2), "f": Path("x")}
+    assert json.loads(encode_json(payload)) == {"a": None, "b": [1.0, None], "c": [1.0, None], "d": 2.0,
+                                                "e": [1, 2], "f": "x"}
+    assert encode_json({"t": 0.5}) == b'{"t":0.5}'
+    assert finite_json({1: (math.inf, np.int64(3))}) == {"1": [None, 3]}
+
+
+def test_rules_and_schemas_come_from_one_place():
+    assert [r.metric for r in REPORT_RULES] == ["dist_min", "clear_obj", "comp_max"]  # the report's order
+    assert all(r is vocab.RULE_OF[r.metric] for r in REPORT_RULES)
+    assert REPORT_THRESHOLDS == vocab.DEFAULT_THRESHOLDS
+    assert list(REPORT_THRESHOLDS) == ["dist_thr", "clear_thr", "comp_thr"]
+    assert set(TOPIC_SCHEMAS.values()) <= set(ALL_SCHEMAS)
+    assert all(s["type"] == "object" for s in ALL_SCHEMAS.values())
+
+
+# the rooms in layer order: each may import only rooms listed before it
+ROOMS = ["foxglove", "schema", "writer", "reader", "summary", "repair", "playback", "render", "plots", "command"]
+
+
+def _log_imports(path: Path) -> set[str]:
+    """The cfflock.log rooms a module imports, function-level imports included."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("cfflock.log."):
+            out.add(node.module.split(".")[2])
+        elif isinstance(node, ast.ImportFrom) and node.module == "cfflock.log":
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.Import):
+            out.update(a.name.split(".")[2] for a in node.names if a.name.startswith("cfflock.log."))
+    return out
+
+
+def test_log_rooms_import_only_downwards_and_stay_small():
+    pkg = ROOT / "cfflock" / "log"
+    assert sorted(p.stem for p in pkg.glob("*.py") if p.stem != "__init__") == sorted(ROOMS)
+    for i, room in enumerate(ROOMS):
+        path = pkg / f"{room}.py"
+        upward = _log_imports(path) - set(ROOMS[:i])
+        assert not upward, f"cfflock/log/{room}.py imports {sorted(upward)} from above it"
+        lines = len(path.read_text().splitlines())
+        assert lines <= 400, f"cfflock/log/{room}.py has {lines} lines"
