@@ -195,12 +195,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from cfflock.log.reader import ReplayError, replay_command
+    from cfflock.log.command import replay_command
 
-    try:
-        return replay_command(args)
-    except ReplayError as exc:
-        return _die(str(exc))
+    return replay_command(args)
 
 
 class _Parser(argparse.ArgumentParser):

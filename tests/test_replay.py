@@ -207,8 +207,11 @@ def test_replay_command(logs, tmp_path, capsys):
     assert replay_command(_ns(target=str(big["path"]))) == 0
     assert "dist_min" in capsys.readouterr().out
     (tmp_path / "bad.mcap").write_bytes(b"junk")
-    assert replay_command(_ns(target=str(tmp_path / "bad.mcap"))) == 2
-    assert "not an MCAP file" in capsys.readouterr().err
+    from cfflock.cli import main
+
+    assert main(["replay", str(tmp_path / "bad.mcap")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("cfflock: error: ") and "not an MCAP file" in err and len(err.splitlines()) == 1
     assert replay_command(_ns(target=str(big["path"]), watch=True, speed=50.0)) == 0
 
 

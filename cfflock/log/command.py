@@ -9,7 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-from cfflock.errors import EXIT_USAGE, LogError
 from cfflock.log.playback import frames
 from cfflock.log.render import render_run_table, render_summary, simple_frame
 from cfflock.log.repair import repair
@@ -18,7 +17,8 @@ from cfflock.log.summary import list_runs, summarize
 
 
 def replay_command(args) -> int:
-    """``cfflock replay``: args has target, json, plot, watch, speed, repair. Returns the exit code."""
+    """``cfflock replay``: args has target, json, plot, watch, speed, repair. Returns the exit code; an
+    unreadable input raises LogError (the CLI prints it as one line, exit 2)."""
     from rich.console import Console
 
     con = Console()
@@ -53,9 +53,6 @@ def replay_command(args) -> int:
         if getattr(args, "watch", False):
             _watch(target, float(getattr(args, "speed", 1.0) or 1.0), con)
         return 0
-    except LogError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_USAGE
     except KeyboardInterrupt:
         return 130
 
