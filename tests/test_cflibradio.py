@@ -22,7 +22,7 @@ from cfflock.mission import load_mission
 from cfflock.radio.base import SUP_LOCKED, LinkState, Radio
 from cfflock.radio.cflibradio import LOG_MAX_BYTES, MAIN_VARS, CflibRadio, log_block_bytes, period_ms
 from cfflock.radio.preflight import preflight, render
-from cfflock.sim.vcf.server import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 VCF_MISSION = ROOT / "missions" / "hover9-vcf.yaml"
@@ -212,7 +212,7 @@ class TestFleet:
     def test_closed_socket_is_lost_within_a_second(self, env):
         radio, base = env["radio"], env["base"]
         assert radio.link(6).state is LinkState.UP
-        inject_remote(base, 6, "close")
+        inject_remote(base, 6, "link_drop")
         t0 = time.monotonic()
         assert wait_for(lambda: (radio.poll(), radio.link(6).state is LinkState.LOST)[1], 2.0, 0.02)
         assert time.monotonic() - t0 < 1.0
@@ -222,7 +222,7 @@ class TestFleet:
 
     def test_silent_socket_is_lost_by_the_freshness_watchdog(self, env):
         radio, base = env["radio"], env["base"]
-        inject_remote(base, 7, "silent")
+        inject_remote(base, 7, "silent_link")
         t0 = time.monotonic()
         assert wait_for(lambda: (radio.poll(), radio.link(7).state is LinkState.LOST)[1], 3.0, 0.02)
         dt = time.monotonic() - t0

@@ -20,20 +20,17 @@ from cflib.crazyflie.log import LogConfig, LogTocElement
 from cflib.crazyflie.param import ParamTocElement
 from cflib.crazyflie.swarm import CachedCfFactory, Swarm
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+from conftest import cli_env
 
+from cfflock.errors import UsageError
 from cfflock.sim.fleet import SimFleet
 from cfflock.sim.llc import LLC_MODELS
 from cfflock.sim.vcf import crtp
-from cfflock.sim.vcf.server import (
-    VAR_BASE,
-    VirtualFleet,
-    grid_starts,
-    inject_remote,
-    parse_fault,
-    query_truth,
-    spawn_fleet,
-    stop_fleet,
-)
+from cfflock.sim.vcf.cli import parse_faults
+from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.logblocks import VAR_BASE, variance
+from cfflock.sim.vcf.server import VirtualFleet, grid_starts
+from cfflock.vocab import FaultText
 
 cflib.crtp.init_drivers()
 
@@ -86,7 +83,7 @@ def unstarted(n: int = 1) -> tuple[VirtualFleet, object]:
 
 
 def log_reply(vf: VirtualFleet, d, payload: bytes) -> bytes:
-    (r,) = vf.handle(d, crtp.packet(5, 1, payload), time.monotonic())
+    (r,) = vf.handle(d, crtp.packet(crtp.PORT_LOG, crtp.CHAN_LOG_SETTINGS, payload), time.monotonic())
     return r[1:]
 
 
@@ -128,7 +125,7 @@ def test_log_values_pack_as_cflib_unpacks(fetch):
 
 def test_sample_covers_the_whole_log_toc():
     vf, d = unstarted()
-    vals = vf._sample(d, time.monotonic(), time.monotonic())
+    vals = vf.firmware.logs.sample(d, time.monotonic(), time.monotonic())
     assert len(vals) == len(crtp.LOG_TOC)
     assert vals[crtp.LOG_INDEX["pm.vbat"]] > 3.9 and int(vals[crtp.LOG_INDEX["supervisor.info"]]) & (1 << 3)
 
@@ -160,21 +157,29 @@ def test_kalman_reset_raises_then_decays_variance():
     vf, d = unstarted()
     now = time.monotonic()
     pid = crtp.PARAM_INDEX["kalman.resetEstimation"]
-    (echo,) = vf.handle(d, crtp.packet(2, 2, struct.pack("<HB", pid, 1)), now)
-    assert echo == crtp.packet(2, 2, struct.pack("<HB", pid, 1))
-    assert vf._variance(d, now + 0.05) > 0.5
-    assert vf._variance(d, now + 1.6) < 1e-3 and vf._variance(d, now + 10) == VAR_BASE
+    write = crtp.packet(crtp.PORT_PARAM, crtp.CHAN_PARAM_WRITE, struct.pack("<HB", pid, 1))
+    (echo,) = vf.handle(d, write, now)
+    assert echo == write
+    assert variance(d, now + 0.05) > 0.5
+    assert variance(d, now + 1.6) < 1e-3 and variance(d, now + 10) == VAR_BASE
 
 
 def test_parse_fault_and_cli_usage_errors(capsys):
-    assert parse_fault("close@10:cf03") == (10.0, "cf03", "close", {})
-    assert parse_fault("drop@2.5:rate=0.3,duration=2") == (2.5, None, "drop", {"rate": 0.3, "duration": 2.0})
-    with pytest.raises(ValueError, match="expected kind@t"):
-        parse_fault("explode@1")
+    assert parse_faults(["link_drop@10:cf03"]) == [FaultText("link_drop", 10.0, "cf03", {})]
+    assert parse_faults(["packet_loss@2.5:rate=0.3,duration=2"]) == [
+        FaultText("packet_loss", 2.5, None, {"rate": 0.3, "duration": 2.0})]
+    with pytest.raises(UsageError, match="unknown kind 'explode'"):
+        parse_faults(["explode@1"])
+    with pytest.raises(UsageError, match="unknown kind 'estimate_freeze'"):  # a mission fault, not a link fault
+        parse_faults(["estimate_freeze@1"])
+    with pytest.raises(UsageError, match="expected kind@t"):
+        parse_faults(["link_drop"])
     from cfflock.cli import main
 
     assert main(["vcf", "--host", "192.0.2.1"]) == 2
     assert "not loopback" in capsys.readouterr().err
+    assert main(["vcf", "--fault", "close@1"]) == 2  # the old name is gone
+    assert "unknown kind 'close'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="loopback"):
         VirtualFleet(1, 30000, host="192.0.2.1")
 
@@ -183,7 +188,7 @@ def test_parse_fault_and_cli_usage_errors(capsys):
 @pytest.fixture(scope="module")
 def fleet9() -> Iterator:
     """One 9-drone fleet for the single-drone tests; each test uses its own drone."""
-    proc, uris = spawn_fleet(9, extra_args=["--noise", "none"])
+    proc, uris = spawn_fleet(9, extra_args=["--noise", "none"], env=cli_env())
     proc.uris = uris
     yield proc
     stop_fleet(proc)
@@ -341,7 +346,7 @@ def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
 
 @pytest.mark.slow
 def test_swarm_of_nine_opens_in_parallel(cache):
-    proc, uris = spawn_fleet(9)
+    proc, uris = spawn_fleet(9, env=cli_env())
     try:
         swarm = Swarm(uris, factory=CachedCfFactory(rw_cache=cache))
         done = threading.Event()
@@ -365,7 +370,7 @@ def test_swarm_of_nine_opens_in_parallel(cache):
 
 @pytest.mark.slow
 def test_fault_close_is_noticed_but_silent_is_not(cache):
-    proc, uris = spawn_fleet(2, extra_args=["--noise", "none"])
+    proc, uris = spawn_fleet(2, extra_args=["--noise", "none"], env=cli_env())
     try:
         scfs = [connect(u, cache) for u in uris]
         lost = [threading.Event(), threading.Event()]
@@ -380,11 +385,11 @@ def test_fault_close_is_noticed_but_silent_is_not(cache):
         assert wait_until(lambda: all(len(x) > 3 for x in data_t), 2.0)
 
         t0 = time.monotonic()
-        assert inject_remote(proc.base_port, 0, "close") == {"ok": True}
+        assert inject_remote(proc.base_port, 0, "link_drop") == {"ok": True}
         assert lost[0].wait(1.0), "connection_lost did not fire within 1 s"
         assert time.monotonic() - t0 < 1.0 and truth(proc)["link"][0] == "closed"
 
-        assert inject_remote(proc.base_port, "cf02", "silent") == {"ok": True}
+        assert inject_remote(proc.base_port, "cf02", "silent_link") == {"ok": True}
         time.sleep(0.2)
         n = len(data_t[1])
         time.sleep(2.0)
@@ -401,12 +406,10 @@ def test_delay_drop_and_scheduled_faults_over_raw_udp():
     """Faults at the CRTP level, seen by a bare UDP client (in-process fleet: no rate is measured here)."""
     import socket
 
-    from cfflock.sim.vcf.server import free_base_port
-
     base = free_base_port(2)
     with VirtualFleet(2, base) as vf, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(1.0)
-        ping = crtp.packet(15, 0, b"\0" + struct.pack("<d", 1.0))
+        ping = crtp.ping(1.0)
 
         def rtt(port: int) -> float | None:
             t = time.monotonic()
@@ -418,17 +421,17 @@ def test_delay_drop_and_scheduled_faults_over_raw_udp():
             return time.monotonic() - t
 
         assert rtt(base) < 0.1
-        vf.inject(0, "delay", magnitude=0.3, duration=1.0)
+        vf.inject(0, "latency_spike", magnitude=0.3, duration=1.0)
         time.sleep(0.05)
         assert 0.28 < rtt(base) < 0.5
-        vf.inject(1, "drop", rate=1.0)
+        vf.inject(1, "packet_loss", rate=1.0)
         time.sleep(0.05)
         assert rtt(base + 1) is None
-        s.sendto(crtp.packet(15, 3), ("127.0.0.1", base))  # null packet: scan_interfaces gets an answer
+        s.sendto(crtp.null_packet(), ("127.0.0.1", base))  # null packet: scan_interfaces gets an answer
         assert s.recvfrom(64)[0] == bytes([0xFF])
         assert vf.truth()["link"] == ["open", "open"]
 
-    proc, _ = spawn_fleet(2, extra_args=["--fault", "close@0.3:cf02:duration=1"])
+    proc, _ = spawn_fleet(2, extra_args=["--fault", "link_drop@0.3:cf02:duration=1"], env=cli_env())
     try:
         assert truth(proc)["link"] == ["open", "open"]
         assert wait_until(lambda: truth(proc)["link"][1] == "closed", 1.0)

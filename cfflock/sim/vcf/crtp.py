@@ -11,22 +11,81 @@ import math
 import struct
 import zlib
 from dataclasses import dataclass
+from typing import NamedTuple
 
-# ports
+# ports (cflib CRTPPort)
 PORT_CONSOLE, PORT_PARAM, PORT_COMMANDER, PORT_MEM, PORT_LOG = 0, 2, 3, 4, 5
 PORT_LOCALIZATION, PORT_GENERIC_COMMANDER, PORT_HL_COMMANDER, PORT_SUPERVISOR = 6, 7, 8, 9
 PORT_PLATFORM, PORT_LINK = 13, 15
 
-# log port (5) commands, channel 1
+# link control port (15)
+CHAN_LINK_ECHO, CHAN_LINK_SOURCE, CHAN_LINK_NULL = 0, 1, 3  # ping echo, "Bitcraze Crazyflie", scan probe 0xFF
+LINK_SOURCE_REQUEST = 0
+LINK_SOURCE = b"Bitcraze Crazyflie".ljust(30, b"\0")
+
+# platform port (13): cflib platformservice
+CHAN_PLATFORM_COMMAND, CHAN_PLATFORM_VERSION = 0, 1
+PLATFORM_REQUEST_ARMING, PLATFORM_REQUEST_CRASH_RECOVERY = 1, 2  # legacy (protocol < 12) supervisor requests
+VERSION_GET_PROTOCOL = 0
+PROTOCOL_VERSION = 12  # 12 enables the supervisor port in cflib
+
+# log port (5): cflib log
+CHAN_LOG_TOC, CHAN_LOG_SETTINGS, CHAN_LOG_DATA = 0, 1, 2
 LOG_CREATE, LOG_APPEND, LOG_DELETE, LOG_START, LOG_STOP, LOG_RESET, LOG_CREATE_V2, LOG_APPEND_V2 = range(8)
-TOC_ITEM_V2, TOC_INFO_V2 = 2, 3
+LOG_PERIOD_UNIT_S = 0.01  # LOG_START's period byte counts 10 ms
 LOG_MAX_BLOCKS, LOG_MAX_OPS, LOG_MAX_LEN = 16, 128, 26
+TOC_ITEM_V2, TOC_INFO_V2 = 2, 3  # TOC commands on channel 0 of the log and param ports
+
+# param port (2): cflib param
+CHAN_PARAM_TOC, CHAN_PARAM_READ, CHAN_PARAM_WRITE = 0, 1, 2
+
+# memory port (4): cflib mem
+CHAN_MEM_INFO = 0
+MEM_INFO_COUNT = 1  # CMD_INFO_NBR
+
+# legacy commander port (3): one RPYT set-point, `<fffH` roll, pitch, yaw rate, thrust
+CHAN_COMMANDER_RPYT = 0
+RPYT_LEN = 14
+
+# generic commander port (7): cflib commander
+CHAN_GENERIC_SETPOINT, CHAN_GENERIC_META = 0, 1
+SETPOINT_STOP, SETPOINT_POSITION, SETPOINT_VELOCITY_WORLD, SETPOINT_HOVER = 0, 7, 8, 10
+META_NOTIFY_SETPOINT_STOP = 0
+
+# high-level commander port (8), channel 0: cflib HighLevelCommander.COMMAND_*
+CHAN_HL_COMMAND = 0
+HL_SET_GROUP_MASK, HL_STOP, HL_GOTO, HL_TAKEOFF2, HL_LAND2, HL_GOTO2 = 0, 3, 4, 7, 8, 12
+HL_ALL_GROUPS = 0
+
+# supervisor port (9): cflib supervisor
+CHAN_SUPERVISOR_INFO, CHAN_SUPERVISOR_COMMAND = 0, 1
+SUP_GET_STATE_BITFIELD = 0x0C  # the whole supervisor.info; 0x01..0x0B ask for one bit (cmd - 1)
+SUP_FIRST_BIT_QUERY, SUP_LAST_BIT_QUERY = 0x01, 0x0B
+SUP_ARM_SYSTEM, SUP_RECOVER_SYSTEM, SUP_EMERGENCY_STOP, SUP_EMERGENCY_STOP_WATCHDOG = 0x01, 0x02, 0x03, 0x04
+SUP_RESPONSE = 0x80  # a reply's command byte is the request's | 0x80
+
+# localization port (6), generic channel: the legacy emergency stop (protocol < 12)
+CHAN_LOC_GENERIC = 1
+LOC_EMERGENCY_STOP, LOC_EMERGENCY_STOP_WATCHDOG = 3, 4
+
+# packet formats (struct, little-endian as on the Crazyflie)
+FMT_U16 = "<H"  # TOC index, param id, supervisor.info
+FMT_RPYT = "<fffH"  # roll, pitch, yaw rate, thrust
+FMT_SETPOINT = "<ffff"  # generic set-point body after the type byte: x, y, z, yaw (or vx, vy, yawrate, z)
+FMT_HL_TAKEOFF_LAND = "<BBff?f"  # cmd, group, height, yaw, use current yaw, duration
+FMT_HL_GOTO = "<BBBfffff"  # cmd, group, relative, x, y, z, yaw, duration
+FMT_HL_GOTO2 = "<BBBBfffff"  # cmd, group, relative, linear, x, y, z, yaw, duration
+FMT_LOG_OP = "<BH"  # one log block variable: fetch type (low nibble), TOC index
+LOG_OP_SIZE = 3
+FETCH_TYPE_MASK = 0x0F
+
+PARAM_READ_OK = 0  # status byte of a param read reply
+
+# the virtual fleet's truth/control socket (base port - 1; not CRTP): this datagram asks for the truth as JSON
+TRUTH_REQUEST = b"TRUTH?"
 
 # errno values cflib maps (any other makes cflib raise KeyError)
 ENOENT, E2BIG, ENOEXEC, ENOMEM, EEXIST = 2, 7, 8, 12, 17
-
-PROTOCOL_VERSION = 12
-LINK_SOURCE = b"Bitcraze Crazyflie".ljust(30, b"\0")
 
 # log type id -> (struct code, size); cflib LogTocElement.types
 LOG_TYPES: dict[int, tuple[str, int]] = {
@@ -86,7 +145,7 @@ def _pv(full: str, meta: int, default: float) -> ParamVar:
     return ParamVar(g, n, meta, default)
 
 
-#: The log TOC, in index order. Values come from `vcf.VirtualFleet._sample`.
+#: The log TOC, in index order. Values come from `firmware.Firmware.sample`.
 LOG_TOC: tuple[LogVar, ...] = (
     *(_lv(f"stateEstimate.{a}", LOG_FLOAT) for a in ("x", "y", "z", "yaw", "vx", "vy", "vz", "roll", "pitch")),
     *(_lv(f"stateEstimateZ.{a}", LOG_INT16) for a in ("x", "y", "z", "vx", "vy", "vz")),
@@ -142,12 +201,26 @@ def packet(port: int, channel: int, payload: bytes = b"") -> bytes:
     return bytes([header(port, channel)]) + bytes(payload)
 
 
+class Packet(NamedTuple):
+    """One received datagram, decoded: what every firmware handler takes (cflib's CRTPPacket, server side)."""
+
+    port: int
+    channel: int
+    payload: bytes
+    raw: bytes  # the whole datagram (an echo returns it unchanged)
+
+
 def split(datagram: bytes) -> tuple[int, int, bytes]:
     """(port, channel, payload) of one datagram; raises ValueError when empty."""
     if not datagram:
         raise ValueError("empty datagram")
     b = datagram[0]
     return (b >> 4) & 0x0F, b & 0x03, datagram[1:]
+
+
+def parse(datagram: bytes) -> Packet:
+    """`split` as a Packet; raises ValueError when empty."""
+    return Packet(*split(datagram), datagram)
 
 
 # ---------------------------------------------------------------------- TOC replies
@@ -213,16 +286,31 @@ def unpack_param(var: ParamVar, raw: bytes) -> float:
 
 # ---------------------------------------------------------------------- commands (client side, for tests)
 def position_setpoint(x: float, y: float, z: float, yaw_deg: float) -> bytes:
-    return packet(PORT_GENERIC_COMMANDER, 0, struct.pack("<Bffff", 7, x, y, z, yaw_deg))
+    return packet(PORT_GENERIC_COMMANDER, CHAN_GENERIC_SETPOINT,
+                  struct.pack("<B" + FMT_SETPOINT[1:], SETPOINT_POSITION, x, y, z, yaw_deg))
 
 
-def hl_takeoff(height: float, duration: float, group: int = 0) -> bytes:
-    return packet(PORT_HL_COMMANDER, 0, struct.pack("<BBff?f", 7, group, height, 0.0, False, duration))
+def hl_takeoff(height: float, duration: float, group: int = HL_ALL_GROUPS) -> bytes:
+    return packet(PORT_HL_COMMANDER, CHAN_HL_COMMAND,
+                  struct.pack(FMT_HL_TAKEOFF_LAND, HL_TAKEOFF2, group, height, 0.0, False, duration))
 
 
-def hl_land(height: float, duration: float, group: int = 0) -> bytes:
-    return packet(PORT_HL_COMMANDER, 0, struct.pack("<BBff?f", 8, group, height, 0.0, False, duration))
+def hl_land(height: float, duration: float, group: int = HL_ALL_GROUPS) -> bytes:
+    return packet(PORT_HL_COMMANDER, CHAN_HL_COMMAND,
+                  struct.pack(FMT_HL_TAKEOFF_LAND, HL_LAND2, group, height, 0.0, False, duration))
 
 
-def hl_goto(x: float, y: float, z: float, duration: float, relative: bool = False, group: int = 0) -> bytes:
-    return packet(PORT_HL_COMMANDER, 0, struct.pack("<BBBBfffff", 12, group, relative, False, x, y, z, 0.0, duration))
+def hl_goto(x: float, y: float, z: float, duration: float, relative: bool = False,
+            group: int = HL_ALL_GROUPS) -> bytes:
+    return packet(PORT_HL_COMMANDER, CHAN_HL_COMMAND,
+                  struct.pack(FMT_HL_GOTO2, HL_GOTO2, group, relative, False, x, y, z, 0.0, duration))
+
+
+def ping(value: float = 0.0) -> bytes:
+    """cflib's link-statistics ping: an echo request carrying a timestamp."""
+    return packet(PORT_LINK, CHAN_LINK_ECHO, b"\0" + struct.pack("<d", value))
+
+
+def null_packet() -> bytes:
+    """The UDP driver's scan probe (0xFF)."""
+    return packet(PORT_LINK, CHAN_LINK_NULL)
