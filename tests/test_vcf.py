@@ -28,8 +28,9 @@ from cfflock.sim.llc import LLC_MODELS
 from cfflock.sim.vcf import crtp
 from cfflock.sim.vcf.cli import parse_faults
 from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.defaults import grid_starts
 from cfflock.sim.vcf.logblocks import VAR_BASE, variance
-from cfflock.sim.vcf.server import VirtualFleet, grid_starts
+from cfflock.sim.vcf.server import VirtualFleet
 from cfflock.vocab import FaultText
 
 cflib.crtp.init_drivers()

@@ -16,8 +16,9 @@ import numpy as np
 
 from cfflock.errors import UsageError
 from cfflock.sim.llc import LLC_MODELS
+from cfflock.sim.vcf.defaults import DEFAULT_BASE_PORT, DEFAULT_COUNT, DEFAULT_HOST, default_fleet, is_loopback
 from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S
-from cfflock.sim.vcf.server import DEFAULT_BASE_PORT, VirtualFleet, default_fleet, is_loopback
+from cfflock.sim.vcf.server import VirtualFleet
 from cfflock.vocab import VCF_FAULT_KINDS, FaultText, parse_fault
 
 FAULT_EXAMPLE = "link_drop@10:cf03 or packet_loss@5:rate=0.3,duration=2"
@@ -50,7 +51,7 @@ def cmd_vcf(args: argparse.Namespace) -> int:
         if args.base_port is None and len(udp) == mission.n:
             args.base_port = int(udp[0].rsplit(":", 1)[1])
     else:
-        count = args.count if args.count is not None else 9
+        count = args.count if args.count is not None else DEFAULT_COUNT
         seed = args.seed if args.seed is not None else 0
         fleet = default_fleet(count, llc=args.llc or "A", noise=args.noise or "lps", seed=seed)
     if args.base_port is None:
@@ -96,7 +97,7 @@ def register(sub: Any) -> None:
     v.add_argument("--count", type=int, help="number of drones (default: the mission's, else 9)")
     v.add_argument("--base-port", type=int,
                    help="drone i listens on base+i (default: the mission's udp:// ports, else 19850)")
-    v.add_argument("--host", default="127.0.0.1", help="bind address (loopback unless --allow-remote)")
+    v.add_argument("--host", default=DEFAULT_HOST, help="bind address (loopback unless --allow-remote)")
     v.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host")
     v.add_argument("--mission", help="spawn at this mission's initial positions with its sim settings")
     v.add_argument("--llc", choices=sorted(LLC_MODELS), help="LLC model (default: the mission's, else A)")

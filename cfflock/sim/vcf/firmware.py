@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -97,6 +97,22 @@ class Firmware:
         with self.lock:
             self.advance(now)
             return fn()
+
+    def snapshot(self, now: float) -> dict[str, Any]:
+        """The fleet's ground truth at `now` as JSON-ready lists (the truth channel's drone half)."""
+        with self.lock:
+            self.advance(now)
+            f = self.fleet
+            return {
+                "t": f.t,
+                "pos": f.pos.tolist(),
+                "vel": f.vel.tolist(),
+                "mode": [DroneMode(int(m)).name for m in f.mode],
+                "locked": f.locked.tolist(),
+                "crashes": f.crashes.tolist(),
+                "supervisor": [f.supervisor_info(i) for i in range(f.n)],
+                "vbat": f.vbats().tolist(),
+            }
 
     def reboot(self, d: DroneFirmware, now: float) -> None:
         """Power cycle: SimFleet.reboot (latches cleared), log blocks and params reset."""

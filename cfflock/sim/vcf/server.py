@@ -15,12 +15,11 @@ fault timers. Both take the firmware's lock around the fleet. Run it in its own 
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
-import ipaddress
 import itertools
 import json
 import math
-import random
 import selectors
 import socket
 import struct
@@ -29,29 +28,17 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from cfflock.sim.fleet import DroneMode, SimFleet
-from cfflock.sim.llc import LLC_MODELS
-from cfflock.sim.noise import LpsNoise
 from cfflock.sim.vcf.crtp import TRUTH_REQUEST
+from cfflock.sim.vcf.defaults import DEFAULT_BASE_PORT, DEFAULT_HOST, default_fleet, is_loopback
 from cfflock.sim.vcf.firmware import DroneFirmware, Firmware
+from cfflock.sim.vcf.linkfaults import LINK_DROP, FaultWindow, LinkFaults
 from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S
-from cfflock.vocab import VCF_FAULT_KINDS
-
-DEFAULT_BASE_PORT = 19850
-FAULT_KINDS = VCF_FAULT_KINDS  # link_drop, silent_link, latency_spike, packet_loss
-
-
-@dataclass
-class _Window:
-    kind: str
-    t0: float  # monotonic
-    t1: float  # monotonic, inf = for good
-    value: float = 0.0  # latency seconds / loss rate
 
 
 @dataclass(kw_only=True)
@@ -61,36 +48,8 @@ class _Drone(DroneFirmware):
     port: int
     sock: socket.socket | None = None
     client: tuple[str, int] | None = None
-    windows: list[_Window] = field(default_factory=list)
     rx: int = 0
     tx: int = 0
-
-
-def grid_starts(n: int, spacing: float = 0.5) -> np.ndarray:
-    """(n,3) ground positions on a square grid centred on the origin (hover9's 3×3 layout for n=9)."""
-    cols = max(1, math.ceil(math.sqrt(n)))
-    rows = math.ceil(n / cols)
-    out = [((i % cols - (cols - 1) / 2) * spacing, (i // cols - (rows - 1) / 2) * spacing, 0.0) for i in range(n)]
-    return np.array(out, float)
-
-
-def default_fleet(n: int, llc: str = "A", noise: str = "lps", seed: int = 0) -> SimFleet:
-    """A SimFleet on the 0.5 m grid with hover9's LPS noise (or none)."""
-    ss = np.random.SeedSequence(seed)
-    dyn, sens = (np.random.default_rng(s) for s in ss.spawn(2))
-    fleet = SimFleet(grid_starts(n), LLC_MODELS[llc], dyn)
-    if noise == "lps":
-        fleet.sensor = LpsNoise(n, sigma=0.10, sigma_z=0.12, tau=0.3, outlier_rate=0.005, bias=0.04, rng=sens)
-    return fleet
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class VirtualFleet:
@@ -104,7 +63,7 @@ class VirtualFleet:
         self,
         count: int,
         base_port: int = DEFAULT_BASE_PORT,
-        host: str = "127.0.0.1",
+        host: str = DEFAULT_HOST,
         fleet: SimFleet | None = None,
         *,
         names: Sequence[str] | None = None,
@@ -129,7 +88,7 @@ class VirtualFleet:
         self.drones = [_Drone(i, names[i], port=self.base_port + i) for i in range(count)]
         self.verbose = verbose  # print events (faults, mode changes) on stderr
         self.sim_rate_hz = float(sim_rate_hz)
-        self._rng = random.Random(seed)
+        self.faults = LinkFaults(count, seed)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._sel: selectors.BaseSelector | None = None
@@ -255,17 +214,13 @@ class VirtualFleet:
         latency_spike: ``magnitude`` s added to everything the drone sends.
         packet_loss: lose ``rate`` of packets both ways.
         """
-        if kind not in FAULT_KINDS:
-            raise ValueError(f"unknown fault {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
+        first = self.faults.window(kind, time.monotonic() + max(0.0, at), duration, magnitude, rate)
         targets = self.drones if drone is None else [self.drones[self.drone_index(drone)]]
-        t0 = time.monotonic() + max(0.0, at)
-        t1 = t0 + duration if duration is not None else math.inf
-        value = magnitude if kind == "latency_spike" else rate
         for d in targets:
-            w = _Window(kind, t0, t1, value)
-            self._schedule(t0, lambda d=d, w=w: self._begin(d, w))
-            if t1 < math.inf:
-                self._schedule(t1, lambda d=d, w=w: self._end(d, w))
+            w = dataclasses.replace(first)
+            self._schedule(w.t0, lambda d=d, w=w: self._begin(d, w))
+            if w.t1 < math.inf:
+                self._schedule(w.t1, lambda d=d, w=w: self._end(d, w))
 
     def reboot(self, drone: int | str) -> None:
         """Power cycle one drone: SimFleet.reboot (latches cleared), log blocks and params reset."""
@@ -304,47 +259,26 @@ class VirtualFleet:
         if self.verbose:
             print(f"vcf: {line}", file=sys.stderr, flush=True)
 
-    def _begin(self, d: _Drone, w: _Window) -> None:
-        d.windows.append(w)
-        if w.kind == "link_drop":
+    def _begin(self, d: _Drone, w: FaultWindow) -> None:
+        self.faults.begin(d.index, w)
+        if w.kind == LINK_DROP:
             self._close(d)
         self._note(f"{d.name} fault {w.kind} begins" + (f" ({w.value:g})" if w.value else ""))
 
-    def _end(self, d: _Drone, w: _Window) -> None:
-        if w in d.windows:
-            d.windows.remove(w)
-        if w.kind == "link_drop" and d.sock is None and not self._active(d, "link_drop"):
+    def _end(self, d: _Drone, w: FaultWindow) -> None:
+        self.faults.end(d.index, w)
+        if w.kind == LINK_DROP and d.sock is None and not self.faults.active(d.index, LINK_DROP):
             try:
                 self._open(d)
             except OSError as exc:
                 self._note(f"{d.name} cannot reopen: {exc}")
         self._note(f"{d.name} fault {w.kind} ends")
 
-    @staticmethod
-    def _active(d: _Drone, kind: str) -> _Window | None:
-        for w in d.windows:
-            if w.kind == kind:
-                return w
-        return None
-
     def truth(self) -> dict[str, Any]:
         """Ground truth for tests: time, positions, modes, latches, crash counts, link states."""
         now = time.monotonic()
-        fw = self.firmware
-        with fw.lock:
-            fw.advance(now)
-            f = self.fleet
-            out = {
-                "t": f.t,
-                "pos": f.pos.tolist(),
-                "vel": f.vel.tolist(),
-                "mode": [DroneMode(int(m)).name for m in f.mode],
-                "locked": f.locked.tolist(),
-                "crashes": f.crashes.tolist(),
-                "supervisor": [f.supervisor_info(i) for i in range(f.n)],
-                "vbat": f.vbats().tolist(),
-            }
-        out["link"] = [("closed" if d.sock is None else "silent" if self._active(d, "silent_link") else "open")
+        out = self.firmware.snapshot(now)
+        out["link"] = [("closed" if d.sock is None else "silent" if self.faults.silent(d.index) else "open")
                        for d in self.drones]
         out["client"] = [d.client is not None and now - d.last_rx < LINK_TIMEOUT_S for d in self.drones]
         out["blocks"] = [sorted(b for b, blk in list(d.blocks.items()) if blk.running) for d in self.drones]
@@ -417,10 +351,7 @@ class VirtualFleet:
             if d is None:
                 self._on_control(data, addr)
                 continue
-            if d.sock is not sock or self._active(d, "silent_link"):
-                continue
-            loss = self._active(d, "packet_loss")
-            if loss is not None and self._rng.random() < loss.value:
+            if d.sock is not sock or self.faults.silent(d.index) or self.faults.lost(d.index):
                 continue
             d.client, d.last_rx = addr, now
             d.rx += 1
@@ -433,14 +364,11 @@ class VirtualFleet:
                 self._send(d, r, now)
 
     def _send(self, d: _Drone, data: bytes, now: float) -> None:
-        if self._active(d, "silent_link"):
+        if self.faults.silent(d.index) or self.faults.lost(d.index):
             return
-        loss = self._active(d, "packet_loss")
-        if loss is not None and self._rng.random() < loss.value:
-            return
-        delay = self._active(d, "latency_spike")
-        if delay is not None and delay.value > 0:
-            heapq.heappush(self._delayed, (now + delay.value, next(self._seq), d, data))
+        delay = self.faults.delay(d.index)
+        if delay > 0:
+            heapq.heappush(self._delayed, (now + delay, next(self._seq), d, data))
             return
         self._sendto(d, data)
 
