@@ -32,7 +32,8 @@ sys.path.insert(0, str(ROOT))
 from cfflock.clock import WallClock  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
 from cfflock.radio.base import LinkState  # noqa: E402
-from cfflock.radio.cflibradio import CflibRadio, period_ms  # noqa: E402
+from cfflock.radio.cflib_link import period_ms  # noqa: E402
+from cfflock.radio.cflibradio import CflibRadio  # noqa: E402
 from cfflock.sim.vcf.client import free_base_port, spawn_fleet  # noqa: E402
 
 LOG_HZ, SP_HZ, KA_HZ = 50.0, 30.0, 4.0

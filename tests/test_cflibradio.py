@@ -20,7 +20,8 @@ import pytest
 from cfflock.clock import WallClock
 from cfflock.mission import load_mission
 from cfflock.radio.base import SUP_LOCKED, LinkState, Radio
-from cfflock.radio.cflibradio import LOG_MAX_BYTES, MAIN_VARS, CflibRadio, log_block_bytes, period_ms
+from cfflock.radio.cflib_link import LOG_MAX_BYTES, MAIN_VARS, log_block_bytes, period_ms
+from cfflock.radio.cflibradio import CflibRadio
 from cfflock.radio.preflight import preflight, render
 from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 

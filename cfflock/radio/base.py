@@ -155,5 +155,41 @@ class Radio(Protocol):
         ...
 
 
+# ------------------------------------------------------------------ optional capabilities
+# A radio may offer more than `Radio`; each extra is its own Protocol so a caller asks
+# `isinstance(radio, EstimatorReset)` instead of probing attributes. `CflibRadio` has them all, `MockRadio` none.
+@runtime_checkable
+class EstimatorReset(Protocol):
+    """The drone's estimator can be reset and its Kalman variance is logged (the preflight convergence check)."""
+
+    def reset_estimator(self, i: int) -> None:
+        """kalman.resetEstimation 1 -> 0; returns at once."""
+        ...
+
+    def has_variance(self, i: int) -> bool:
+        """True once drone i's variance log block runs (its estimates then carry `var`)."""
+        ...
+
+
+@runtime_checkable
+class ParamAccess(Protocol):
+    """Firmware parameters by full name (`loco.mode`), as cflib caches them after connecting."""
+
+    def param(self, i: int, name: str) -> str | None:
+        """The value as text, or None when it is not in the TOC (or not known yet)."""
+        ...
+
+    def set_param(self, i: int, name: str, value: float | int) -> None:
+        """Queue a write; returns at once."""
+        ...
+
+
+@runtime_checkable
+class PowerState(Protocol):
+    """The power-management state `pm.state` (0 battery, 1 charging, 2 charged, 3 low power, 4 shutdown)."""
+
+    def pm_state(self, i: int) -> int | None: ...
+
+
 class RadioUnavailable(Exception):
     """No radio can be used (no Crazyradio plugged in, cflib missing): a one-line message for the user."""

@@ -6,31 +6,30 @@ Why it looks the way it does (cflib-notes §3, §4, §7, §10):
   to a deque and flip flags; `open()` keeps its own deadline; a freshness watchdog marks a link LOST when no
   log packet arrived for `SILENT_AFTER_S` (a silent UDP peer is never detected by cflib itself).
 * Over radio any send can stall up to 2 s on the dongle's one-slot out-queue, so every command goes through a
-  per-drone sender thread. Order per drone is kept (notify-setpoint-stop then land stay back to back); an
-  unsent position set-point is replaced by a newer one instead of queueing behind it.
+  per-drone sender thread (`cfflock.radio.sender`). Order per drone is kept (notify-setpoint-stop then land
+  stay back to back); an unsent position set-point is replaced by a newer one instead of queueing behind it.
 * One log block per drone (position, yaw, battery, supervisor bits, power state: 23 of 26 bytes) at the
-  mission's rate, plus a slower block with the Kalman position variance; both created once per connection.
+  mission's rate, plus a slower block with the Kalman position variance; both created once per connection
+  (`cfflock.radio.cflib_link`, with the link's state machine).
 * `close()` ends in cflib's `close_link()`, which sends a zero-thrust set-point: it cuts the motors. The loop
   only calls it with every drone on the ground.
 """
 
 from __future__ import annotations
 
-import logging
 import os
-import re
 import threading
 import time
-import warnings
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cfflock.radio.base import VAR_RATE_HZ, Estimate, EstimateBatch, LinkInfo, LinkState, RadioUnavailable
+from cfflock.radio.cflib_link import Link, default_cache_dir, init_drivers, period_ms, setup_logs
+from cfflock.radio.sender import Job, Sender
 
 if TYPE_CHECKING:
     from cfflock.clock import Clock
@@ -42,181 +41,6 @@ if TYPE_CHECKING:
 SILENT_AFTER_S = 1.0
 #: The variance block runs at most VAR_RATE_HZ (cfflock.radio.base): it is for the preflight convergence check
 #: and outlier rejection, not for control, and every block costs one radio packet per period.
-#: Pending commands per drone beyond which the oldest droppable ones (set-points, keep-alives) are dropped.
-MAX_QUEUE = 32
-#: Bytes of values a log block may carry (30-byte payload minus block id and 3-byte timestamp).
-LOG_MAX_BYTES = 26
-
-MAIN_VARS = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw",
-             "pm.vbat", "supervisor.info", "pm.state")
-REQUIRED_VARS = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z")
-VAR_VARS = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
-_TYPE_SIZE = {"uint8_t": 1, "int8_t": 1, "uint16_t": 2, "int16_t": 2, "uint32_t": 4, "int32_t": 4,
-              "float": 4, "FP16": 2}
-
-_drivers_lock = threading.Lock()
-_drivers_ready = False
-
-# cflib's deprecated loc.* wrappers (used only for protocol < 12) warn on every call.
-warnings.filterwarnings("ignore", message=r"localization\.send_emergency_stop", category=DeprecationWarning)
-warnings.filterwarnings("ignore", message=r"The supervisor subsystem requires", category=UserWarning)
-
-
-def init_drivers() -> None:
-    """`cflib.crtp.init_drivers()` exactly once per process: a second call duplicates every driver class."""
-    global _drivers_ready
-    with _drivers_lock:
-        if _drivers_ready:
-            return
-        try:
-            import cflib.crtp
-        except ImportError as exc:  # pragma: no cover - cflib is a hard dependency
-            raise RadioUnavailable(f"cflib is not installed ({exc}); pip install 'cflib>=0.1.32,<0.2'") from None
-        # cflib logs driver failures with tracebacks; without a handler Python's last-resort handler would
-        # print them. We report every failure ourselves (LinkInfo.detail, RadioUnavailable).
-        logging.getLogger("cflib").addHandler(logging.NullHandler())
-        cflib.crtp.init_drivers()
-        _drivers_ready = True
-
-
-def default_cache_dir() -> Path:
-    """Per-user TOC cache (keyed by TOC CRC, shared by every drone with the same firmware)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "cfflock" / "toc"
-
-
-def log_block_bytes(types: list[str]) -> int:
-    """Payload bytes of a log block whose variables have these cflib ctype names."""
-    return sum(_TYPE_SIZE[t] for t in types)
-
-
-def period_ms(rate_hz: float) -> int:
-    """cflib's log period has 10 ms resolution (10..2540 ms): the nearest legal period for a rate."""
-    return int(min(2540, max(10, round(1000.0 / rate_hz / 10.0) * 10)))
-
-
-def _first_line(msg: str) -> str:
-    lines = [s.strip() for s in str(msg).splitlines() if s.strip()]
-    return lines[0] if lines else str(msg)
-
-
-# ------------------------------------------------------------------------------------------ sender thread
-@dataclass
-class _Job:
-    kind: str  # "sp" (position set-point), "ka" (keep-alive), "cmd" (everything that must not be dropped)
-    fn: Callable[[], None]
-    seq: int = -1  # per-drone set-point number (trace only)
-    t_enq: float = 0.0
-
-
-class _Sender:
-    """One thread per drone that performs the (possibly stalling) cflib sends in order."""
-
-    def __init__(self, name: str, clock: Clock, trace: deque | None) -> None:
-        self._q: deque[_Job] = deque()
-        self._cv = threading.Condition()
-        self._stop = False
-        self._clock = clock
-        self.trace = trace  # (drone name, seq, t_enq, t_sent | None) per set-point when benchmarking
-        self.name = name
-        self.sent = {"sp": 0, "ka": 0, "cmd": 0}
-        self.coalesced = 0
-        self.dropped = 0
-        self.errors: list[str] = []
-        self.busy_since: float | None = None
-        self._t = threading.Thread(target=self._run, name=f"cfflock-send-{name}", daemon=True)
-        self._t.start()
-
-    def put(self, job: _Job) -> None:
-        job.t_enq = self._clock.now()
-        with self._cv:
-            if self._stop:
-                return
-            q = self._q
-            if job.kind in ("sp", "ka") and q and q[-1].kind == job.kind:
-                old = q.pop()  # newer supersedes an unsent one; order vs. other commands is unchanged
-                self.coalesced += 1
-                if old.kind == "sp" and self.trace is not None:
-                    self.trace.append((self.name, old.seq, old.t_enq, None))
-            q.append(job)
-            if len(q) > MAX_QUEUE:
-                for k, j in enumerate(q):
-                    if j.kind != "cmd":
-                        del q[k]
-                        self.dropped += 1
-                        break
-            self._cv.notify()
-
-    def urgent(self, job: _Job) -> None:
-        """Jump the queue and discard what is pending (used for the emergency stop)."""
-        job.t_enq = self._clock.now()
-        with self._cv:
-            self.dropped += len(self._q)
-            self._q.clear()
-            self._q.append(job)
-            self._cv.notify()
-
-    def stop(self, timeout: float) -> bool:
-        """Send what is queued, then end the thread; False if it is still stuck after `timeout`."""
-        with self._cv:
-            self._stop = True
-            self._cv.notify()
-        self._t.join(timeout)
-        return not self._t.is_alive()
-
-    def pending(self) -> int:
-        return len(self._q)
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while not self._q and not self._stop:
-                    self._cv.wait()
-                if not self._q:
-                    return
-                job = self._q.popleft()
-            self.busy_since = time.monotonic()
-            try:
-                job.fn()
-                self.sent[job.kind] += 1
-                if job.kind == "sp" and self.trace is not None:
-                    self.trace.append((self.name, job.seq, job.t_enq, self._clock.now()))
-            except Exception as exc:  # noqa: BLE001 - a failed send must never kill the sender
-                if len(self.errors) < 20:
-                    self.errors.append(f"{type(exc).__name__}: {exc}")
-            finally:
-                self.busy_since = None
-
-
-# ------------------------------------------------------------------------------------------ per link
-@dataclass
-class _Link:
-    index: int
-    id: str
-    uri: str
-    cf: Any = None
-    sender: _Sender | None = None
-    state: LinkState = LinkState.CLOSED
-    detail: str = ""
-    connected: bool = False
-    fully: bool = False
-    log_started: bool = False
-    log_error: str = ""
-    has_var: bool = False
-    last_rx: float = -np.inf  # clock time of the last log packet
-    protocol: int = -1
-    silent: bool = False  # LOST by the freshness watchdog (the cflib link is still open)
-    closing: bool = False
-    blocks: list[Any] = field(default_factory=list)
-    sp_seq: int = 0
-    # unwrapping of the 24-bit ms drone timestamp (touched only by poll())
-    ts_last: int = -1
-    ts_wrap: int = 0
-    pm_state: int | None = None
-    var: tuple[float, float, float] | None = None
-    var_arr: np.ndarray | None = None
-    var_arr_src: tuple[float, float, float] | None = None
-    t_var: float = -np.inf
 
 
 class CflibRadio:
@@ -232,9 +56,8 @@ class CflibRadio:
         self.var_period_ms = max(self.log_period_ms, period_ms(VAR_RATE_HZ))
         self.cache_dir = Path(cache_dir or cfg.cache_dir or default_cache_dir()).expanduser()
         self.trace: deque | None = deque(maxlen=200_000) if trace else None
-        self._links = [_Link(i, d.id, d.uri) for i, d in enumerate(mission.drones)]
+        self._links = [Link(i, d.id, d.uri) for i, d in enumerate(mission.drones)]
         self._rx: deque[tuple[int, float, int, dict[str, float]]] = deque()
-        self._lock = threading.Lock()
         self._closed = False
         init_drivers()
         self._check_radio_present()
@@ -257,47 +80,23 @@ class CflibRadio:
                                    f"e.g. {first.id} at {first.uri}")
 
     # ------------------------------------------------------------------ cflib callbacks (cflib threads)
-    def _wire(self, lk: _Link) -> None:
+    def _wire(self, lk: Link) -> None:
         from cflib.crazyflie import Crazyflie
 
         cf = Crazyflie(rw_cache=str(self.cache_dir))
         lk.cf = cf
         cf.connected.add_callback(lambda uri: self._on_connected(lk))
-        cf.fully_connected.add_callback(lambda uri: self._on_fully(lk))
-        cf.connection_failed.add_callback(lambda uri, msg: self._on_failed(lk, msg))
-        cf.connection_lost.add_callback(lambda uri, msg: self._on_lost(lk, msg))
-        cf.disconnected.add_callback(lambda uri: self._on_disconnected(lk))
+        cf.fully_connected.add_callback(lambda uri: lk.on_fully())
+        cf.connection_failed.add_callback(lambda uri, msg: lk.on_failed(msg))
+        cf.connection_lost.add_callback(lambda uri, msg: lk.on_lost(msg))
+        cf.disconnected.add_callback(lambda uri: lk.on_disconnected())
 
-    def _on_connected(self, lk: _Link) -> None:
+    def _on_connected(self, lk: Link) -> None:
         lk.connected = True
         lk.protocol = int(lk.cf.platform.get_protocol_version())
         if lk.sender is not None:  # the log blocks are created off cflib's thread
-            lk.sender.put(_Job("cmd", lambda: self._setup_logs(lk)))
-
-    def _on_fully(self, lk: _Link) -> None:
-        lk.fully = True
-
-    def _on_failed(self, lk: _Link, msg: str) -> None:
-        with self._lock:
-            if lk.state in (LinkState.CONNECTING, LinkState.UP):
-                lk.state, lk.detail = LinkState.FAILED, f"{lk.id} {lk.uri}: {_explain_failure(lk.uri, msg)}"
-
-    def _on_lost(self, lk: _Link, msg: str) -> None:
-        with self._lock:
-            if lk.closing:
-                return
-            if lk.state is LinkState.CONNECTING:
-                lk.state, lk.detail = LinkState.FAILED, f"{lk.id} {lk.uri}: lost while connecting: {_first_line(msg)}"
-            elif lk.state in (LinkState.UP, LinkState.LOST):
-                lk.state, lk.silent = LinkState.LOST, False
-                lk.detail = f"{lk.id} {lk.uri}: connection lost: {_first_line(msg)}"
-
-    def _on_disconnected(self, lk: _Link) -> None:
-        with self._lock:
-            if lk.closing:
-                lk.state, lk.detail = LinkState.CLOSED, ""
-            elif lk.state is LinkState.UP:  # connection_lost follows with the reason
-                lk.state, lk.silent, lk.detail = LinkState.LOST, False, f"{lk.id} {lk.uri}: disconnected"
+            lk.sender.put(Job("cmd", lambda: setup_logs(lk, self.log_period_ms, self.var_period_ms, self._on_log,
+                                                        self._on_var)))
 
     def _on_log(self, i: int, ts: int, data: dict[str, float]) -> None:
         t = self.clock.now()
@@ -309,53 +108,6 @@ class CflibRadio:
         lk.var = (data["kalman.varPX"], data["kalman.varPY"], data["kalman.varPZ"])
         lk.t_var = self.clock.now()
 
-    # ------------------------------------------------------------------ log blocks (sender thread)
-    def _setup_logs(self, lk: _Link) -> None:
-        """Create the log blocks once per connection; missing required variables fail the link."""
-        from cflib.crazyflie.log import LogConfig
-
-        cf = lk.cf
-        toc = cf.log.toc
-
-        def ctype(name: str) -> str | None:
-            el = toc.get_element_by_complete_name(name)
-            return None if el is None else el.ctype
-
-        missing = [v for v in REQUIRED_VARS if ctype(v) is None]
-        if missing:
-            lk.log_error = f"log TOC lacks {', '.join(missing)} (no state estimator?)"
-            return
-        names = [v for v in MAIN_VARS if ctype(v) is not None]
-        size = log_block_bytes([ctype(v) for v in names])
-        while size > LOG_MAX_BYTES and names[-1] not in REQUIRED_VARS:  # unusual firmware types: shed extras
-            names.pop()
-            size = log_block_bytes([ctype(v) for v in names])
-        i = lk.index
-        main = LogConfig(name="cfflock", period_in_ms=self.log_period_ms)
-        for v in names:
-            main.add_variable(v)
-        main.data_received_cb.add_callback(lambda ts, data, lc: self._on_log(i, ts, data))
-        main.error_cb.add_callback(lambda lc, msg: setattr(lk, "log_error", f"log block error: {msg}"))
-        try:
-            cf.log.add_config(main)
-            main.start()
-        except (KeyError, AttributeError) as exc:
-            lk.log_error = f"log block rejected: {exc}"
-            return
-        lk.blocks = [main]
-        if all(ctype(v) is not None for v in VAR_VARS):
-            var = LogConfig(name="cfflock-var", period_in_ms=self.var_period_ms)
-            for v in VAR_VARS:
-                var.add_variable(v)
-            var.data_received_cb.add_callback(lambda ts, data, lc: self._on_var(i, data))
-            try:
-                cf.log.add_config(var)
-                var.start()
-                lk.has_var = True
-                lk.blocks.append(var)
-            except (KeyError, AttributeError) as exc:
-                lk.log_error = f"variance block rejected: {exc}"
-
     # ------------------------------------------------------------------ Radio interface
     def open(self, deadline_s: float) -> dict[int, LinkInfo]:
         """Open every link in parallel; whatever is not UP after `deadline_s` is FAILED and closed."""
@@ -365,11 +117,9 @@ class CflibRadio:
         for lk in self._links:
             if lk.state in (LinkState.UP, LinkState.CONNECTING):
                 continue
-            lk.state, lk.detail, lk.closing = LinkState.CONNECTING, "", False
-            lk.connected = lk.fully = lk.log_started = lk.silent = False
-            lk.log_error, lk.blocks, lk.has_var = "", [], False
+            lk.reset()
             self._wire(lk)
-            lk.sender = _Sender(lk.id, self.clock, self.trace)
+            lk.sender = Sender(lk.id, self.clock, self.trace)
             th = threading.Thread(target=self._open_one, args=(lk,), name=f"cfflock-open-{lk.id}", daemon=True)
             th.start()
             openers.append(th)
@@ -380,10 +130,10 @@ class CflibRadio:
                 if lk.state is not LinkState.CONNECTING:
                     continue
                 if lk.log_error:
-                    self._fail(lk, lk.log_error)
+                    lk.fail(lk.log_error)
                     continue
                 if lk.fully and lk.blocks and lk.blocks[0].started:
-                    with self._lock:
+                    with lk.lock:
                         if lk.state is LinkState.CONNECTING:
                             lk.state, lk.last_rx = LinkState.UP, now
                 else:
@@ -395,39 +145,18 @@ class CflibRadio:
             if lk.state is LinkState.CONNECTING:
                 stage = ("no answer" if not lk.connected else "TOCs loaded but parameter values incomplete"
                          if not lk.fully else "log block not started")
-                self._fail(lk, f"not up within {deadline_s:g} s ({stage})")
+                lk.fail(f"not up within {deadline_s:g} s ({stage})")
         no_dongle = [lk for lk in self._links if lk.state is LinkState.FAILED and "Crazyradio" in lk.detail
                      and "not found" in lk.detail]
         if no_dongle and len(no_dongle) == self.n:
             raise RadioUnavailable(f"no usable Crazyradio: {no_dongle[0].detail}")
         return {i: self.link(i) for i in range(self.n)}
 
-    def _open_one(self, lk: _Link) -> None:
+    def _open_one(self, lk: Link) -> None:
         try:
             lk.cf.open_link(lk.uri)  # non-blocking in cflib, but a radio send can stall: keep it off the caller
         except Exception as exc:  # noqa: BLE001
-            self._on_failed(lk, f"{type(exc).__name__}: {exc}")
-
-    def _fail(self, lk: _Link, why: str) -> None:
-        with self._lock:
-            lk.state, lk.detail, lk.closing = LinkState.FAILED, f"{lk.id} {lk.uri}: {why}", True
-        self._close_link_async(lk)
-
-    def _close_link_async(self, lk: _Link) -> threading.Thread:
-        cf, sender = lk.cf, lk.sender
-
-        def run() -> None:
-            if sender is not None:
-                sender.stop(2.5)
-            try:
-                if cf is not None:
-                    cf.close_link()
-            except Exception:  # noqa: BLE001 - closing a half-open link may fail; it is closed either way
-                pass
-
-        th = threading.Thread(target=run, name=f"cfflock-close-{lk.id}", daemon=True)
-        th.start()
-        return th
+            lk.on_failed(f"{type(exc).__name__}: {exc}")
 
     def poll(self) -> list[Estimate]:
         """Drain what the log callbacks delivered, in arrival order; also runs the freshness watchdog."""
@@ -461,11 +190,11 @@ class CflibRadio:
         now = self.clock.now()
         for lk in self._links:
             if lk.state is LinkState.UP and now - lk.last_rx > SILENT_AFTER_S:
-                with self._lock:
+                with lk.lock:
                     if lk.state is LinkState.UP:
                         lk.state, lk.silent = LinkState.LOST, True
             elif lk.state is LinkState.LOST and lk.silent and now - lk.last_rx <= SILENT_AFTER_S:
-                with self._lock:  # data flows again: the link was only quiet
+                with lk.lock:  # data flows again: the link was only quiet
                     if lk.state is LinkState.LOST and lk.silent:
                         lk.state, lk.silent = LinkState.UP, False
 
@@ -479,7 +208,7 @@ class CflibRadio:
         return LinkInfo(lk.state, lk.detail)
 
     # ------------------------------------------------------------------ commands
-    def _can_send(self, lk: _Link) -> bool:
+    def _can_send(self, lk: Link) -> bool:
         """UP, or LOST by silence only: packets may still get through, so the HL handover is still tried."""
         return lk.sender is not None and (lk.state is LinkState.UP or (lk.state is LinkState.LOST and lk.silent))
 
@@ -487,7 +216,7 @@ class CflibRadio:
         lk = self._links[i]
         if self._can_send(lk):
             cf = lk.cf
-            lk.sender.put(_Job(kind, lambda: fn(cf)))
+            lk.sender.put(Job(kind, lambda: fn(cf)))
 
     def send_position(self, i: int, xyz: np.ndarray, yaw_deg: float = 0.0) -> None:
         lk = self._links[i]
@@ -496,7 +225,7 @@ class CflibRadio:
         x, y, z = (float(v) for v in xyz)
         yaw = float(yaw_deg)
         cf = lk.cf
-        job = _Job("sp", lambda: cf.commander.send_position_setpoint(x, y, z, yaw), seq=lk.sp_seq)
+        job = Job("sp", lambda: cf.commander.send_position_setpoint(x, y, z, yaw), seq=lk.sp_seq)
         lk.sp_seq += 1
         lk.sender.put(job)
 
@@ -527,9 +256,9 @@ class CflibRadio:
             return
         cf, proto = lk.cf, lk.protocol
         if proto >= 12:
-            lk.sender.urgent(_Job("cmd", lambda: cf.supervisor.send_emergency_stop()))
+            lk.sender.urgent(Job("cmd", lambda: cf.supervisor.send_emergency_stop()))
         else:  # firmware before 2026.04 only has the legacy localization channel
-            lk.sender.urgent(_Job("cmd", lambda: cf.loc.send_emergency_stop()))
+            lk.sender.urgent(Job("cmd", lambda: cf.loc.send_emergency_stop()))
 
     def keepalive(self, i: int) -> None:
         lk = self._links[i]
@@ -594,13 +323,13 @@ class CflibRadio:
         self._closed = True
         threads = []
         for lk in self._links:
-            with self._lock:
+            with lk.lock:
                 lk.closing = True
                 was = lk.state
                 if was is not LinkState.FAILED:
                     lk.state = LinkState.CLOSED
             if lk.cf is not None and was is not LinkState.FAILED:
-                threads.append(self._close_link_async(lk))
+                threads.append(lk.close_async())
         t_end = time.monotonic() + 4.0
         for th in threads:
             th.join(max(0.0, t_end - time.monotonic()))
@@ -608,13 +337,3 @@ class CflibRadio:
     def truth(self) -> np.ndarray | None:
         return None
 
-
-def _explain_failure(uri: str, msg: str) -> str:
-    """cflib's connection_failed text, cut to the line a user needs."""
-    text = str(msg)
-    if "Cannot find a Crazyradio Dongle" in text:
-        m = re.match(r"radio://([^/]+)/", uri)
-        return f"Crazyradio {m.group(1) if m else '?'} not found (is the dongle plugged in?)"
-    if "refused" in text.lower():
-        return "connection refused (nothing listening at that address?)"
-    return _first_line(text)

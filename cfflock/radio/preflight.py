@@ -7,9 +7,9 @@ less than `VAR_SPAN` over a `VAR_WINDOW_S` window and stays below `safety.max_va
 `radio.estimator_timeout_s` - cflib's own `reset_estimators` waits forever); the supervisor says can-fly and
 is not locked, crashed or tumbled; `loco.mode` matches `radio.positioning` (TDoA3 for a fleet).
 
-Works with any `Radio`. The estimator reset, parameter reads and the power state are optional capabilities
-(`reset_estimator(i)`, `has_variance(i)`, `param(i, name)`, `pm_state(i)`: `CflibRadio` has them all); a
-check a radio cannot make is shown as n/a and does not block.
+Works with any `Radio`. The estimator reset, parameter reads and the power state are optional capabilities,
+each its own Protocol in `cfflock.radio.base` (`EstimatorReset`, `ParamAccess`, `PowerState`: `CflibRadio`
+has them all); a check a radio cannot make is shown as n/a and does not block.
 """
 
 from __future__ import annotations
@@ -19,7 +19,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cfflock.radio.base import SUP_CAN_FLY, SUP_CRASHED, SUP_LOCKED, SUP_TUMBLED, LinkState
+from cfflock.radio.base import (
+    SUP_CAN_FLY,
+    SUP_CRASHED,
+    SUP_LOCKED,
+    SUP_TUMBLED,
+    EstimatorReset,
+    LinkState,
+    ParamAccess,
+    PowerState,
+)
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -103,16 +112,15 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
     safety, rcfg = mission.spec.safety, mission.spec.radio
     t_end = t0 + timeout
     t_est_end = min(t_end, t0 + rcfg.estimator_timeout_s + RESET_SETTLE_S)
-    reset_fn = getattr(radio, "reset_estimator", None)
-    has_var_fn = getattr(radio, "has_variance", None)
-    param_fn = getattr(radio, "param", None)
-    pm_fn = getattr(radio, "pm_state", None)
+    resets = radio if isinstance(radio, EstimatorReset) else None
+    params = radio if isinstance(radio, ParamAccess) else None
+    power = radio if isinstance(radio, PowerState) else None
 
     up = [radio.link(i).state is LinkState.UP for i in range(n)]
     t_reset = np.full(n, np.nan)
     for i in range(n):
-        if up[i] and reset_fn is not None and has_var_fn is not None and has_var_fn(i):
-            reset_fn(i)
+        if up[i] and resets is not None and resets.has_variance(i):
+            resets.reset_estimator(i)
             t_reset[i] = clock.now()
     vbat: list[list[float]] = [[] for _ in range(n)]
     sup = [None] * n
@@ -150,11 +158,12 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
             drones.append(rep)
             continue
         rep.checks["link"] = Check(True, "up")
-        rep.checks["battery"] = _battery(vbat[i], pm_fn(i) if pm_fn is not None else None, safety.battery_launch_v)
+        rep.checks["battery"] = _battery(vbat[i], power.pm_state(i) if power is not None else None,
+                                         safety.battery_launch_v)
         rep.checks["estimator"] = _estimator(i, t_reset[i], conv[i], var_samples[i], last_var[i],
                                              safety.max_variance, rcfg.estimator_timeout_s)
         rep.checks["supervisor"] = _supervisor(sup[i])
-        rep.checks["positioning"] = _positioning(param_fn(i, "loco.mode") if param_fn is not None else "n/a",
+        rep.checks["positioning"] = _positioning(params.param(i, "loco.mode") if params is not None else "n/a",
                                                  rcfg.positioning)
         drones.append(rep)
     return PreflightReport(drones, clock.now() - t0)
