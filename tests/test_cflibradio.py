@@ -8,18 +8,17 @@ from __future__ import annotations
 
 import re
 import socket
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli_env, run_cli
 
 from cfflock.clock import WallClock
 from cfflock.mission import load_mission
-from cfflock.radio.base import SUP_LOCKED, LinkState, Radio
+from cfflock.radio.base import SUP_LOCKED, EstimatorReset, LinkState, ParamAccess, PowerState, Radio
 from cfflock.radio.cflib_link import LOG_MAX_BYTES, MAIN_VARS, log_block_bytes, period_ms
 from cfflock.radio.cflibradio import CflibRadio
 from cfflock.radio.preflight import preflight, render
@@ -76,7 +75,7 @@ class TestFleet:
         tmp = tmp_path_factory.mktemp("vcf")
         base = free_base_port(9)
         mpath = mission_file(tmp, base)
-        proc, uris = spawn_fleet(9, base, ["--mission", str(mpath)])
+        proc, uris = spawn_fleet(9, base, ["--mission", str(mpath)], env=cli_env())
         mission = load_mission(mpath, overrides={"radio.cache_dir": str(tmp / "toc")})
         clock = WallClock()
         radio = CflibRadio(mission, clock)
@@ -110,7 +109,9 @@ class TestFleet:
             time.sleep(1.0 / hz)
 
     def test_opens_nine_links_in_parallel(self, env):
-        assert isinstance(env["radio"], Radio)
+        radio = env["radio"]
+        assert isinstance(radio, Radio)
+        assert isinstance(radio, EstimatorReset) and isinstance(radio, ParamAccess) and isinstance(radio, PowerState)
         assert all(info.state is LinkState.UP for info in env["links"].values()), env["links"]
         assert env["t_open"] < 3.0  # cold TOC cache, 9 links in parallel; the deadline was 5 s
         assert sorted(Path(env["tmp"] / "toc").glob("*.json"))  # the shared TOC cache was written
@@ -255,15 +256,23 @@ def test_failed_at_open_within_deadline(tmp_path):
         mute.close()
 
 
+#: hover9's shape (take-off, the flock's controller with a target move, the column-by-column landing) in 10 s
+#: instead of 65: the minute of hovering between target moves checked nothing the short flight does not.
+SHORT_TIMELINE = ("timeline=["
+                  "{t: 0.0, action: takeoff, height: 1.2, duration: 2.0}, {t: 2.5, action: enable_controller},"
+                  " {t: 2.5, action: set_target, target: [0.0, 0.0, 1.4]}, {t: 4.0, action: metrics_start},"
+                  " {t: 5.0, action: set_target, target: [0.0, 0.5, 1.4]}, {t: 8.0, action: metrics_stop},"
+                  " {t: 8.0, action: land, duration: 2.0}]")
+
+
 def test_fly_hover9_end_to_end(tmp_path):
     """`cfflock fly` (the CLI, a subprocess) flies hover9 through real cflib against 9 virtual drones."""
     base = free_base_port(9)
     mpath = mission_file(tmp_path, base)
-    proc, _ = spawn_fleet(9, base, ["--mission", str(mpath)])
+    proc, _ = spawn_fleet(9, base, ["--mission", str(mpath)], env=cli_env())
     try:
-        cmd = [sys.executable, "-m", "cfflock.cli", "fly", str(mpath), "--no-dashboard", "--log-dir",
-               str(tmp_path / "logs"), "--set", f"radio.cache_dir={tempfile.mkdtemp(dir=tmp_path)}"]
-        res = subprocess.run(cmd, capture_output=True, text=True, timeout=150, cwd=ROOT)
+        res = run_cli("fly", str(mpath), "--no-dashboard", "--log-dir", str(tmp_path / "logs"), "--set",
+                      f"radio.cache_dir={tempfile.mkdtemp(dir=tmp_path)}", "--set", SHORT_TIMELINE, timeout=150)
         assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
         assert "outcome: completed" in res.stdout, res.stdout[-2000:]
         tr = query_truth(base)
@@ -276,6 +285,8 @@ def test_fly_hover9_end_to_end(tmp_path):
         (log,) = list((tmp_path / "logs").rglob("*.mcap"))
         summ = summarize(log)
         assert summ["outcome"] == "completed" and not [e for e in summ["events"] if e["kind"] == "estop"]
+        assert [p["phase"] for p in summ["phases"]][:3] == ["takeoff", "flock", "land"], summ["phases"]
+        assert summ["metrics"]["dist_min"]["samples"] > 0 and not summ["metrics"]["dist_min"]["violations"]
         assert all(st["estimate_rate_hz"] > 18 for st in summ["drone_stats"].values()), summ["drone_stats"]
     finally:
         stop_fleet(proc)
