@@ -1,14 +1,11 @@
-"""Simulated Crazyflie fleet: ground truth, the mock LLC and the firmware's commander/supervisor rules.
+"""Simulated Crazyflie fleet: the firmware's commander/supervisor rules on top of the drones' physics.
 
 Pure state + explicit rng + explicit time: nothing here reads a clock, sleeps or starts a thread. Time
 advances only through ``advance_to(t)``; commands act at the current ``t`` and take effect from the next
 integration substep (zero-order hold). Substeps lie on the fixed global grid k·dt, so results do not
-depend on how ``advance_to`` calls are chunked.
-
-The substep is vectorised: each drone's mode is folded into per-row coefficient arrays (stiffness,
-damping, bias acceleration, limits, noise), rebuilt only when a mode changes, so every mode integrates
-with the same few array operations. Timers (watchdogs, relax grace, HL trajectory ends) are checked only
-when the earliest pending deadline has passed.
+depend on how ``advance_to`` calls are chunked. The bodies, the dynamics rows per mode and the battery are
+`cfflock.sim.physics`; timers (watchdogs, relax grace, HL trajectory ends) are checked only when the
+earliest pending deadline has passed.
 
 Firmware rules modelled (cflib-notes §7): CRTP set-points beat the HL planner; notify-setpoint-stop hands
 over to HL or drops the drone; the commander watchdog (0.5 s level-out, 2 s free fall then lock);
@@ -18,68 +15,34 @@ stop set-point; latched emergency stop; the emergency-stop watchdog; crash on ha
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 
-from cfflock.sim.kernels import integrate, telemetry
-from cfflock.sim.llc import LLC_MODELS, LLCModel
-from cfflock.sim.noise import LpsNoise
+from cfflock.sim.kernels import telemetry
+from cfflock.sim.llc import LLCModel
+from cfflock.sim.physics import (  # noqa: F401 - DroneMode: imported from here by every user of the fleet
+    _FALLING,
+    _HL,
+    _LANDED,
+    _LEVEL_OUT,
+    _LOCKED,
+    _MOTORS_ON,
+    _STREAM,
+    AIRBORNE_Z,
+    BatteryModel,
+    DroneMode,
+    FleetPhysics,
+)
 
-G = 9.81
 WDT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
 WDT_SHUTDOWN_S = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
 ESTOP_WDT_S = 1.0  # DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
 RELAX_GRACE_S = 0.02  # after notify-setpoint-stop, the HL command must follow within ~one tick
-LEVEL_OUT_DRAG = 0.1  # 1/s: xy velocity decay with roll/pitch held at 0 (the drone drifts)
-AIRBORNE_Z = 0.02  # m above ground: "airborne"
 LANDED_Z = 0.05  # m above ground: an HL land that ends this low switches the motors off
 CRASH_SPEED = 0.5  # m/s vertical impact speed above which a fall is a crash
-NOISE_CHUNK = 256  # substeps of process noise drawn at once
-
-class DroneMode(IntEnum):
-    """What drives the motors of one simulated drone."""
-
-    LANDED = 0  # motors off, on the ground
-    HL = 1  # high-level planner trajectory
-    STREAM = 2  # streamed position set-points (CRTP priority)
-    LEVEL_OUT = 3  # commander watchdog: set-point older than 0.5 s, xy uncontrolled, z held
-    FALLING = 4  # motors off in the air
-    LOCKED = 5  # supervisor locked: motors off, ignores everything until reboot
 
 
-# plain ints: comparing numpy scalars with IntEnum members costs microseconds
-_LANDED = int(DroneMode.LANDED)
-_HL = int(DroneMode.HL)
-_STREAM = int(DroneMode.STREAM)
-_LEVEL_OUT = int(DroneMode.LEVEL_OUT)
-_FALLING = int(DroneMode.FALLING)
-_LOCKED = int(DroneMode.LOCKED)
-_MOTORS_ON = (_HL, _STREAM, _LEVEL_OUT)
-
-
-@dataclass(frozen=True)
-class BatteryModel:
-    """Linear open-circuit discharge plus a load sag while the motors run.
-
-    Charge q ∈ [0, 1] falls by 1/capacity_s per second with motors on and ``idle_ratio`` of that with
-    motors off; vbat = v_empty + (v_full − v_empty)·q − sag_flying·[motors on] − offset.
-    """
-
-    v_full: float = 4.15
-    v_empty: float = 3.0
-    capacity_s: float = 420.0  # seconds of flight from full to empty
-    sag_flying: float = 0.25  # V under hover load
-    idle_ratio: float = 0.02  # drain with motors off, relative to flying
-    initial_charge: float = 1.0
-
-    def voltage(self, charge: np.ndarray, motors_on: np.ndarray, offset: np.ndarray) -> np.ndarray:
-        q = np.minimum(np.maximum(charge, 0.0), 1.0)  # = clip(charge, 0, 1), without clip's wrapper cost
-        return self.v_empty + (self.v_full - self.v_empty) * q - self.sag_flying * motors_on - offset
-
-
-class SimFleet:
+class SimFleet(FleetPhysics):
     """n simulated Crazyflies; see the module docstring and docs/mock.md."""
 
     def __init__(
@@ -91,30 +54,11 @@ class SimFleet:
         battery: BatteryModel | None = None,
         ground_z: float = 0.0,
     ) -> None:
-        starts = np.array(starts, dtype=float)
-        if starts.ndim != 2 or starts.shape[1] != 3:
-            raise ValueError(f"starts must be (n, 3), got {starts.shape}")
-        self.llc = LLC_MODELS[llc] if isinstance(llc, str) else llc
-        self.rng = rng
-        self.dt = float(dt)
-        self.ground_z = float(ground_z)
-        self.battery = battery if battery is not None else BatteryModel()
-        self.sensor: LpsNoise | None = None
-        n = self.n = starts.shape[0]
-
-        self.t = 0.0
-        self._k = 0  # index of the grid point k·dt the state corresponds to
-        self.pos = starts.copy()
-        self.pos[:, 2] = np.maximum(self.pos[:, 2], self.ground_z)
-        self.vel = np.zeros((n, 3))
-        self.mode = np.zeros(n, dtype=np.int64)  # DroneMode values
+        super().__init__(starts, llc, rng, dt, battery, ground_z)
+        n = self.n
         self.crashes = np.zeros(n, dtype=np.int64)  # crash count (kept across reboots)
         self.crashed = np.zeros(n, dtype=bool)  # supervisor "crashed" bit, cleared by reboot
         self.last_setpoint_t = np.full(n, -math.inf)
-        self.charge = np.full(n, self.battery.initial_charge)
-        self.battery_offset = np.zeros(n)  # extra sag (V), for fault injection
-
-        self._ref = self.pos.copy()
         self._crtp = np.zeros(n, dtype=bool)  # CRTP priority held (else HL/lowest)
         self._relax_t = np.full(n, math.inf)  # notify-setpoint-stop time, pending an HL command
         self._doomed = np.zeros(n, dtype=bool)  # free fall that ends LOCKED (watchdog, e-stop)
@@ -129,65 +73,16 @@ class SimFleet:
         self._hl_land = np.zeros(n, dtype=bool)  # running/finished trajectory is a land to the ground
         self._hl_idx = np.zeros(0, dtype=np.int64)
         self._next_event = -math.inf
-
-        # per-row dynamics coefficients, already multiplied by dt (see _set_rows)
-        self._kp_dt = np.zeros((n, 3))
-        self._kd_dt = np.zeros((n, 3))
-        self._amax_dt = np.zeros((n, 3))
-        self._namax_dt = np.zeros((n, 3))  # -_amax_dt
-        self._bias_dt = np.zeros((n, 3))
-        self._bias_on = False  # some row has a bias (a free fall)
-        self._vmax = np.zeros((n, 3))
-        self._nvmax = np.zeros((n, 3))  # -_vmax
-        self._on = np.zeros(n, dtype=bool)  # motors on (mode in _MOTORS_ON)
-        self._nstd_dt = np.zeros((n, 3))
-        self._drain_dt = np.zeros(n)
-        self._noise_on = self.llc.accel_noise > 0.0
-        # process noise drawn NOISE_CHUNK substeps ahead; the stream is the same as one draw per substep
-        self._nbuf = np.empty((NOISE_CHUNK if self._noise_on else 0, n, 3))
-        self._nrow = len(self._nbuf)
         self._set_mode(np.arange(n), _LANDED)
 
-    # ------------------------------------------------------------------ state views
+    # ------------------------------------------------------------------ supervisor view
     @property
     def locked(self) -> np.ndarray:
         return self.mode == _LOCKED
 
-    def airborne(self) -> np.ndarray:
-        """(n,) bool: more than 2 cm above the ground."""
-        return self.pos[:, 2] > self.ground_z + AIRBORNE_Z
-
-    def motors_on(self) -> np.ndarray:
-        return self._on.copy()
-
     def hl_finished(self) -> np.ndarray:
         """(n,) bool: the HL planner is idle or its trajectory has ended (supervisor bit 9)."""
         return ~self._hl_running
-
-    def reference(self) -> np.ndarray:
-        """(n,3) current LLC reference (set-point or planner output)."""
-        return self._ref.copy()
-
-    def estimates(self) -> np.ndarray:
-        """(n,3) onboard estimates: truth + the sensor error at the current time."""
-        if self.sensor is None:
-            return self.pos.copy()
-        return self.pos + self.sensor.sample(self.t)
-
-    def estimate(self, i: int) -> np.ndarray:
-        return self.estimates()[i]
-
-    def yaw_deg(self, i: int) -> float:
-        """Yaw is not simulated; the drones always face +x."""
-        return 0.0
-
-    def vbat(self, i: int) -> float:
-        return float(
-            self.battery.voltage(self.charge[i], bool(self._on[i]), self.battery_offset[i])
-        )
-
-    def vbats(self) -> np.ndarray:
-        return self.battery.voltage(self.charge, self._on, self.battery_offset)
 
     def telemetry(self) -> tuple[np.ndarray, np.ndarray]:
         """(vbat, supervisor bits) of every drone in one compiled pass: what each log packet carries."""
@@ -232,17 +127,7 @@ class SimFleet:
             stop = self._k + 1 if self._hl_idx.size else k_end
             if self._hl_idx.size:
                 self._update_hl_ref(tk, self._hl_idx)
-            if self._noise_on and self._nrow >= len(self._nbuf):
-                self.rng.standard_normal(out=self._nbuf)  # the same stream as one (n,3) draw per substep
-                self._nrow = 0
-            k0 = self._k
-            self._k = integrate(
-                k0, stop, self.dt, self._next_event, self.pos, self.vel,
-                self._ref, self._kp_dt, self._kd_dt, self._amax_dt, self._namax_dt, self._bias_on, self._bias_dt,
-                self._nstd_dt, self._vmax, self._nvmax, self._nbuf, self._nrow, self.charge, self._drain_dt,
-                self.ground_z)
-            if self._noise_on:
-                self._nrow += self._k - k0
+            self._substeps(stop, self._next_event)
             z = self.pos[:, 2]
             if z.min() < self.ground_z:
                 self._ground_contact(np.flatnonzero(z < self.ground_z))
@@ -310,44 +195,13 @@ class SimFleet:
         return (self.mode == _STREAM) | (self.mode == _LEVEL_OUT)
 
     def _set_mode(self, idx, mode: int) -> None:
-        """Set the mode of drones ``idx`` and their dynamics rows."""
-        dt, llc = self.dt, self.llc
-        self.mode[idx] = mode
-        if mode in (_HL, _STREAM, _LEVEL_OUT):
-            kp, kd = llc.kp, llc.kd
-            if mode == _LEVEL_OUT:
-                kp[:2] = 0.0
-                kd[:2] = LEVEL_OUT_DRAG
-            self._kp_dt[idx] = kp * dt
-            self._kd_dt[idx] = kd * dt
-            self._amax_dt[idx] = llc.amax * dt
-            self._bias_dt[idx] = 0.0
-            self._vmax[idx] = llc.vmax
-            self._nstd_dt[idx] = llc.noise_std(dt) * dt if llc.accel_noise > 0 else 0.0
-            self._drain_dt[idx] = dt / self.battery.capacity_s
-        else:
-            self._kp_dt[idx] = 0.0
-            self._kd_dt[idx] = 0.0
-            self._nstd_dt[idx] = 0.0
-            self._drain_dt[idx] = self.battery.idle_ratio * dt / self.battery.capacity_s
-            if mode == _FALLING:
-                self._amax_dt[idx] = math.inf
-                self._bias_dt[idx] = np.array([0.0, 0.0, -G * dt])
-                self._vmax[idx] = math.inf
-            else:  # LANDED, LOCKED: at rest
-                self._amax_dt[idx] = 0.0
-                self._bias_dt[idx] = 0.0
-                self._vmax[idx] = 0.0
-                self.vel[idx] = 0.0
-                self._ref[idx] = self.pos[idx]
-                self._hl_running[idx] = False
-                self._doomed[idx] = False
+        """Set the mode of drones ``idx``: their dynamics rows, and the planner state a mode change ends."""
+        self._set_rows(idx, mode)
+        if mode in (_LANDED, _LOCKED):
+            self._hl_running[idx] = False
+            self._doomed[idx] = False
         if mode != _HL:
             self._hl_running[idx] = False
-        self._on[idx] = mode in _MOTORS_ON
-        np.negative(self._amax_dt, out=self._namax_dt)
-        np.negative(self._vmax, out=self._nvmax)
-        self._bias_on = bool(self._bias_dt.any())
         self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
         self._next_event = -math.inf
 
