@@ -72,6 +72,15 @@ def connect(uri: str, cache: str, timeout: float = 5.0) -> SyncCrazyflie:
     return scf
 
 
+def close_all(scfs: list[SyncCrazyflie]) -> None:
+    """close_link on every link at once: cflib's takes ~0.5 s each (it joins its packet thread)."""
+    threads = [threading.Thread(target=scf.close_link, daemon=True) for scf in scfs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(5.0)
+
+
 def truth(proc) -> dict:
     return query_truth(proc.base_port)
 
@@ -363,8 +372,8 @@ def test_swarm_of_nine_opens_in_parallel(cache):
             for k, uri in enumerate(uris):
                 assert abs(pos[uri].x - grid[k][0]) < 0.6 and abs(pos[uri].y - grid[k][1]) < 0.6  # LPS noise
             assert all(truth(proc)["client"])
-        finally:
-            swarm.close_links()
+        finally:  # in parallel: cflib's close_link takes ~0.5 s each (its packet thread's poll)
+            swarm.parallel_safe(lambda scf: scf.close_link())
     finally:
         stop_fleet(proc)
 
@@ -397,8 +406,7 @@ def test_fault_close_is_noticed_but_silent_is_not(cache):
         assert len(data_t[1]) == n, "a silent drone sent log data"
         assert scfs[1].is_link_open() and not lost[1].is_set()  # cflib never notices: needs a freshness watchdog
     finally:
-        for scf in scfs:
-            scf.close_link()
+        close_all(scfs)
         stop_fleet(proc)
 
 
