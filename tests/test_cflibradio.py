@@ -67,6 +67,52 @@ def test_log_block_fits_one_packet():
     assert period_ms(20) == 50 and period_ms(50) == 20 and period_ms(100) == 10 and period_ms(30) == 30
 
 
+def test_sender_keeps_order_coalesces_setpoints_and_estop_jumps_the_queue():
+    """The per-drone sender (no cflib): while a send stalls, newer set-points replace unsent ones, commands
+    keep their order, and the emergency stop discards what is pending."""
+    import threading
+
+    from cfflock.radio.sender import Job, Sender
+
+    done: list[str] = []
+    stall, stalled = threading.Event(), threading.Event()
+    sender = Sender("cf01", WallClock(), trace=None)
+
+    def blocked() -> None:
+        stalled.set()
+        stall.wait(5.0)
+        done.append("stall")
+
+    try:
+        sender.put(Job("cmd", blocked))
+        assert stalled.wait(5.0)
+        for k in range(3):
+            sender.put(Job("sp", lambda k=k: done.append(f"sp{k}")))
+        sender.put(Job("cmd", lambda: done.append("stop")))
+        sender.put(Job("cmd", lambda: done.append("land")))
+        assert sender.coalesced == 2 and sender.pending() == 3
+        stall.set()
+    finally:
+        assert sender.stop(5.0)
+    assert done == ["stall", "sp2", "stop", "land"]
+
+    stall.clear()
+    stalled.clear()
+    done.clear()
+    sender = Sender("cf02", WallClock(), trace=None)
+    try:
+        sender.put(Job("cmd", blocked))
+        assert stalled.wait(5.0)
+        sender.put(Job("sp", lambda: done.append("sp")))
+        sender.put(Job("cmd", lambda: done.append("land")))
+        sender.urgent(Job("cmd", lambda: done.append("estop")))
+        assert sender.dropped == 2
+        stall.set()
+    finally:
+        assert sender.stop(5.0)
+    assert done == ["stall", "estop"]
+
+
 class TestFleet:
     """Nine virtual drones, one CflibRadio opened once (as the loop does)."""
 

@@ -163,6 +163,56 @@ def test_log_block_error_codes():
     assert log_reply(vf, d, bytes([0, 1, 7, 0])) == bytes([0, 1, crtp.ENOEXEC])  # v1 create
 
 
+def test_firmware_uses_named_ports_only():
+    """No raw port or channel number outside crtp.py: a packet is built from crtp's names."""
+    import re
+    from pathlib import Path
+
+    root = Path(crtp.__file__).parent
+    for path in sorted(root.glob("*.py")):
+        if path.name == "crtp.py":
+            continue
+        text = path.read_text()
+        assert not re.search(r"packet\(\s*\d", text), f"{path.name} builds a packet from a raw number"
+        assert not re.search(r"(port|chan|channel) == \d", text), f"{path.name} compares a port to a number"
+
+
+def test_supervisor_and_hl_replies():
+    vf, d = unstarted()
+    now = time.monotonic()
+    sup = lambda *b: vf.handle(d, crtp.packet(crtp.PORT_SUPERVISOR, crtp.CHAN_SUPERVISOR_INFO, bytes(b)), now)  # noqa: E731
+    (r,) = sup(crtp.SUP_GET_STATE_BITFIELD)
+    bits = struct.unpack_from("<H", r, 2)[0]
+    assert r[1] == crtp.SUP_RESPONSE | crtp.SUP_GET_STATE_BITFIELD and bits == vf.fleet.supervisor_info(0)
+    (r,) = sup(4)  # can fly (bit 3)
+    assert r[1:] == bytes([crtp.SUP_RESPONSE | 4, 1])
+    (r,) = vf.handle(d, crtp.hl_takeoff(1.0, 2.0), now)
+    assert r == crtp.packet(crtp.PORT_HL_COMMANDER, crtp.CHAN_HL_COMMAND, bytes([crtp.HL_TAKEOFF2, 0, 0, 0]))
+    assert vf.fleet.mode[0] == 1  # HL
+    assert vf.handle(d, crtp.null_packet(), now) == [crtp.null_packet()]
+    assert vf.handle(d, crtp.ping(2.0), now) == [crtp.ping(2.0)]
+    assert vf.handle(d, crtp.packet(crtp.PORT_CONSOLE, 0, b"hi"), now) == []  # not emulated: ignored
+
+
+def test_link_fault_windows():
+    from cfflock.sim.vcf.linkfaults import LinkFaults
+
+    lf = LinkFaults(2, seed=0)
+    with pytest.raises(ValueError, match="unknown fault 'close'"):
+        lf.window("close", 0.0, None)
+    spike = lf.window("latency_spike", 1.0, 0.5, magnitude=0.3, rate=0.9)
+    assert (spike.t0, spike.t1, spike.value) == (1.0, 1.5, 0.3)  # a spike's value is its magnitude
+    assert lf.window("packet_loss", 0.0, None, magnitude=0.3, rate=0.9).value == 0.9
+    lf.begin(0, spike)
+    lf.begin(1, lf.window("silent_link", 0.0, None))
+    assert lf.delay(0) == 0.3 and lf.delay(1) == 0.0
+    assert lf.silent(1) and not lf.silent(0) and not lf.lost(0)
+    lf.begin(0, lf.window("packet_loss", 0.0, None, rate=1.0))
+    assert lf.lost(0)
+    lf.end(0, spike)
+    assert lf.delay(0) == 0.0
+
+
 def test_kalman_reset_raises_then_decays_variance():
     vf, d = unstarted()
     now = time.monotonic()
