@@ -56,7 +56,9 @@ def run(seconds: float, drones: int, base_port: int) -> dict:
                   (ROOT / "missions" / "hover9-vcf.yaml").read_text())
     mpath = Path(cache) / "hover9-vcf.yaml"
     mpath.write_text(text)
-    proc, uris = spawn_fleet(drones, base_port, ["--mission", str(mpath)])
+    # the fleet runs this checkout's cfflock, as this script does (not whatever is pip-installed)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+    proc, uris = spawn_fleet(drones, base_port, ["--mission", str(mpath)], env=env)
     try:
         mission = load_mission(mpath, overrides={
             "radio.log_rate_hz": LOG_HZ, "controller.rate_hz": SP_HZ, "radio.cache_dir": cache})
