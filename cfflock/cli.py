@@ -250,11 +250,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_replay)
 
     # registered explicitly: an import error in one fails the command loudly instead of hiding it
-    from cfflock.lab import bench_cli
-    from cfflock.sim.vcf import server as vcf
+    from cfflock.lab.bench_cli import register as register_bench
+    from cfflock.sim.vcf.cli import register as register_vcf
 
-    vcf.register(sub)
-    bench_cli.register(sub)
+    register_vcf(sub)
+    register_bench(sub)
     return p
 
 

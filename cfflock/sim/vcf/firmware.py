@@ -9,12 +9,10 @@ or a thread, so the tests drive `handle` directly. The log port and the log task
 
 from __future__ import annotations
 
-import math
 import struct
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numpy as np
@@ -22,33 +20,11 @@ import numpy as np
 from cfflock.sim.fleet import DroneMode, SimFleet
 from cfflock.sim.vcf import crtp
 from cfflock.sim.vcf.crtp import PARAM_INDEX, PARAM_TOC, Packet
-from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S, LogBlock, LogService
+from cfflock.sim.vcf.drone import DroneFirmware
+from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S, LogService
 
 T = TypeVar("T")
 Handler = Callable[["DroneFirmware", Packet, float], list[bytes]]
-
-
-def default_params() -> list[float]:
-    return [p.default for p in PARAM_TOC]
-
-
-@dataclass
-class DroneFirmware:
-    """One drone's firmware state: its log blocks, its parameters, its estimator, and when it last heard
-    the client (log.c resets the blocks on link loss; `radio.isConnected` reports it)."""
-
-    index: int
-    name: str
-    blocks: dict[int, LogBlock] = field(default_factory=dict)
-    params: list[float] = field(default_factory=default_params)
-    var_reset_t: float = -math.inf
-    last_rx: float = -math.inf
-
-    def power_cycle(self) -> None:
-        """What a reboot forgets: log blocks, parameter writes, the estimator reset."""
-        self.blocks.clear()
-        self.params = default_params()
-        self.var_reset_t = -math.inf
 
 
 class Firmware:

@@ -10,16 +10,18 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from cfflock.sim.vcf import crtp
 from cfflock.sim.vcf.crtp import LOG_TOC, PARAM_INDEX, Packet
+from cfflock.sim.vcf.drone import DroneFirmware, LogBlock
 
 if TYPE_CHECKING:
-    from cfflock.sim.vcf.firmware import DroneFirmware, Firmware
+    import threading
+
+    from cfflock.sim.fleet import SimFleet
 
 LINK_TIMEOUT_S = 1.0  # CONFIG_RADIO_ACTIVITY_TIMEOUT_MS: no packet for 1 s → the firmware resets its log blocks
 VAR_BASE = 1e-4  # converged kalman position variance (m²)
@@ -30,18 +32,24 @@ RSSI = 35.0  # radio.rssi: a good link, always
 LOW_POWER = 3.0  # pm.state below pm.lowVoltage
 
 
-@dataclass
-class LogBlock:
-    ops: list[tuple[int, int]]  # (fetch type, log TOC index)
-    period: float = 0.0
-    next_t: float = math.inf
-    running: bool = False
-
-
 def variance(d: DroneFirmware, now: float) -> float:
     """Kalman position variance: VAR_RESET right after a reset, decaying to VAR_BASE."""
     return max(VAR_BASE, VAR_RESET * math.exp(-(now - d.var_reset_t) / VAR_TAU)) if d.var_reset_t > -math.inf \
         else VAR_BASE
+
+
+class Firmware(Protocol):
+    """What the log task needs of its firmware (cfflock.sim.vcf.firmware.Firmware)."""
+
+    fleet: SimFleet
+    lock: threading.Lock
+    t0: float
+
+    def fleet_time(self, now: float) -> float: ...
+
+    def advance(self, now: float) -> None: ...
+
+    def toc(self, kind: str, pk: Packet) -> list[bytes]: ...
 
 
 class LogService:

@@ -36,7 +36,8 @@ import numpy as np
 from cfflock.sim.fleet import DroneMode, SimFleet
 from cfflock.sim.vcf.crtp import TRUTH_REQUEST
 from cfflock.sim.vcf.defaults import DEFAULT_BASE_PORT, DEFAULT_HOST, default_fleet, is_loopback
-from cfflock.sim.vcf.firmware import DroneFirmware, Firmware
+from cfflock.sim.vcf.drone import DroneFirmware
+from cfflock.sim.vcf.firmware import Firmware
 from cfflock.sim.vcf.linkfaults import LINK_DROP, FaultWindow, LinkFaults
 from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S
 
@@ -388,9 +389,3 @@ class VirtualFleet:
             self._send(d, pkt, now)
         return nxt
 
-
-def register(sub: Any) -> None:
-    """Until cfflock/cli.py imports `cfflock.sim.vcf.cli.register`: the same function."""
-    from cfflock.sim.vcf.cli import register as _register
-
-    _register(sub)
