@@ -32,8 +32,9 @@ sys.path.insert(0, str(ROOT))
 from cfflock.clock import WallClock  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
 from cfflock.radio.base import LinkState  # noqa: E402
-from cfflock.radio.cflibradio import CflibRadio, period_ms  # noqa: E402
-from cfflock.sim.vcf.server import free_base_port, spawn_fleet  # noqa: E402
+from cfflock.radio.cflib_link import period_ms  # noqa: E402
+from cfflock.radio.cflibradio import CflibRadio  # noqa: E402
+from cfflock.sim.vcf.client import free_base_port, spawn_fleet  # noqa: E402
 
 LOG_HZ, SP_HZ, KA_HZ = 50.0, 30.0, 4.0
 WARMUP_S = 2.0
@@ -55,7 +56,9 @@ def run(seconds: float, drones: int, base_port: int) -> dict:
                   (ROOT / "missions" / "hover9-vcf.yaml").read_text())
     mpath = Path(cache) / "hover9-vcf.yaml"
     mpath.write_text(text)
-    proc, uris = spawn_fleet(drones, base_port, ["--mission", str(mpath)])
+    # the fleet runs this checkout's cfflock, as this script does (not whatever is pip-installed)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+    proc, uris = spawn_fleet(drones, base_port, ["--mission", str(mpath)], env=env)
     try:
         mission = load_mission(mpath, overrides={
             "radio.log_rate_hz": LOG_HZ, "controller.rate_hz": SP_HZ, "radio.cache_dir": cache})

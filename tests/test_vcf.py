@@ -20,20 +20,18 @@ from cflib.crazyflie.log import LogConfig, LogTocElement
 from cflib.crazyflie.param import ParamTocElement
 from cflib.crazyflie.swarm import CachedCfFactory, Swarm
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+from conftest import cli_env
 
+from cfflock.errors import UsageError
 from cfflock.sim.fleet import SimFleet
 from cfflock.sim.llc import LLC_MODELS
 from cfflock.sim.vcf import crtp
-from cfflock.sim.vcf.server import (
-    VAR_BASE,
-    VirtualFleet,
-    grid_starts,
-    inject_remote,
-    parse_fault,
-    query_truth,
-    spawn_fleet,
-    stop_fleet,
-)
+from cfflock.sim.vcf.cli import parse_faults
+from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.defaults import grid_starts
+from cfflock.sim.vcf.logblocks import VAR_BASE, variance
+from cfflock.sim.vcf.server import VirtualFleet
+from cfflock.vocab import FaultText
 
 cflib.crtp.init_drivers()
 
@@ -74,6 +72,15 @@ def connect(uri: str, cache: str, timeout: float = 5.0) -> SyncCrazyflie:
     return scf
 
 
+def close_all(scfs: list[SyncCrazyflie]) -> None:
+    """close_link on every link at once: cflib's takes ~0.5 s each (it joins its packet thread)."""
+    threads = [threading.Thread(target=scf.close_link, daemon=True) for scf in scfs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(5.0)
+
+
 def truth(proc) -> dict:
     return query_truth(proc.base_port)
 
@@ -86,7 +93,7 @@ def unstarted(n: int = 1) -> tuple[VirtualFleet, object]:
 
 
 def log_reply(vf: VirtualFleet, d, payload: bytes) -> bytes:
-    (r,) = vf.handle(d, crtp.packet(5, 1, payload), time.monotonic())
+    (r,) = vf.handle(d, crtp.packet(crtp.PORT_LOG, crtp.CHAN_LOG_SETTINGS, payload), time.monotonic())
     return r[1:]
 
 
@@ -128,7 +135,7 @@ def test_log_values_pack_as_cflib_unpacks(fetch):
 
 def test_sample_covers_the_whole_log_toc():
     vf, d = unstarted()
-    vals = vf._sample(d, time.monotonic(), time.monotonic())
+    vals = vf.firmware.logs.sample(d, time.monotonic(), time.monotonic())
     assert len(vals) == len(crtp.LOG_TOC)
     assert vals[crtp.LOG_INDEX["pm.vbat"]] > 3.9 and int(vals[crtp.LOG_INDEX["supervisor.info"]]) & (1 << 3)
 
@@ -156,25 +163,83 @@ def test_log_block_error_codes():
     assert log_reply(vf, d, bytes([0, 1, 7, 0])) == bytes([0, 1, crtp.ENOEXEC])  # v1 create
 
 
+def test_firmware_uses_named_ports_only():
+    """No raw port or channel number outside crtp.py: a packet is built from crtp's names."""
+    import re
+    from pathlib import Path
+
+    root = Path(crtp.__file__).parent
+    for path in sorted(root.glob("*.py")):
+        if path.name == "crtp.py":
+            continue
+        text = path.read_text()
+        assert not re.search(r"packet\(\s*\d", text), f"{path.name} builds a packet from a raw number"
+        assert not re.search(r"(port|chan|channel) == \d", text), f"{path.name} compares a port to a number"
+
+
+def test_supervisor_and_hl_replies():
+    vf, d = unstarted()
+    now = time.monotonic()
+    sup = lambda *b: vf.handle(d, crtp.packet(crtp.PORT_SUPERVISOR, crtp.CHAN_SUPERVISOR_INFO, bytes(b)), now)  # noqa: E731
+    (r,) = sup(crtp.SUP_GET_STATE_BITFIELD)
+    bits = struct.unpack_from("<H", r, 2)[0]
+    assert r[1] == crtp.SUP_RESPONSE | crtp.SUP_GET_STATE_BITFIELD and bits == vf.fleet.supervisor_info(0)
+    (r,) = sup(4)  # can fly (bit 3)
+    assert r[1:] == bytes([crtp.SUP_RESPONSE | 4, 1])
+    (r,) = vf.handle(d, crtp.hl_takeoff(1.0, 2.0), now)
+    assert r == crtp.packet(crtp.PORT_HL_COMMANDER, crtp.CHAN_HL_COMMAND, bytes([crtp.HL_TAKEOFF2, 0, 0, 0]))
+    assert vf.fleet.mode[0] == 1  # HL
+    assert vf.handle(d, crtp.null_packet(), now) == [crtp.null_packet()]
+    assert vf.handle(d, crtp.ping(2.0), now) == [crtp.ping(2.0)]
+    assert vf.handle(d, crtp.packet(crtp.PORT_CONSOLE, 0, b"hi"), now) == []  # not emulated: ignored
+
+
+def test_link_fault_windows():
+    from cfflock.sim.vcf.linkfaults import LinkFaults
+
+    lf = LinkFaults(2, seed=0)
+    with pytest.raises(ValueError, match="unknown fault 'close'"):
+        lf.window("close", 0.0, None)
+    spike = lf.window("latency_spike", 1.0, 0.5, magnitude=0.3, rate=0.9)
+    assert (spike.t0, spike.t1, spike.value) == (1.0, 1.5, 0.3)  # a spike's value is its magnitude
+    assert lf.window("packet_loss", 0.0, None, magnitude=0.3, rate=0.9).value == 0.9
+    lf.begin(0, spike)
+    lf.begin(1, lf.window("silent_link", 0.0, None))
+    assert lf.delay(0) == 0.3 and lf.delay(1) == 0.0
+    assert lf.silent(1) and not lf.silent(0) and not lf.lost(0)
+    lf.begin(0, lf.window("packet_loss", 0.0, None, rate=1.0))
+    assert lf.lost(0)
+    lf.end(0, spike)
+    assert lf.delay(0) == 0.0
+
+
 def test_kalman_reset_raises_then_decays_variance():
     vf, d = unstarted()
     now = time.monotonic()
     pid = crtp.PARAM_INDEX["kalman.resetEstimation"]
-    (echo,) = vf.handle(d, crtp.packet(2, 2, struct.pack("<HB", pid, 1)), now)
-    assert echo == crtp.packet(2, 2, struct.pack("<HB", pid, 1))
-    assert vf._variance(d, now + 0.05) > 0.5
-    assert vf._variance(d, now + 1.6) < 1e-3 and vf._variance(d, now + 10) == VAR_BASE
+    write = crtp.packet(crtp.PORT_PARAM, crtp.CHAN_PARAM_WRITE, struct.pack("<HB", pid, 1))
+    (echo,) = vf.handle(d, write, now)
+    assert echo == write
+    assert variance(d, now + 0.05) > 0.5
+    assert variance(d, now + 1.6) < 1e-3 and variance(d, now + 10) == VAR_BASE
 
 
 def test_parse_fault_and_cli_usage_errors(capsys):
-    assert parse_fault("close@10:cf03") == (10.0, "cf03", "close", {})
-    assert parse_fault("drop@2.5:rate=0.3,duration=2") == (2.5, None, "drop", {"rate": 0.3, "duration": 2.0})
-    with pytest.raises(ValueError, match="expected kind@t"):
-        parse_fault("explode@1")
+    assert parse_faults(["link_drop@10:cf03"]) == [FaultText("link_drop", 10.0, "cf03", {})]
+    assert parse_faults(["packet_loss@2.5:rate=0.3,duration=2"]) == [
+        FaultText("packet_loss", 2.5, None, {"rate": 0.3, "duration": 2.0})]
+    with pytest.raises(UsageError, match="unknown kind 'explode'"):
+        parse_faults(["explode@1"])
+    with pytest.raises(UsageError, match="unknown kind 'estimate_freeze'"):  # a mission fault, not a link fault
+        parse_faults(["estimate_freeze@1"])
+    with pytest.raises(UsageError, match="expected kind@t"):
+        parse_faults(["link_drop"])
     from cfflock.cli import main
 
     assert main(["vcf", "--host", "192.0.2.1"]) == 2
     assert "not loopback" in capsys.readouterr().err
+    assert main(["vcf", "--fault", "close@1"]) == 2  # the old name is gone
+    assert "unknown kind 'close'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="loopback"):
         VirtualFleet(1, 30000, host="192.0.2.1")
 
@@ -183,7 +248,7 @@ def test_parse_fault_and_cli_usage_errors(capsys):
 @pytest.fixture(scope="module")
 def fleet9() -> Iterator:
     """One 9-drone fleet for the single-drone tests; each test uses its own drone."""
-    proc, uris = spawn_fleet(9, extra_args=["--noise", "none"])
+    proc, uris = spawn_fleet(9, extra_args=["--noise", "none"], env=cli_env())
     proc.uris = uris
     yield proc
     stop_fleet(proc)
@@ -341,7 +406,7 @@ def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
 
 @pytest.mark.slow
 def test_swarm_of_nine_opens_in_parallel(cache):
-    proc, uris = spawn_fleet(9)
+    proc, uris = spawn_fleet(9, env=cli_env())
     try:
         swarm = Swarm(uris, factory=CachedCfFactory(rw_cache=cache))
         done = threading.Event()
@@ -357,15 +422,15 @@ def test_swarm_of_nine_opens_in_parallel(cache):
             for k, uri in enumerate(uris):
                 assert abs(pos[uri].x - grid[k][0]) < 0.6 and abs(pos[uri].y - grid[k][1]) < 0.6  # LPS noise
             assert all(truth(proc)["client"])
-        finally:
-            swarm.close_links()
+        finally:  # in parallel: cflib's close_link takes ~0.5 s each (its packet thread's poll)
+            swarm.parallel_safe(lambda scf: scf.close_link())
     finally:
         stop_fleet(proc)
 
 
 @pytest.mark.slow
 def test_fault_close_is_noticed_but_silent_is_not(cache):
-    proc, uris = spawn_fleet(2, extra_args=["--noise", "none"])
+    proc, uris = spawn_fleet(2, extra_args=["--noise", "none"], env=cli_env())
     try:
         scfs = [connect(u, cache) for u in uris]
         lost = [threading.Event(), threading.Event()]
@@ -380,19 +445,18 @@ def test_fault_close_is_noticed_but_silent_is_not(cache):
         assert wait_until(lambda: all(len(x) > 3 for x in data_t), 2.0)
 
         t0 = time.monotonic()
-        assert inject_remote(proc.base_port, 0, "close") == {"ok": True}
+        assert inject_remote(proc.base_port, 0, "link_drop") == {"ok": True}
         assert lost[0].wait(1.0), "connection_lost did not fire within 1 s"
         assert time.monotonic() - t0 < 1.0 and truth(proc)["link"][0] == "closed"
 
-        assert inject_remote(proc.base_port, "cf02", "silent") == {"ok": True}
+        assert inject_remote(proc.base_port, "cf02", "silent_link") == {"ok": True}
         time.sleep(0.2)
         n = len(data_t[1])
         time.sleep(2.0)
         assert len(data_t[1]) == n, "a silent drone sent log data"
         assert scfs[1].is_link_open() and not lost[1].is_set()  # cflib never notices: needs a freshness watchdog
     finally:
-        for scf in scfs:
-            scf.close_link()
+        close_all(scfs)
         stop_fleet(proc)
 
 
@@ -401,12 +465,10 @@ def test_delay_drop_and_scheduled_faults_over_raw_udp():
     """Faults at the CRTP level, seen by a bare UDP client (in-process fleet: no rate is measured here)."""
     import socket
 
-    from cfflock.sim.vcf.server import free_base_port
-
     base = free_base_port(2)
     with VirtualFleet(2, base) as vf, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(1.0)
-        ping = crtp.packet(15, 0, b"\0" + struct.pack("<d", 1.0))
+        ping = crtp.ping(1.0)
 
         def rtt(port: int) -> float | None:
             t = time.monotonic()
@@ -418,17 +480,17 @@ def test_delay_drop_and_scheduled_faults_over_raw_udp():
             return time.monotonic() - t
 
         assert rtt(base) < 0.1
-        vf.inject(0, "delay", magnitude=0.3, duration=1.0)
+        vf.inject(0, "latency_spike", magnitude=0.3, duration=1.0)
         time.sleep(0.05)
         assert 0.28 < rtt(base) < 0.5
-        vf.inject(1, "drop", rate=1.0)
+        vf.inject(1, "packet_loss", rate=1.0)
         time.sleep(0.05)
         assert rtt(base + 1) is None
-        s.sendto(crtp.packet(15, 3), ("127.0.0.1", base))  # null packet: scan_interfaces gets an answer
+        s.sendto(crtp.null_packet(), ("127.0.0.1", base))  # null packet: scan_interfaces gets an answer
         assert s.recvfrom(64)[0] == bytes([0xFF])
         assert vf.truth()["link"] == ["open", "open"]
 
-    proc, _ = spawn_fleet(2, extra_args=["--fault", "close@0.3:cf02:duration=1"])
+    proc, _ = spawn_fleet(2, extra_args=["--fault", "link_drop@0.3:cf02:duration=1"], env=cli_env())
     try:
         assert truth(proc)["link"] == ["open", "open"]
         assert wait_until(lambda: truth(proc)["link"][1] == "closed", 1.0)

@@ -1,0 +1,72 @@
+"""Loading a mission: YAML with line numbers, validation into one-line errors, command-line overrides.
+
+Every problem is one `MissionError` line naming the file, the key path (with the line where the YAML has
+one) and what was expected, so the CLI prints it and exits 2 instead of showing a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from cfflock.errors import MissionError
+from cfflock.mission.model import Mission
+from cfflock.mission.overrides import apply_overrides, override_at
+from cfflock.mission.resolve import resolve
+from cfflock.mission.schema import MissionFile
+from cfflock.mission.yamlfile import key_path, locate, read_yaml
+
+UNION_TAGS = ("drone-list", "drone-file")  # pydantic's names for the branches of `drones:`
+
+
+def _explain(err: dict[str, Any]) -> str:
+    typ, msg = err["type"], err["msg"]
+    if typ == "extra_forbidden":
+        return "unknown key"
+    if typ == "missing":
+        return "required key is missing"
+    if typ == "literal_error":
+        return "expected " + msg.removeprefix("Input should be ")
+    if typ in ("tuple_too_short", "tuple_too_long", "too_short", "too_long"):
+        return "expected " + msg.removeprefix("Input should be ").replace("Tuple", "a list")
+    msg = msg.removeprefix("Value error, ").removeprefix("Input should be ")
+    got = err.get("input")
+    if typ not in ("value_error", "assertion_error") and not isinstance(got, dict | list):
+        return f"expected {msg}, got {got!r}"
+    return msg
+
+
+def load_mission(
+    path: str | Path,
+    *,
+    drones: int | None = None,
+    controller: str | None = None,
+    llc: str | None = None,
+    seed: int | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> Mission:
+    """Load and validate a mission; command-line flags override the file. Raises MissionError/UsageError."""
+    path = Path(path)
+    text, root, data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise MissionError(f"{path}: expected a YAML mapping with mission:, timeline:, geofence: ...")
+    overrides = overrides or {}
+    data = apply_overrides(path, data, drones, controller, llc, seed, overrides)
+    try:
+        spec = MissionFile.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = tuple(k for k in err["loc"] if not (isinstance(k, str) and ("[" in k or k in UNION_TAGS)))
+        if err["type"] == "missing" and loc and isinstance(loc[-1], int):
+            loc, err = loc[:-1], {**err, "type": "value_error", "msg": f"expected a list of more values "
+                                  f"(item {loc[-1]} is missing), e.g. [x, y, z]"}
+        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        dotted = override_at(loc, overrides)
+        if dotted is None:
+            where = locate(path, loc, root)
+        else:  # the key came from the command line: name the option, not a line of the file
+            where = f"--set {dotted}" + ("" if [str(k) for k in loc] == dotted.split(".") else f": {key_path(loc)}")
+        raise MissionError(f"{where}: {_explain(err)}{more}") from None
+    return resolve(path, text, spec, root)
