@@ -70,7 +70,6 @@ class FlightLoop:
         self.abort_requested = 0  # 1: land everyone, 2: emergency-stop everyone airborne
         self.t_start = 0.0
         self._timeline: deque[Any] = deque()
-        self._truth_fn = getattr(radio, "truth", None)  # the cflib radio has no ground truth
         self._batch = _NO_ESTIMATES
         self._truth: np.ndarray | None = None
         self._members = np.zeros(self.n, bool)
@@ -173,7 +172,7 @@ class FlightLoop:
             self.radio.keepalive(i)
 
     def _measure(self, t: float) -> None:
-        self._truth = self._truth_fn() if self._truth_fn is not None else None
+        self._truth = self.radio.truth()  # None on real hardware
         mem = self._members = self.fleet.members()
         pos = (self._truth if self._truth is not None else self.fleet.est)[mem]
         self._metrics_now = measure(t, pos, self.m.obstacles, self.window, mem)
