@@ -133,7 +133,9 @@ class FaultInjector:
         return faulty
 
     def loop_steps(self) -> list[tuple[str, Callable[[float], None]]]:
-        """Steps for the end of the loop's tick: loop_stall, if the run has one."""
+        """Steps for the end of the loop's tick: loop_stall, if the run has one. A step, not an observer: the
+        freeze comes after the tick's commands and before the tick is measured, so its ground truth is read
+        after the freeze (as the drones drifted meanwhile)."""
         return [("loop_stall", self.stall)] if any(f.kind == "loop_stall" for f in self.faults) else []
 
     def stall(self, t: float) -> None:
