@@ -143,7 +143,7 @@ def test_claims_on_hand_made_rows() -> None:
     assert "| **no** |" in bench_report.claims_markdown(aggregate(rows))
 
 
-def test_llc_model_patch_changes_the_run_and_is_restored() -> None:
+def test_llc_model_changes_the_run_and_leaves_the_table_alone() -> None:
     from cfflock.sim.llc import LLC_MODELS
 
     before = LLC_MODELS["A"]

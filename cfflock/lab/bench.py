@@ -8,15 +8,15 @@ The tables and claims are `cfflock.lab.bench_report`; the command is `cfflock.la
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from cfflock.sim.llc import LLC_MODELS
 from cfflock.vocab import METRIC_RULES
 
 MISSION_DIR = Path(__file__).resolve().parents[2] / "missions"
@@ -96,8 +96,8 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
 
         m = spec.load()
         cpu0 = time.process_time()
-        with _patched_llc(spec.llc, dict(spec.llc_model)):
-            res = run_mission(m, RunOptions(mode="sim", log_dir=None)).to_json()
+        llc_model = replace(LLC_MODELS[m.spec.sim.llc], **dict(spec.llc_model)) if spec.llc_model else None
+        res = run_mission(m, RunOptions(mode="sim", log_dir=None, llc_model=llc_model)).to_json()
         cpu = time.process_time() - cpu0
     except Exception as exc:  # noqa: BLE001 - a crashed run is a result row, not a crashed bench
         row.update({"outcome": "error", "reason": f"{type(exc).__name__}: {exc}"})
@@ -113,28 +113,6 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         "wall_time_s": res["wall_time_s"], "realtime_factor": res["realtime_factor"], "cpu_time_s": round(cpu, 3),
     })
     return row
-
-
-@contextlib.contextmanager
-def _patched_llc(name: str, fields: dict[str, float]) -> Iterator[None]:
-    """Swap the mock's LLC model for one run (diagnostics such as "what if LLC A overshot more").
-
-    The mock has no mission key for its LLC dynamics, so this replaces the module-level table entry and puts
-    it back afterwards; it is per process, so use it with process workers, not shared threads.
-    """
-    if not fields:
-        yield
-        return
-    from dataclasses import replace
-
-    from cfflock.sim import llc
-
-    old = llc.LLC_MODELS[name]
-    llc.LLC_MODELS[name] = replace(old, **fields)
-    try:
-        yield
-    finally:
-        llc.LLC_MODELS[name] = old
 
 
 # ----------------------------------------------------------------------------------------------- planning
