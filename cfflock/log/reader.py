@@ -1,38 +1,39 @@
-"""Read cfflock MCAP logs: decoded messages of chosen topics from a finished, unfinished or damaged file.
+"""Read cfflock MCAP logs: decoded messages of chosen topics from a finished, unfinished or damaged file, and an
+account of anything that was skipped, repaired or doubted.
 
 Why it is built this way:
-* Finished files are read through their summary and chunk indexes, topic-filtered, and chunks are walked
-  record by record without building mcap record objects: a 10-minute log is summarised without decoding
-  every per-drone message.
-* Unfinished (``*.mcap.part``, no footer) or damaged files fall back to a linear scan up to the last
-  complete record: "unfinished log, recovered up to t = ... s".
-* Every public function raises only :class:`cfflock.errors.LogError` (one line, for the CLI to print and
-  exit 2) or returns a partial result: :func:`guard` converts anything the mcap library or a damaged
-  payload throws at the boundary. The modules above (summary, repair, playback, plots) use it too.
+* The file is walked by :class:`cfflock.log.salvage.Walk`: through the CRC-checked index when it can be trusted,
+  else record by record, scanning over damage to the next valid record. A bad chunk costs that chunk, never the
+  chunks after it; what is missing is reported as time spans and per-topic message counts.
+* Chunks are walked record by record without building mcap record objects, and only wanted messages are
+  JSON-decoded: a 10-minute log is summarised without decoding every per-drone message.
+* Values outside any CRC are cross-checked before they are believed: the ``cfflock`` Metadata record (start
+  time, log version, mission) against the ``/mission`` message and the messages' own times (each message's
+  ``t`` is its log time minus the start). A disagreement is a *doubt*: the messages' value is used and the
+  report says so. A silently shifted report is what this prevents.
+* Every public function raises only :class:`cfflock.errors.LogError` (one line, for the CLI to print and exit 2)
+  or returns a partial result: :func:`guard` converts anything a damaged payload throws at the boundary.
 """
 
 from __future__ import annotations
 
 import functools
+import heapq
 import json
-import struct
-import zlib
+import statistics
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
-import lz4.frame
-import zstandard
-from mcap.reader import SeekingReader
-
 from cfflock.errors import LogError
-from cfflock.log.schema import LOG_VERSION, SUPPORTED_MAJOR
-
-MAGIC = b"\x89MCAP0\r\n"
-RECORD_LIMIT = 256 * 2**20  # garbage lengths -> error instead of a huge allocation
+from cfflock.log.records import MAGIC, MSG_HEAD, RECORD_LIMIT
+from cfflock.log.salvage import Walk
+from cfflock.log.schema import ALL_SCHEMAS, LOG_VERSION, SUPPORTED_MAJOR, TOPIC_SCHEMAS
 
 F = TypeVar("F", bound=Callable[..., Any])
+REPAIR_METADATA = "cfflock_repair"  # what a repaired copy remembers of its source's damage
+START_TOLERANCE_NS = 1_000_000
 
 
 def guard(fn: F) -> F:
@@ -54,8 +55,21 @@ def _p(a: tuple) -> str:
     return str(a[0]) if a else "log"
 
 
-# --------------------------------------------------------------------------------------------
-# a whole log at once
+@dataclass
+class Damage:
+    """What was wrong with a log and what its report lacks; absent (None) for an intact log."""
+
+    problems: list[str] = field(default_factory=list)  # the file: damaged records, skipped bytes, no footer
+    doubts: list[str] = field(default_factory=list)  # values not believed, and what was used instead
+    missing_ns: list[list[int | None]] = field(default_factory=list)  # log-time spans without data
+    missing_messages: dict[str, int] = field(default_factory=dict)  # topic -> messages known to be lost
+    skipped_bytes: int = 0
+    unfinished: bool = False  # no footer: the recorder never finished (a .part), or the file was cut
+
+    @property
+    def only_unfinished(self) -> bool:
+        """A plain unfinished log: cut off at the end, nothing else wrong."""
+        return self.unfinished and len(self.problems) == 1 and not self.doubts and not self.missing_messages
 
 
 @dataclass
@@ -66,11 +80,12 @@ class LogData:
     messages: dict[str, list[tuple[int, dict]]]
     metadata: dict[str, dict[str, str]]
     finished: bool  # footer read and summary usable
-    recovered: bool  # unfinished or damaged: read by linear scan, possibly partial
+    recovered: bool  # unfinished or damaged: possibly partial, see ``damage``
     note: str  # human-readable reading note ("" when all fine)
     corrupt: int  # messages whose JSON could not be decoded (skipped)
     start_ns: int | None
     last_ns: int | None
+    damage: Damage | None = None
 
     def t(self, log_time: int) -> float:
         return (log_time - (self.start_ns or 0)) / 1e9
@@ -88,6 +103,8 @@ def check_magic(path: Path) -> None:
     with open(path, "rb") as f:
         head = f.read(8)
     if head != MAGIC:
+        if len(head) == 8 and sum(a != b for a, b in zip(head, MAGIC, strict=True)) == 1:
+            return  # one damaged byte in the magic: the rest may well be readable (the damage is reported)
         raise LogError(f"{path}: not an MCAP file" + (" (empty)" if not head else ""))
 
 
@@ -100,195 +117,128 @@ def decode(data: bytes) -> dict | None:
     return d if isinstance(d, dict) else None
 
 
-_HDR = struct.Struct("<BQ")
-_MSG = struct.Struct("<BQHIQQ")  # opcode, length, channel_id, sequence, log_time, publish_time
-_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x02, 0x04, 0x05, 0x06, 0x0C, 0x0F
+# --------------------------------------------------------------------------------------------
+# trusting what no CRC protects
 
 
-class _Sink:
-    """Collects decoded messages of the wanted topics while records are scanned."""
-
-    def __init__(self, topics: set[str] | None) -> None:
-        self.topics = topics
-        self.msgs: dict[str, list] = {}
-        self.chans: dict[int, str] = {}
-        self.meta: dict[str, dict] = {}
-        self.corrupt = 0
-        self.last: int | None = None
-
-
-def _str_at(buf, pos: int) -> tuple[str, int]:
-    (n,) = struct.unpack_from("<I", buf, pos)
-    end = pos + 4 + n
-    if end > len(buf):
-        raise ValueError("string overruns record")
-    return bytes(buf[pos + 4:end]).decode(), end
+def _derived_start(msgs: dict) -> int | None:
+    """The start time the messages imply: the median of log time minus ``t`` over the first few of each topic
+    (the loop writes ``t`` rounded to 0.1 ms, so single values scatter by up to 50 µs)."""
+    votes = []
+    for topic in ("/phase", "/metrics", "/loop/timing", "/drone/state", "/truth"):
+        for lt, p in msgs.get(topic, [])[:20]:
+            t = p.get("t")
+            if isinstance(t, (int, float)) and not isinstance(t, bool) and abs(t) < 1e7:
+                votes.append(lt - round(t * 1e9))
+    return statistics.median_low(votes) if votes else None
 
 
-def _scan(buf: bytes, sink: _Sink) -> None:
-    """Walk the records of a chunk (or of a record body run) without building record objects: only
-    Channel and Message records are looked at, and only wanted messages are JSON-decoded."""
-    pos, n = 0, len(buf)
-    chans, topics, msgs = sink.chans, sink.topics, sink.msgs
-    while pos < n:
-        op, ln = _HDR.unpack_from(buf, pos)
-        end = pos + 9 + ln
-        if end > n:
-            raise ValueError("record overruns chunk")
-        if op == _OP_MESSAGE:
-            _, _, cid, _, lt, _ = _MSG.unpack_from(buf, pos)
-            topic = chans.get(cid)
-            if topic is None:
-                sink.corrupt += 1
-            else:
-                if sink.last is None or lt > sink.last:
-                    sink.last = lt
-                if topics is None or topic in topics:
-                    d = decode(buf[pos + 31:end])
-                    if d is None:
-                        sink.corrupt += 1
-                    else:
-                        msgs.setdefault(topic, []).append((lt, d))
-        elif op == _OP_CHANNEL:
-            (cid,) = struct.unpack_from("<H", buf, pos + 9)
-            chans[cid], _ = _str_at(buf, pos + 13)
-        pos = end
-
-
-def _chunk_records(body: bytes) -> bytes:
-    """Decompressed, CRC-checked records of one Chunk record body."""
-    _t0, _t1, usize, crc, clen = struct.unpack_from("<QQQII", body, 0)
-    comp = bytes(body[32:32 + clen]).decode()
-    (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
-    data = body[40 + clen:40 + clen + rlen]
-    if len(data) != rlen or usize > RECORD_LIMIT:
-        raise ValueError("chunk overruns record")
-    if comp == "zstd":
-        raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
-    elif comp == "lz4":
-        raw = lz4.frame.decompress(data)
-    elif comp == "":
-        raw = bytes(data)
-    else:
-        raise ValueError(f"unknown compression {comp!r}")
-    if len(raw) != usize or (crc and zlib.crc32(raw) != crc):
-        raise ValueError("chunk CRC mismatch")
-    return raw
-
-
-def _metadata(body: bytes, sink: _Sink) -> None:
-    name, pos = _str_at(body, 0)
-    (mlen,) = struct.unpack_from("<I", body, pos)
-    pos += 4
-    end = pos + mlen
-    d = {}
-    while pos < end:
-        k, pos = _str_at(body, pos)
-        v, pos = _str_at(body, pos)
-        d[k] = v
-    sink.meta[name] = d
-
-
-def _read_seeking(path: Path, topics: set[str] | None) -> tuple[dict, dict, int, int | None]:
-    """Finished file: summary gives channels and chunk offsets; chunks are scanned directly."""
-    sink = _Sink(topics)
-    with open(path, "rb") as f:
-        r = SeekingReader(f, validate_crcs=True, record_size_limit=RECORD_LIMIT)
-        summary = r.get_summary()
-        if summary is None or not summary.chunk_indexes:
-            raise ValueError("no summary")
-        for m in r.iter_metadata():
-            sink.meta[m.name] = dict(m.metadata)
-        sink.chans.update({cid: ch.topic for cid, ch in summary.channels.items()})
-        wanted = None if topics is None else {cid for cid, t in sink.chans.items() if t in topics}
-        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            if wanted is not None and ci.message_index_offsets and not wanted & set(ci.message_index_offsets):
-                continue
-            f.seek(ci.chunk_start_offset)
-            op, ln = _HDR.unpack(f.read(9))
-            if op != _OP_CHUNK or ln > RECORD_LIMIT:
-                raise ValueError("chunk index points at no chunk")
-            body = f.read(ln)
-            if len(body) != ln:
-                raise ValueError("chunk cut short")
-            _scan(_chunk_records(body), sink)
-        last = summary.statistics.message_end_time if summary.statistics else sink.last
-    return sink.msgs, sink.meta, sink.corrupt, last
-
-
-def _read_linear(path: Path, topics: set[str] | None) -> tuple[dict, dict, int, int | None, bool, str]:
-    """Unfinished/damaged file: records in file order up to the first bad or incomplete one.
-    Returns (..., footer_seen, error name or "")."""
-    sink = _Sink(topics)
-    footer = False
-    err = ""
-    with open(path, "rb") as f:
-        f.read(8)
-        while True:
-            head = f.read(9)
-            if len(head) < 9:
-                err = "EndOfFile" if head else ""
-                break
-            op, ln = _HDR.unpack(head)
-            if ln > RECORD_LIMIT:
-                err = "RecordLengthLimitExceeded"
-                break
-            body = f.read(ln)
-            if len(body) != ln:
-                err = "EndOfFile"
-                break
-            try:
-                if op == _OP_CHUNK:
-                    _scan(_chunk_records(body), sink)
-                elif op in (_OP_MESSAGE, _OP_CHANNEL):
-                    _scan(head + body, sink)
-                elif op == _OP_METADATA:
-                    _metadata(body, sink)
-                elif op == _OP_DATA_END:
-                    footer = True  # data section complete; the summary that follows is not needed
-                    break
-                elif op == _OP_FOOTER:
-                    footer = True
-                    break
-            except Exception as e:  # CRC, zstd, struct ...: keep what was read before this record
-                err = type(e).__name__
-                break
-    return sink.msgs, sink.meta, sink.corrupt, sink.last, footer, err
-
-
-def _start_ns(meta: dict, msgs: dict) -> int | None:
+def _start_ns(meta: dict, msgs: dict, doubts: list[str]) -> int | None:
+    """The metadata's start time unless the messages disagree by more than their rounding (1 ms): a shift
+    below that changes no figure of the report and cannot be told from rounding."""
+    derived = _derived_start(msgs)
+    raw = (meta.get("cfflock") or {}).get("start_unix_ns")
     try:
-        return int(meta["cfflock"]["start_unix_ns"])
-    except (KeyError, ValueError, TypeError):
-        pass
-    for topic in ("/phase", "/metrics", "/loop/timing", "/drone/state"):
-        for lt, p in msgs.get(topic, [])[:1]:
-            if isinstance(p.get("t"), (int, float)):
-                return lt - round(p["t"] * 1e9)
-    for lst in msgs.values():
-        if lst:
-            return min(lt for lt, _ in lst)
-    return None
+        start = int(raw) if raw is not None else None
+    except ValueError:
+        start = None
+        doubts.append(f"metadata start_unix_ns {raw[:30]!r} is not a number; start time taken from the messages")
+    if start is not None and derived is not None and abs(start - derived) > START_TOLERANCE_NS:
+        doubts.append(f"metadata start_unix_ns {start} disagrees with the messages' times ({derived}); "
+                      "start time taken from the messages")
+        start = None
+    if start is None:
+        start = derived
+    if start is None:
+        for lst in msgs.values():
+            if lst:
+                return min(lt for lt, _ in lst)
+    return start
 
 
-def _check_version(path: Path, meta: dict, msgs: dict) -> None:
-    versions = []
-    if "cfflock" in meta:
-        versions.append(meta["cfflock"].get("cfflock_log_version"))
-    for _, p in msgs.get("/mission", [])[:1]:
-        versions.append(p.get("cfflock_log_version"))
+def _check_metadata(path: Path, walk: Walk, msgs: dict, doubts: list[str]) -> None:
+    """Cross-check the ``cfflock`` Metadata record with ``/mission``; refuse a newer log version."""
+    meta = walk.metadata.get("cfflock")
+    mission = (msgs.get("/mission") or [(0, {})])[0][1]
+    ours = (walk.library or "").startswith("cfflock")
+    if meta is None and (ours or mission):
+        doubts.append("no readable cfflock metadata record; run read from its channels and /mission")
+    meta = meta or {}
+    expected = {"cfflock_log_version", "cfflock_version", "mission", "start_unix_ns"}
+    if meta and set(meta) != expected and ours:
+        doubts.append(f"metadata keys {sorted(set(meta) ^ expected)} unexpected or missing")
+    for key, mkey in (("mission", "name"), ("cfflock_version", "cfflock_version"),
+                      ("cfflock_log_version", "cfflock_log_version")):
+        if key in meta and mission.get(mkey) is not None and meta[key] != mission[mkey]:
+            doubts.append(f"metadata {key} {meta[key][:40]!r} disagrees with /mission ({mission[mkey]!r}); "
+                          "using /mission's")
+            if key == "cfflock_log_version":
+                meta = {k: v for k, v in meta.items() if k != key}
+    versions = [v for v in (meta.get("cfflock_log_version"), mission.get("cfflock_log_version")) if v is not None]
     for v in versions:
-        if v is None:
-            continue
         try:
             major = int(str(v).split(".")[0])
-        except ValueError as e:
-            raise LogError(f"{path}: unknown log version {v!r}") from e
+        except ValueError:
+            if mission.get("cfflock_log_version") == v or not walk.problems:
+                raise LogError(f"{path}: unknown log version {v!r}") from None
+            doubts.append(f"log version {v[:20]!r} unreadable (damaged metadata); read as {LOG_VERSION}")
+            continue
         if major > SUPPORTED_MAJOR:
-            raise LogError(f"{path}: log version {v} is newer than this cfflock reads "
-                           f"({LOG_VERSION}); upgrade cfflock")
-    if not versions and not msgs.get("/mission") and not any(msgs.values()):
-        raise LogError(f"{path}: no cfflock data in this MCAP file")
+            raise LogError(f"{path}: log version {v} is newer than this cfflock reads ({LOG_VERSION}); "
+                           "upgrade cfflock")
+
+
+def _resolve_unknown(walk: Walk, pending: dict, tset: set | None, msgs: dict, doubts: list[str]) -> int:
+    """Messages whose Channel record was lost: a channel known only from the (unverified) summary section, or a
+    topic recognised by its fields (the cfflock schemas; a topic that already has a channel is out). Returns the
+    number that stay unknown (counted as corrupt)."""
+    taken = {ch[1] for cid, ch in walk.channels.items() if cid not in pending}
+    left = 0
+    for cid, items in sorted(pending.items()):
+        ch = walk.channels.get(cid)
+        topic = ch[1] if ch is not None else None
+        first = next((d for d in (decode(b) for _, b in items[:3]) if d is not None), None)
+        if topic is None and first is not None:
+            keys = set(first)
+            fits = [t for t, s in TOPIC_SCHEMAS.items()
+                    if t not in taken and keys == set(ALL_SCHEMAS[s].get("properties", ()))]
+            if len(fits) == 1:
+                topic = fits[0]
+                doubts.append(f"channel {cid}'s definition is lost; its {len(items)} messages read as {topic} "
+                              "by their fields")
+        if topic is None:
+            left += len(items)
+            continue
+        taken.add(topic)
+        if tset is None or topic in tset:
+            for lt, b in items:
+                d = decode(b)
+                if d is None:
+                    left += 1
+                else:
+                    msgs.setdefault(topic, []).append((lt, d))
+    if walk.fallback_channels:
+        doubts.append(f"channels {sorted(walk.fallback_channels)} defined only in the damaged index; "
+                      "topics taken from there")
+    return left
+
+
+def _damage(walk: Walk, meta: dict, doubts: list[str]) -> Damage | None:
+    lost = {(walk.channels[c][1] if c in walk.channels else f"channel {c}"): n for c, n in walk.lost.items()}
+    d = Damage(list(walk.problems), doubts, [list(g) for g in walk.gaps], lost, walk.skipped_bytes,
+               walk.unfinished)
+    prior = meta.get(REPAIR_METADATA)
+    if prior:  # a repaired copy: its source's damage is this file's too
+        try:
+            d.problems = [f"repaired copy of a damaged log: {p}" for p in json.loads(prior["problems"])] + d.problems
+            d.missing_ns = json.loads(prior["missing_ns"]) + d.missing_ns
+            for k, n in json.loads(prior["missing_messages"]).items():
+                d.missing_messages[k] = d.missing_messages.get(k, 0) + int(n)
+        except (KeyError, ValueError, TypeError, AttributeError):
+            d.doubts.append(f"the {REPAIR_METADATA} metadata record is unreadable")
+    if not (d.problems or d.doubts or d.missing_ns or d.missing_messages or d.unfinished):
+        return None
+    return d
 
 
 @guard
@@ -297,29 +247,52 @@ def load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) ->
     path = Path(path)
     check_magic(path)
     tset = set(topics) | {"/mission", "/summary"} if topics is not None else None
-    note = ""
-    try:
-        msgs, meta, corrupt, last = _read_seeking(path, tset)
-        finished, recovered = True, False
-    except Exception:
-        msgs, meta, corrupt, last, footer, err = _read_linear(path, tset)
-        finished, recovered = False, True
-        if footer and not err:
-            note = "log index damaged; read by linear scan"
-        elif not footer and err in ("", "EndOfFile"):
-            note = "unfinished log"
-        else:
-            note = f"damaged log ({err})" if err else "damaged log"
+    walk = Walk(path)
+    chans = walk.channels
+    msgs: dict[str, list] = {}
+    pending: dict[int, list] = {}
+    corrupt = 0
+    for raw, run in walk.runs():
+        for cid, _seq, lt, _pt, s, e in run:
+            ch = chans.get(cid)
+            if ch is None or cid in walk.fallback_channels:
+                pending.setdefault(cid, []).append((lt, raw[s + MSG_HEAD:e]))
+                continue
+            topic = ch[1]
+            if tset is None or topic in tset:
+                d = decode(raw[s + MSG_HEAD:e])
+                if d is None:
+                    corrupt += 1
+                else:
+                    msgs.setdefault(topic, []).append((lt, d))
+    doubts: list[str] = []
+    if pending:
+        corrupt += _resolve_unknown(walk, pending, tset, msgs, doubts)
     for lst in msgs.values():
         lst.sort(key=lambda x: x[0])
-    start = _start_ns(meta, msgs)
-    _check_version(path, meta, msgs)
-    if corrupt and not note:
-        note = f"{corrupt} corrupt messages skipped"
-    data = LogData(path, msgs, meta, finished, recovered, note, corrupt, start, last)
+    meta = walk.metadata
+    if not any(msgs.values()) and "cfflock" not in meta:
+        if walk.problems:
+            raise LogError(f"{path}: nothing readable in this log ({walk.problems[0]})")
+        raise LogError(f"{path}: no cfflock data in this MCAP file")
+    _check_metadata(path, walk, msgs, doubts)
+    start = _start_ns(meta, msgs, doubts)
+    damage = _damage(walk, meta, doubts)
+    finished = walk.indexed
+    recovered = not finished or bool(walk.problems or doubts)  # a repaired copy of a damaged log is not
+    data = LogData(path, msgs, meta, finished, recovered, "", corrupt, start, walk.last, damage)
+    if damage is not None:
+        if damage.only_unfinished:
+            data.note = "unfinished log"
+        else:
+            first = (damage.problems or damage.doubts)[0]
+            more = len(damage.problems) + len(damage.doubts) - 1
+            data.note = f"damaged log: {first}" + (f" (+{more} more)" if more > 0 else "")
+    elif corrupt:
+        data.note = f"{corrupt} corrupt messages skipped"
     if recovered:
-        up_to = data.t(last) if last is not None and start is not None else 0.0
-        data.note = f"{note}, recovered up to t = {up_to:.2f} s"
+        up_to = data.t(walk.last) if walk.last is not None and start is not None else 0.0
+        data.note = f"{data.note}, recovered up to t = {up_to:.2f} s"
     return data
 
 
@@ -328,25 +301,30 @@ def load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) ->
 
 
 def stream(path: Path, topics: tuple[str, ...]) -> Iterator[tuple[str, int, dict]]:
-    """Messages in log-time order for a finished file; file order (≈ time order) after a crash."""
-    yielded = 0
-    try:
-        with open(path, "rb") as f:
-            r = SeekingReader(f, validate_crcs=True, record_size_limit=RECORD_LIMIT)
-            if r.get_summary() is None:
-                raise ValueError("no summary")
-            for _s, ch, m in r.iter_messages(topics=list(topics), log_time_order=True):
-                d = decode(m.data)
+    """Messages of ``topics`` in log-time order, chunk by chunk (a heap holds what the next chunk may still
+    precede; the writer's chunks start in time order), over damage like :func:`load`."""
+    check_magic(Path(path))
+    walk = Walk(path)
+    want = set(topics)
+    heap: list[tuple[int, int, str, dict]] = []
+    n = 0
+    for raw, run in walk.runs():
+        if not run:
+            continue
+        lo = min(m[2] for m in run)
+        while heap and heap[0][0] < lo:
+            lt, _, topic, d = heapq.heappop(heap)
+            yield topic, lt, d
+        for cid, _seq, lt, _pt, s, e in run:
+            ch = walk.channels.get(cid)
+            if ch is not None and ch[1] in want:
+                d = decode(raw[s + MSG_HEAD:e])
                 if d is not None:
-                    yielded += 1
-                    yield ch.topic, m.log_time, d
-        return
-    except Exception:
-        if yielded:
-            return  # partial: stop where the damage is
-    data = load(path, topics)
-    merged = sorted(((tp, lt, p) for tp, lst in data.messages.items() for lt, p in lst), key=lambda x: x[1])
-    yield from merged
+                    heapq.heappush(heap, (lt, n, ch[1], d))
+                    n += 1
+    while heap:
+        lt, _, topic, d = heapq.heappop(heap)
+        yield topic, lt, d
 
 # --------------------------------------------------------------------------------------------
 # until the merge: cfflock/cli.py and two tests of other owners import these names from here
@@ -367,4 +345,5 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["MAGIC", "RECORD_LIMIT", "LogData", "guard", "check_magic", "decode", "load", "stream", "LogError"]
+__all__ = ["MAGIC", "RECORD_LIMIT", "REPAIR_METADATA", "Damage", "LogData", "guard", "check_magic", "decode",
+           "load", "stream", "LogError"]

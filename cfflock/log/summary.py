@@ -116,6 +116,10 @@ def analyse(data: LogData, light: bool = False) -> dict:
         "recovered_up_to_s": t_last if data.recovered else None,
         "phases": phases, "events": events, "metrics": metrics,
     }
+    if data.damage is not None:
+        out["damage"] = damage_report(data)
+        if not summ and not data.damage.unfinished:
+            out["outcome"] = "unknown"  # a finished file whose /summary message was lost
     if not light:
         raw = (summ or {}).get("drone_stats") if data.finished else None
         if not isinstance(raw, dict):
@@ -123,6 +127,20 @@ def analyse(data: LogData, light: bool = False) -> dict:
         out["drone_stats"] = {did: DroneStats.report(s) for did, s in raw.items()}
         out["timing"] = _timing(data.payloads("/loop/timing"))
     return out
+
+
+def damage_report(data: LogData) -> dict:
+    """The ``damage`` block of a report (only a damaged or unfinished log has one): what was wrong with the file
+    (``problems``), which values were not believed (``doubts``), the mission-time spans without data
+    (``missing_s``: [from, to], null = unknown), the messages known lost per topic, and the bytes skipped."""
+    d = data.damage
+    assert d is not None
+
+    def t(ns: int | None) -> float | None:
+        return None if ns is None or data.start_ns is None else round(data.t(ns), 6)
+    return {"problems": list(d.problems), "doubts": list(d.doubts),
+            "missing_s": [[t(a), t(b)] for a, b in d.missing_ns], "missing_messages": dict(d.missing_messages),
+            "skipped_bytes": d.skipped_bytes, "unfinished": d.unfinished}
 
 
 @guard
@@ -151,9 +169,14 @@ class RunInfo:
     complete: bool = False
     recovered: bool = False
     error: str | None = None
+    damage: dict | None = None  # the report's damage block, for a damaged or unfinished log
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """Plain data; ``damage`` only when there is any (an intact run's row keeps its keys)."""
+        d = asdict(self)
+        if d["damage"] is None:
+            del d["damage"]
+        return d
 
 
 def list_runs(directory: str | Path) -> list[RunInfo]:
@@ -175,7 +198,7 @@ def list_runs(directory: str | Path) -> list[RunInfo]:
         runs.append(RunInfo(path=str(p), start_time=s["start_time"], mission=s["mission"],
                             controller=s["controller"], drones=len(s["drones"]), duration_s=s["duration_s"],
                             outcome=s["outcome"], reason=s["reason"], worst=worst,
-                            complete=s["log_complete"], recovered=s["recovered"]))
+                            complete=s["log_complete"], recovered=s["recovered"], damage=s.get("damage")))
     return runs
 
 
@@ -184,4 +207,4 @@ def _light_summary(path: Path) -> dict:
     return analyse(load(path, LIGHT_TOPICS), light=True)
 
 
-__all__ = ["LIGHT_TOPICS", "HEAVY_TOPICS", "RunInfo", "analyse", "summarize", "list_runs"]
+__all__ = ["LIGHT_TOPICS", "HEAVY_TOPICS", "RunInfo", "analyse", "damage_report", "summarize", "list_runs"]
