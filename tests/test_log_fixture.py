@@ -32,13 +32,16 @@ def _plain(o):
 
 
 def _strip(s: dict) -> dict:
-    return {k: v for k, v in s.items() if k not in ("path", "start_time")}
+    """What the 1.0 reader returned too: ``damage`` (what a damaged or unfinished log lacks) came later and is
+    checked on its own."""
+    return {k: v for k, v in s.items() if k not in ("path", "start_time", "damage")}
 
 
 def test_summary_of_a_v1_log_is_unchanged():
     assert LOG.stat().st_size == 229_742  # the file tests/data/README.md describes
     s = summarize(LOG)
     assert _strip(_plain(s)) == EXPECTED["summarize"]
+    assert "damage" not in s  # an intact log's report has no damage block at all
     assert s["start_time"] == datetime.fromtimestamp(s["start_unix_ns"] / 1e9).isoformat(timespec="seconds")
     # a few numbers spelled out, so a reader of this test sees what the log holds
     assert s["mission"] == "mini3" and s["drones"] == ["cf01", "cf02", "cf03"] and s["finished"]
@@ -58,12 +61,18 @@ def test_unfinished_v1_log_recovers_the_same_numbers(tmp_path):
     s = summarize(part)
     assert _strip(_plain(s)) == EXPECTED["summarize_first_150000_bytes"]
     assert s["recovered"] and s["note"] == "unfinished log, recovered up to t = 10.97 s"
+    d = s["damage"]  # the cut is inside the message indexes after chunk 1: its 7590 bytes are all that is lost
+    assert d["unfinished"] and d["skipped_bytes"] == 150_000 - 142_410 and d["missing_messages"] == {}
+    assert d["missing_s"] == [[10.972964, None]] and d["doubts"] == []
+    assert d["problems"] == ["no footer: the log ends at byte 150000, the last 7590 bytes a cut-off or damaged "
+                             "record (message index record length 10086 runs past the end)"]
     assert s["drone_stats"]["cf01"]["states"] == 220  # recomputed from the messages (no /summary)
 
 
 def test_run_table_and_frames_of_a_v1_log(tmp_path):
     shutil.copy(LOG, tmp_path / LOG.name)
     runs = [_strip(r.as_dict()) for r in list_runs(tmp_path)]
+    assert all("damage" not in r for r in runs)
     assert _plain(runs) == EXPECTED["list_runs"]
     fr = list(frames(LOG))
     assert len(fr) == EXPECTED["frames"] == 313
@@ -74,4 +83,4 @@ def test_replay_json_of_a_v1_log_through_the_cli():
     p = run_cli("replay", str(LOG), "--json")
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
-    assert out["path"] == str(LOG) and _strip(out) == EXPECTED["summarize"]
+    assert out["path"] == str(LOG) and _strip(out) == EXPECTED["summarize"] and "damage" not in out

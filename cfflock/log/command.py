@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from cfflock.errors import EXIT_LOG_INCOMPLETE, EXIT_OK
 from cfflock.log.playback import frames
 from cfflock.log.render import render_run_table, render_summary, simple_frame
 from cfflock.log.repair import repair
@@ -17,8 +18,11 @@ from cfflock.log.summary import list_runs, summarize
 
 
 def replay_command(args) -> int:
-    """``cfflock replay``: args has target, json, plot, watch, speed, repair. Returns the exit code; an
-    unreadable input raises LogError (the CLI prints it as one line, exit 2)."""
+    """``cfflock replay``: args has target, json, plot, watch, speed, repair. Returns the exit code: 0 for an
+    intact, complete log; 3 (EXIT_LOG_INCOMPLETE) when anything is missing or doubted: a damaged or unfinished
+    log (read as far as it goes, the report says what is missing), a log the recorder dropped records from, a
+    directory holding such or unreadable files, a repaired copy of a damaged log. An unreadable input raises
+    LogError (the CLI prints it as one line, exit 2)."""
     from rich.console import Console
 
     con = Console()
@@ -29,17 +33,13 @@ def replay_command(args) -> int:
             if getattr(args, "json", False):
                 print(json.dumps(finite_json([r.as_dict() for r in runs]), indent=1))
             else:
-                con.print(render_run_table(runs))
-            return 0
+                con.print(render_run_table(runs, width=con.width))
+            whole = all(r.error is None and r.damage is None and r.complete for r in runs)
+            return EXIT_OK if whole else EXIT_LOG_INCOMPLETE
         if getattr(args, "repair", None):
-            res = repair(target, args.repair)
-            msg = f"repaired: {res['messages']} messages written to {res['out']}"
-            if res["stopped_at"]:
-                msg += f" (source ends in damage: {res['stopped_at']})"
-            con.print(msg)
-            return 0
+            return _repair(target, args.repair, con)
         s = summarize(target)
-        if s.get("recovered"):
+        if s.get("recovered") or s.get("damage"):
             print(s["note"], file=sys.stderr)
         if getattr(args, "json", False):
             print(json.dumps(finite_json(s), indent=1))
@@ -52,9 +52,25 @@ def replay_command(args) -> int:
             con.print(f"plot written to {args.plot}")
         if getattr(args, "watch", False):
             _watch(target, float(getattr(args, "speed", 1.0) or 1.0), con)
-        return 0
+        return EXIT_LOG_INCOMPLETE if s.get("damage") or not s.get("log_complete") else EXIT_OK
     except KeyboardInterrupt:
         return 130
+
+
+def _repair(target: Path, out: str, con) -> int:
+    """``--repair OUT``: 0 when the source was intact (the copy is whole), 3 when it was damaged (the copy holds
+    what was readable and records what was not); nothing readable is a LogError (exit 2, no file written)."""
+    from rich.text import Text
+
+    res = repair(target, out)
+    lines = [f"repaired: {res['messages']} messages written to {res['out']}"]
+    if res["damaged"]:
+        lines.append("the source is damaged; the copy lacks what could not be read "
+                     "(recorded in its cfflock_repair metadata, replay reports it):")
+        lines += [f"  {p}" for p in res["problems"] + res["doubts"]]
+        lines += [f"  messages lost: {k} {n}" for k, n in sorted(res["missing_messages"].items())]
+    con.print(Text("\n".join(lines)))
+    return EXIT_LOG_INCOMPLETE if res["damaged"] else EXIT_OK
 
 
 def _watch(path: Path, speed: float, con) -> None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import lz4.frame
@@ -277,15 +277,12 @@ def parse_footer(buf: Any, pos: int, end: int) -> tuple[int, int, int]:
 
 
 def _fields(*kinds: str):
-    """A strict parser for a record made of the given fields only (u8/u16/u32/u64/str/blob/map/blob8)."""
+    """A strict parser for a record made of the given fields only (Cur methods, or blob8: u64-prefixed)."""
     def parse(buf: Any, pos: int, end: int) -> tuple:
         c = Cur(buf, pos, end)
         out = []
         for k in kinds:
-            if k == "blob8":
-                out.append(c.raw(c.u64()))
-            else:
-                out.append({"map": c.str_map}.get(k, getattr(c, k, None))())
+            out.append(c.raw(c.u64()) if k == "blob8" else getattr(c, k)())
         c.done()
         return tuple(out)
     return parse
@@ -322,7 +319,56 @@ def record_at(buf: Any, pos: int, limit: int) -> tuple[int, int, Any]:
     return op, pos + 9 + ln, parse(buf, pos + 9, pos + 9 + ln)
 
 
+@dataclass
+class Summary:
+    """The records of a verified summary section (``start``: its offset, right after the DataEnd record)."""
+
+    start: int
+    schemas: dict[int, tuple[str, str, bytes]] = field(default_factory=dict)
+    channels: dict[int, tuple[int, str, str, dict]] = field(default_factory=dict)
+    chunks: list[ChunkIndex] = field(default_factory=list)
+    metadata: dict[int, tuple[int, str]] = field(default_factory=dict)  # offset -> (length, name)
+    stats: Statistics | None = None
+
+
+def read_summary(buf: Any) -> Summary | None:
+    """The summary section of a whole file in ``buf``, if the footer and the summary CRC vouch for it. None: no
+    closing magic (unfinished, cut, or bytes after the end; a linear read tells which) or a writer that wrote no
+    summary. Raises Damaged when footer or summary are there but wrong."""
+    size = len(buf)
+    if size < 8 + FOOTER_BYTES or buf[size - 8:] != MAGIC:
+        return None
+    fpos = size - FOOTER_BYTES
+    op, _, (start, _sos, crc) = record_at(buf, fpos, size - 8)
+    if op != FOOTER:
+        raise Damaged("no footer before the closing magic")
+    if start == 0:
+        return None
+    if not 8 < start <= fpos:
+        raise Damaged(f"footer points at byte {start}, outside the file")
+    if crc and zlib.crc32(buf[start:fpos + 25]) != crc:  # the CRC covers the footer's opcode, length and offsets
+        raise Damaged("summary CRC mismatch")
+    s = Summary(start)
+    pos = start
+    while pos < fpos:
+        op, end, body = record_at(buf, pos, fpos)
+        if op == SCHEMA:
+            s.schemas[body[0]] = body[1:]
+        elif op == CHANNEL:
+            s.channels[body[0]] = body[1:]
+        elif op == CHUNK_INDEX:
+            s.chunks.append(body)
+        elif op == METADATA_INDEX:
+            s.metadata[body[0]] = (body[1], body[2])
+        elif op == STATISTICS:
+            s.stats = body
+        elif op not in (SUMMARY_OFFSET, ATTACHMENT_INDEX):
+            raise Damaged(f"a {KIND[op]} record inside the summary")
+        pos = end
+    return s
+
+
 __all__ = ["MAGIC", "RECORD_LIMIT", "KIND", "HDR", "MSG_HEAD", "FOOTER_BYTES", "Damaged", "ChunkHead",
            "ChunkIndex", "Statistics", "parse_chunk", "decompress", "walk_chunk", "parse_channel", "parse_schema",
            "parse_message_index", "parse_chunk_index", "parse_statistics", "parse_metadata", "parse_metadata_index",
-           "parse_footer", "record_at", "PARSERS"]
+           "parse_footer", "record_at", "PARSERS", "Summary", "read_summary"]

@@ -1,5 +1,11 @@
 """What ``cfflock replay`` prints: the rich run table, the run summary and a plain playback frame. Input is
-the plain data of ``summary.py`` / ``playback.py``; nothing here reads a file."""
+the plain data of ``summary.py`` / ``playback.py``; nothing here reads a file.
+
+Widths: every table must fit the terminal (80 columns included) without cutting a cell short. Text cells fold
+(wrap, at a character if need be) instead of ending in an ellipsis; the run table drops its least needed
+columns until it fits (the start time first: the file name holds it), and never drops or shortens the file
+name, the outcome or the log state. Cell text is never read as rich markup (a file name may hold ``[``).
+"""
 
 from __future__ import annotations
 
@@ -9,81 +15,153 @@ from typing import Any
 from cfflock.log.schema import REPORT_RULES, num
 from cfflock.log.summary import RunInfo
 
+MAX_LINES = 8  # damage lines shown in a summary before "... and N more"
+
 
 def _f(v: Any, fmt: str = ".2f") -> str:
     return "–" if v is None else format(v, fmt)
 
 
-def render_run_table(runs: list[RunInfo]):
-    """rich Table of runs (``cfflock replay DIR``)."""
+def _table(title: str | None, *cols: str | tuple[str, dict]):
+    from rich.markup import escape
     from rich.table import Table
 
-    metrics = [r.metric for r in REPORT_RULES]
-    tab = Table(title="cfflock runs")
-    for c in ("start", "mission", "ctrl", "drones", "duration", "outcome", *metrics, "log"):
-        tab.add_column(c)
-    for r in runs:
-        if r.error:
-            tab.add_row(r.start_time or "?", Path(r.path).name, "", "", "", "[red]unreadable[/]",
-                        *[""] * len(metrics), r.error[:60])
-            continue
-        cells = []
-        for k in metrics:
-            w = r.worst.get(k, {})
-            s = _f(w.get("value"))
-            cells.append(f"[red]{s}[/]" if w.get("violated") else s)
-        outcome = r.outcome + (f" ({r.reason})" if r.reason and r.outcome != "completed" else "")
-        log = "complete" if r.complete else ("recovered" if r.recovered else "incomplete")
-        tab.add_row(r.start_time or "?", r.mission or "?", r.controller or "?", str(r.drones),
-                    _f(r.duration_s, ".1f") + " s", outcome, *cells, log)
+    tab = Table(title=title)
+    for c in cols:
+        name, kw = (c, {}) if isinstance(c, str) else c
+        tab.add_column(escape(name), **{"overflow": "fold", **kw})
     return tab
+
+
+def _log_state(r: RunInfo) -> str:
+    d = r.damage or {}
+    if r.error:
+        return "unreadable"
+    if d and not (d.get("unfinished") and len(d.get("problems", [])) == 1 and not d.get("doubts")):
+        return "damaged"
+    if d:
+        return "unfinished"
+    return "complete" if r.complete else "dropped"
+
+
+# (key, header, drop rank: lower is dropped first, None never)
+_RUN_COLUMNS = [("file", "file", None), ("start", "start", 0), ("mission", "mission", 4), ("ctrl", "ctrl", 1),
+                ("drones", "drones", 2), ("duration", "duration", 8), ("outcome", "outcome", None),
+                *[(r.metric, r.metric, rank) for r, rank in zip(REPORT_RULES, (7, 6, 5), strict=True)],
+                ("log", "log", None)]
+
+
+def _run_cells(r: RunInfo) -> dict[str, Any]:
+    from rich.text import Text
+
+    name = Path(r.path).name
+    if r.error:
+        why = r.error.removeprefix(f"{r.path}: ")
+        return {"file": Text(name), "start": Text(r.start_time or "?"), "outcome": Text(f"unreadable: {why}",
+                                                                                          style="red"),
+                "log": Text("unreadable", style="red")}
+    cells: dict[str, Any] = {
+        "file": Text(name), "start": Text(r.start_time or "?"), "mission": Text(r.mission or "?"),
+        "ctrl": Text(r.controller or "?"), "drones": Text(str(r.drones)),
+        "duration": Text(_f(r.duration_s, ".1f") + " s"),
+        "outcome": Text(r.outcome + (f" ({r.reason})" if r.reason and r.outcome != "completed" else ""))}
+    for rule in REPORT_RULES:
+        w = r.worst.get(rule.metric, {})
+        cells[rule.metric] = Text(_f(w.get("value")), style="red" if w.get("violated") else "")
+    state = _log_state(r)
+    cells["log"] = Text(state, style="" if state == "complete" else "yellow")
+    return cells
+
+
+def render_run_table(runs: list[RunInfo], width: int | None = None):
+    """rich Table of runs (``cfflock replay DIR``), one row per file. With ``width`` (the terminal's), columns
+    are dropped by rank until the table fits."""
+    import io
+
+    from rich.console import Console
+
+    rows = [_run_cells(r) for r in runs]
+    keep = list(_RUN_COLUMNS)
+
+    def build(cols):
+        tab = _table("cfflock runs", *[(h, {"max_width": 28} if k == "outcome" else {}) for k, h, _ in cols])
+        for cells in rows:
+            tab.add_row(*[cells.get(k, "") for k, _, _ in cols])
+        return tab
+
+    tab = build(keep)
+    if width is not None:
+        con = Console(width=10_000, file=io.StringIO())
+        for _, key in sorted((rank, k) for k, _, rank in _RUN_COLUMNS if rank is not None):
+            if con.measure(tab).maximum <= width:
+                break
+            keep = [c for c in keep if c[0] != key]
+            tab = build(keep)
+        if len(keep) < len(_RUN_COLUMNS):
+            tab.caption = "narrow terminal: left out " + ", ".join(
+                k for k, _, _ in _RUN_COLUMNS if k not in {c[0] for c in keep})
+    return tab
+
+
+def _damage_lines(s: dict) -> list[str]:
+    d = s.get("damage") or {}
+    lines = [f"problem: {p}" for p in d.get("problems", [])] + [f"doubt: {p}" for p in d.get("doubts", [])]
+    if len(lines) > MAX_LINES:
+        lines = [*lines[:MAX_LINES - 1], f"... and {len(lines) - MAX_LINES + 1} more (--json lists all)"]
+    for a, b in d.get("missing_s", []):
+        lines.append("no data " + ("from the start" if a is None else f"after t = {a:.2f} s")
+                     + (" to the end" if b is None else f" until t = {b:.2f} s"))
+    if d.get("missing_messages"):
+        lines.append("messages lost: " + ", ".join(f"{k} {v}" for k, v in sorted(d["missing_messages"].items())))
+    if d.get("skipped_bytes"):
+        lines.append(f"{d['skipped_bytes']} bytes unreadable")
+    return lines
 
 
 def render_summary(s: dict):
     """rich renderable for one run summary (``cfflock replay FILE``)."""
     from rich.console import Group
-    from rich.table import Table
     from rich.text import Text
 
     parts: list[Any] = []
     nd = len(s.get("drones") or [])
+    damage = s.get("damage")
+    state = ("DAMAGED, partly recovered" if damage and not damage.get("unfinished") else
+             "UNFINISHED" if damage else "complete" if s.get("log_complete") else "INCOMPLETE")
     head = (f"{s.get('mission')}  {s.get('controller')}/{s.get('mode')}  {nd} drones  "
             f"start {s.get('start_time')}  duration {_f(s.get('duration_s'), '.1f')} s\n"
             f"outcome: {s.get('outcome')}" + (f" — {s['reason']}" if s.get("reason") else "")
-            + f"   log {'complete' if s.get('log_complete') else 'INCOMPLETE'}")
+            + f"   log {state}")
     parts.append(Text(head))
-    if s.get("recovered"):
+    if damage:
+        up_to = s.get("recovered_up_to_s")
+        parts.append(Text("\n".join(_damage_lines(s) + ([f"recovered up to t = {up_to:.2f} s"]
+                                                         if up_to is not None else [])), style="yellow"))
+    elif s.get("recovered"):
         parts.append(Text(s.get("note") or "recovered", style="yellow"))
     if s.get("dropped"):
         parts.append(Text(f"dropped by recorder: {s['dropped']}", style="yellow"))
-    ph = Table(title="phases")
-    for c in ("t [s]", "phase", "duration [s]", "detail"):
-        ph.add_column(c)
+    ph = _table("phases", "t [s]", "phase", "duration [s]", "detail")
     for p in s.get("phases", []):
-        ph.add_row(_f(p.get("t")), str(p.get("phase")), _f(p.get("duration_s")), str(p.get("detail") or ""))
+        ph.add_row(_f(p.get("t")), Text(str(p.get("phase"))), _f(p.get("duration_s")),
+                   Text(str(p.get("detail") or "")))
     parts.append(ph)
-    ev = Table(title=f"safety events ({len(s.get('events', []))})")
-    for c in ("t [s]", "drone", "kind", "action", "reason"):
-        ev.add_column(c)
+    ev = _table(f"safety events ({len(s.get('events', []))})", "t [s]", "drone", "kind", "action", "reason")
     for e in s.get("events", [])[:50]:
-        ev.add_row(_f(num(e.get("t"))), str(e.get("drone") or "–"), str(e.get("kind")), str(e.get("action")),
-                   str(e.get("reason")))
+        ev.add_row(_f(num(e.get("t"))), *(Text(str(v)) for v in (e.get("drone") or "–", e.get("kind"),
+                                                                   e.get("action"), e.get("reason"))))
     parts.append(ev)
-    mt = Table(title="metrics (evaluation window)")
-    for c in ("metric", "min", "max", "threshold", "violations"):
-        mt.add_column(c)
+    mt = _table("metrics (evaluation window)", "metric", "min", "max", "threshold", "violations")
     for k, m in s.get("metrics", {}).items():
-        iv = ", ".join(f"{a:.2f}–{b:.2f}" for a, b in m["violations"][:6]) + (" …" if len(m["violations"]) > 6
-                                                                              else "")
+        iv = ", ".join(f"{a:.2f}–{b:.2f}" for a, b in m["violations"][:6]) + (
+            f" (+{len(m['violations']) - 6} more)" if len(m["violations"]) > 6 else "")
         mt.add_row(k, _f(m["min"], ".3f"), _f(m["max"], ".3f"),
                    ("< " if m["violated_when"] == "below" else "> ") + _f(m["threshold"], ".3f"),
-                   f"[red]{iv}[/]" if iv else "none")
+                   Text(iv, style="red") if iv else "none")
     parts.append(mt)
-    dt = Table(title="drones")
-    for c in ("drone", "vbat min", "vbat mean", "est. rate [Hz]", "max age [s]"):
-        dt.add_column(c)
+    dt = _table("drones", "drone", "vbat min", "vbat mean", "est. rate [Hz]", "max age [s]")
     for did, d in (s.get("drone_stats") or {}).items():
-        dt.add_row(did, _f(d.get("vbat_min")), _f(d.get("vbat_mean")), _f(d.get("estimate_rate_hz"), ".1f"),
+        dt.add_row(Text(did), _f(d.get("vbat_min")), _f(d.get("vbat_mean")), _f(d.get("estimate_rate_hz"), ".1f"),
                    _f(d.get("age_max_s"), ".3f"))
     parts.append(dt)
     tm = s.get("timing") or {}
@@ -96,11 +174,8 @@ def render_summary(s: dict):
 
 def simple_frame(frame: dict):
     """A playback frame as one table: the fallback when the dashboard cannot draw a frame."""
-    from rich.table import Table
-
-    tab = Table(title=f"t = {frame['t']:.2f} s   phase {frame['phase']}")
-    for c in ("drone", "x", "y", "z", "state", "link", "vbat"):
-        tab.add_column(c)
+    tab = _table(f"t = {frame['t']:.2f} s   phase {frame['phase']}", "drone", "x", "y", "z", "state", "link",
+                 "vbat")
     for d in frame["drones"]:
         p = d.get("pos") or [None] * 3
         tab.add_row(str(d.get("drone")), *(_f(num(v)) for v in p[:3]), str(d.get("state")),

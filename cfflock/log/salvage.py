@@ -26,23 +26,12 @@ import re
 import struct
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from cfflock.log import records as R
 
 _CANDIDATE = re.compile(rb"[\x02-\x0f]")  # opcodes a scan over damage may land on (not the header's 0x01)
 Run = tuple[bytes, list[tuple]]  # decompressed records (or one top-level message record) and its messages
-
-
-@dataclass
-class _Summary:
-    start: int
-    schemas: dict[int, tuple[str, str, bytes]] = field(default_factory=dict)
-    channels: dict[int, tuple[int, str, str, dict]] = field(default_factory=dict)
-    chunks: list[R.ChunkIndex] = field(default_factory=list)
-    metadata: dict[int, tuple[int, str]] = field(default_factory=dict)  # offset -> (length, name)
-    stats: R.Statistics | None = None
 
 
 class Walk:
@@ -57,8 +46,7 @@ class Walk:
         self.library: str | None = None  # the writer named in the header
         self.indexed = False  # read through a verified summary section
         self.stats: R.Statistics | None = None  # verified Statistics record
-        self.first: int | None = None  # log-time range of the messages read
-        self.last: int | None = None
+        self.last: int | None = None  # the latest log time read
         self.counts: dict[int, list[int]] = {}  # channel id -> [messages read, highest sequence]
         # the damage
         self.problems: list[str] = []
@@ -79,7 +67,11 @@ class Walk:
         with open(self.path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
             if mm[:8] != R.MAGIC:
                 self.problem("file magic damaged")
-            summary = self._summary(mm)
+            try:
+                summary = R.read_summary(mm)
+            except R.Damaged as e:
+                self.problem(f"index (summary section) unusable: {e}; read by linear scan")
+                summary = None
             yield from (self._indexed(mm, summary) if summary is not None else self._linear(mm))
         self._account_lost()
 
@@ -116,59 +108,16 @@ class Walk:
                 seqs[cid] = [seq, seq]
             else:
                 s[1] = seq
-            if self.first is None or lt < self.first:
-                self.first = lt
             if self.last is None or lt > self.last:
                 self.last = lt
         return seqs
 
-    # ------------------------------------------------------------------------------------------ summary
-    def _summary(self, mm: mmap.mmap) -> _Summary | None:
-        """The summary section, if the footer and the summary CRC vouch for it; else None (read linearly)."""
-        size = len(mm)
-        if size < 8 + R.FOOTER_BYTES or mm[size - 8:] != R.MAGIC:
-            return None  # unfinished, cut, or something after the end: the linear pass tells which
-        fpos = size - R.FOOTER_BYTES
-        try:
-            op, _, (start, _sos, crc) = R.record_at(mm, fpos, size - 8)
-            if op != R.FOOTER:
-                raise R.Damaged("no footer before the closing magic")
-            if start == 0:
-                return None  # a writer without summary: nothing to distrust
-            if not 8 < start <= fpos:
-                raise R.Damaged(f"footer points at byte {start}, outside the file")
-            if crc and zlib.crc32(mm[start:fpos + 25]) != crc:
-                raise R.Damaged("summary CRC mismatch")
-            s = _Summary(start)
-            pos = start
-            while pos < fpos:
-                op, end, body = R.record_at(mm, pos, fpos)
-                if op == R.SCHEMA:
-                    s.schemas[body[0]] = body[1:]
-                elif op == R.CHANNEL:
-                    s.channels[body[0]] = body[1:]
-                elif op == R.CHUNK_INDEX:
-                    s.chunks.append(body)
-                elif op == R.METADATA_INDEX:
-                    s.metadata[body[0]] = (body[1], body[2])
-                elif op == R.STATISTICS:
-                    s.stats = body
-                elif op not in (R.SUMMARY_OFFSET, R.ATTACHMENT_INDEX):
-                    raise R.Damaged(f"a {R.KIND[op]} record inside the summary")
-                pos = end
-        except R.Damaged as e:
-            self.problem(f"index (summary section) unusable: {e}; read by linear scan")
-            return None
-        return s
-
     # ------------------------------------------------------------------------------------------ indexed
-    def _indexed(self, mm: mmap.mmap, s: _Summary) -> Iterator[Run]:
+    def _indexed(self, mm: mmap.mmap, s: R.Summary) -> Iterator[Run]:
         self.indexed = True
         self.stats = s.stats
-        for sid, v in s.schemas.items():
-            self.schemas[sid] = v
-        for cid, v in s.channels.items():
-            self.channels[cid] = v
+        self.schemas.update(s.schemas)
+        self.channels.update(s.channels)
         data_end = s.start - 13  # the DataEnd record right before the summary
         chunks = {ci.offset: (k, ci) for k, ci in enumerate(sorted(s.chunks, key=lambda c: c.offset))}
         anchors = sorted(set(chunks) | set(s.metadata) | {data_end}
@@ -196,7 +145,7 @@ class Walk:
             if off not in meta_seen:
                 self.problem(f"metadata record {name!r} at byte {off} unreadable")
 
-    def _data_record(self, mm, pos: int, op: int, body, s: _Summary, data_end: int, meta_seen: set) -> None:
+    def _data_record(self, mm, pos: int, op: int, body, s: R.Summary, data_end: int, meta_seen: set) -> None:
         """A record of the data section outside any indexed chunk: check it against the index."""
         if pos == 8 and op != R.HEADER:
             raise R.Damaged("no header record")
@@ -391,7 +340,7 @@ class Walk:
         self.skipped_bytes += size - pos
         if in_summary:
             self.problem(f"no footer: the index after byte {pos} is cut off or damaged"
-                         + (f" ({e})" if e else "") + "; the data section is whole")
+                         + (f" ({e})" if e else "") + "; the data section was read to its end")
         else:
             self.problem(f"no footer: the log ends at byte {size}" + (
                 f", the last {size - pos} bytes a cut-off or damaged record ({e})" if size > pos else ""))
