@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, cli_env
+from conftest import ROOT, cli_env, run_cli
 from mcap.reader import make_reader
 
 from cfflock.errors import LogError, UsageError
@@ -268,3 +268,157 @@ def test_sigkill_keeps_everything_flushed(tmp_path):
     assert up_to >= (n - 1) * 0.002
     s = summarize(path)
     assert s["outcome"] == "unfinished" and s["recovered_up_to_s"] == pytest.approx(up_to, abs=1e-9)
+
+
+# --------------------------------------------------------------------------------------------------------
+# damaged logs (issue 13): skip what is bad, read the rest, say what is missing, never exit 0
+
+
+def _index(path: Path):
+    """The intact file's chunk and metadata index, from the mcap package (not from the reader under test)."""
+    with open(path, "rb") as f:
+        s = make_reader(f).get_summary()
+    return sorted(s.chunk_indexes, key=lambda c: c.chunk_start_offset), s.metadata_indexes
+
+
+def _flip(data: bytes, i: int, bit: int = 2) -> bytes:
+    b = bytearray(data)
+    b[i] ^= 1 << bit
+    return bytes(b)
+
+
+def _write(tmp_path: Path, name: str, data: bytes) -> Path:
+    (tmp_path / name).write_bytes(data)
+    return tmp_path / name
+
+
+def _metric_times(path: Path) -> list[float]:
+    return [m["t"] for m in load(path, ("/metrics",)).payloads("/metrics")]
+
+
+def test_flipped_byte_in_a_middle_chunk_costs_that_chunk_only(logs, tmp_path, capsys):
+    _, _, small = logs
+    data = small["path"].read_bytes()
+    chunks, _ = _index(small["path"])
+    ci = chunks[len(chunks) // 2]  # a middle chunk (t = 1.0-1.0 s or so); its data fails the CRC
+    t0, t1 = ((ci.message_start_time - START - 10**9) / 1e9, (ci.message_end_time - START - 10**9) / 1e9)
+    bad = _write(tmp_path, "chunk.mcap", _flip(data, ci.chunk_start_offset + ci.chunk_length - 40))
+    intact = _metric_times(small["path"])
+    for path in (bad, _write(tmp_path, "chunk-cut.mcap.part", bad.read_bytes()[:-200])):  # indexed, linear
+        s = summarize(path)
+        got = _metric_times(path)
+        assert set(got) >= {t for t in intact if not t0 <= t <= t1}  # every chunk after the bad one is read
+        assert got[-1] == pytest.approx(1.95) and [p["phase"] for p in s["phases"]][-1] == "landed"
+        d = s["damage"]
+        assert len(got) + d["missing_messages"]["/metrics"] == 40 and d["missing_messages"]["/metrics"] >= 1
+        assert any("CRC mismatch" in p or "damaged" in p for p in d["problems"])
+        (a, b), = d["missing_s"]
+        assert a <= t0 and b >= t1 and not [t for t in got if a < t < b]  # the span: the chunk's, or wider
+        assert s["outcome"] == "completed" and s["recovered"]
+        assert replay_command(_ns(target=str(path), json=True)) == 3
+        assert json.loads(capsys.readouterr().out)["damage"] == d
+    # linear (no index): bounded by the last message before and the first after, which here share the lost
+    # chunk's first and last tick (a tick's messages straddle chunk boundaries)
+    assert (a, b) == pytest.approx((t0, t1))
+
+
+def test_damaged_chunk_0_is_not_an_empty_run_with_exit_0(logs, tmp_path, capsys):
+    _, _, small = logs
+    chunks, _ = _index(small["path"])
+    ci = chunks[0]  # the schemas, /mission and the first /phase, /log and /estimate messages
+    bad = _write(tmp_path, "c0.mcap", _flip(small["path"].read_bytes(), ci.chunk_start_offset + 200))
+    s = summarize(bad)
+    assert s["mission"] == "small" and s["drones"] == ["cf1", "cf2", "cf3"]  # from the metadata and the states
+    d = s["damage"]
+    assert d["problems"] == [f"chunk 0 (bytes 180-{180 + ci.chunk_length}): CRC mismatch; skipped"]
+    assert d["missing_s"] == [[0.0, 0.0]]
+    assert d["missing_messages"] == {"/mission": 1, "/phase": 1, "/log": 1, "/estimate": 1}
+    assert [p["phase"] for p in s["phases"]] == ["takeoff", "flock", "land", "landed"]
+    assert s["metrics"]["dist_min"]["samples"] == 24 and s["timing"]["ticks"] == 40
+    assert replay_command(_ns(target=str(bad))) == 3
+    out = capsys.readouterr().out
+    assert "log DAMAGED" in out and "no data after t = 0.00 s until t = 0.00 s" in out
+
+
+def test_flipped_metadata_keeps_the_run_and_never_shifts_it(logs, tmp_path, capsys):
+    _, _, small = logs
+    data = small["path"].read_bytes()
+    _, (mi,) = _index(small["path"])
+    want = summarize(small["path"])
+    digit = data.index(b"start_unix_ns", mi.offset) + len("start_unix_ns") + 4 + 5  # a digit of the start time
+    cases = {"name-length": mi.offset + 9 + 1, "start-digit": digit,
+             "version": data.index(b"1.0", mi.offset)}  # "1.0" -> "3.0": a log version this reader refuses
+    for name, i in cases.items():
+        path = _write(tmp_path, f"{name}.mcap", _flip(data, i, 1))
+        s = summarize(path)
+        assert s["damage"]["problems"] or s["damage"]["doubts"], name
+        # the same run, the same times: nothing shifted, nothing lost
+        for k in ("mission", "drones", "start_unix_ns", "duration_s", "phases", "events", "metrics", "outcome"):
+            assert s[k] == want[k], (name, k)
+        assert replay_command(_ns(target=str(path))) == 3
+    assert "start time taken from the messages" in " ".join(summarize(tmp_path / "start-digit.mcap")
+                                                            ["damage"]["doubts"])
+    capsys.readouterr()
+
+
+def test_repair_reads_through_a_damaged_header_and_never_says_0_messages(logs, tmp_path, capsys):
+    _, _, small = logs
+    data = small["path"].read_bytes()
+    n = sum(1 for _ in make_reader(open(small["path"], "rb")).iter_messages())
+    absurd = data[:9] + (2**63).to_bytes(8, "little") + data[17:]  # header length 2^63
+    for name, src in (("flip", _flip(data, 9 + 3)), ("absurd", absurd)):
+        path = _write(tmp_path, f"{name}.mcap", src)
+        out = tmp_path / f"{name}-fixed.mcap"
+        assert replay_command(_ns(target=str(path), repair=str(out))) == 3
+        assert f"repaired: {n} messages" in capsys.readouterr().out
+        with open(out, "rb") as f:
+            assert make_reader(f).get_summary().statistics.message_count == n
+        fixed = summarize(out)  # the copy is whole, and says it was made from a damaged log
+        assert fixed["finished"] and fixed["damage"]["problems"][0].startswith("repaired copy of a damaged log")
+        assert replay_command(_ns(target=str(out))) == 3
+        capsys.readouterr()
+    nothing = _write(tmp_path, "nothing.mcap", data[:8] + bytes(range(256)) * 8)
+    from cfflock.cli import main
+
+    assert main(["replay", str(nothing), "--repair", str(tmp_path / "none.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nothing readable" in err[0] and not (tmp_path / "none.mcap").exists()
+
+
+def test_intact_and_unfinished_exit_codes(logs, tmp_path, capsys):
+    d, big, small = logs
+    assert replay_command(_ns(target=str(small["path"]))) == 0
+    assert replay_command(_ns(target=str(d))) == 0
+    capsys.readouterr()
+    cut = _write(tmp_path, "cut.mcap.part", small["path"].read_bytes()[:30_000])
+    assert replay_command(_ns(target=str(cut), json=True)) == 3
+    out = json.loads(capsys.readouterr().out)
+    assert out["damage"]["unfinished"] and out["damage"]["missing_s"][0][1] is None
+    (tmp_path / big["path"].name).write_bytes(big["path"].read_bytes())
+    assert replay_command(_ns(target=str(tmp_path))) == 3  # a directory holding an unfinished log
+    capsys.readouterr()
+
+
+def _lines_at_80(*args: str) -> list[str]:
+    p = run_cli("replay", *args, env=cli_env(COLUMNS="80"))
+    assert "Traceback" not in p.stderr and "…" not in p.stdout, p.stdout
+    lines = p.stdout.splitlines()
+    assert lines and max(len(x) for x in lines) <= 80, "\n".join(x for x in lines if len(x) > 80)
+    return lines
+
+
+def test_every_table_fits_80_columns_with_whole_file_names(logs, tmp_path):
+    _, big, small = logs
+    names = [big["path"].name, "20231114-221321_small_2.mcap.part", "garbage.mcap",
+             "20240101-000000_a-mission-with-a-really-long-name.mcap"]
+    (tmp_path / names[0]).write_bytes(big["path"].read_bytes())
+    (tmp_path / names[1]).write_bytes(small["path"].read_bytes()[:20_000])
+    (tmp_path / names[2]).write_bytes(b"junk")
+    (tmp_path / names[3]).write_bytes(small["path"].read_bytes())
+    lines = _lines_at_80(str(tmp_path))
+    cells = "".join(x.split("│")[1].strip() for x in lines if x.count("│") > 2)  # the file column, unfolded
+    for n in names:
+        assert n in cells
+    text = "\n".join(lines)
+    assert "unfinished" in text and "unreadable" in text and "dist_min" in text
+    _lines_at_80(str(big["path"]))

@@ -223,9 +223,10 @@ def _resolve_unknown(walk: Walk, pending: dict, tset: set | None, msgs: dict, do
     return left
 
 
-def _damage(walk: Walk, meta: dict, doubts: list[str]) -> Damage | None:
+def _damage(walk: Walk, meta: dict, doubts: list[str], corrupt: int) -> Damage | None:
     lost = {(walk.channels[c][1] if c in walk.channels else f"channel {c}"): n for c, n in walk.lost.items()}
-    d = Damage(list(walk.problems), doubts, [list(g) for g in walk.gaps], lost, walk.skipped_bytes,
+    skipped = [f"{corrupt} messages skipped: not a JSON object, or of no known channel"] if corrupt else []
+    d = Damage(walk.problems + skipped, doubts, [list(g) for g in walk.gaps], lost, walk.skipped_bytes,
                walk.unfinished)
     prior = meta.get(REPAIR_METADATA)
     if prior:  # a repaired copy: its source's damage is this file's too
@@ -277,9 +278,9 @@ def load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) ->
         raise LogError(f"{path}: no cfflock data in this MCAP file")
     _check_metadata(path, walk, msgs, doubts)
     start = _start_ns(meta, msgs, doubts)
-    damage = _damage(walk, meta, doubts)
+    damage = _damage(walk, meta, doubts, corrupt)
     finished = walk.indexed
-    recovered = not finished or bool(walk.problems or doubts)  # a repaired copy of a damaged log is not
+    recovered = not finished or bool(walk.problems or doubts or corrupt)  # (a repaired copy: finished, intact)
     data = LogData(path, msgs, meta, finished, recovered, "", corrupt, start, walk.last, damage)
     if damage is not None:
         if damage.only_unfinished:
@@ -288,8 +289,8 @@ def load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) ->
             first = (damage.problems or damage.doubts)[0]
             more = len(damage.problems) + len(damage.doubts) - 1
             data.note = f"damaged log: {first}" + (f" (+{more} more)" if more > 0 else "")
-    elif corrupt:
-        data.note = f"{corrupt} corrupt messages skipped"
+    elif path.name.endswith(".part"):
+        data.note = "finished and complete, but under its .part name (the recorder could not rename it)"
     if recovered:
         up_to = data.t(walk.last) if walk.last is not None and start is not None else 0.0
         data.note = f"{data.note}, recovered up to t = {up_to:.2f} s"

@@ -44,10 +44,10 @@ def _log_state(r: RunInfo) -> str:
     return "complete" if r.complete else "dropped"
 
 
-# (key, header, drop rank: lower is dropped first, None never)
-_RUN_COLUMNS = [("file", "file", None), ("start", "start", 0), ("mission", "mission", 4), ("ctrl", "ctrl", 1),
-                ("drones", "drones", 2), ("duration", "duration", 8), ("outcome", "outcome", None),
-                *[(r.metric, r.metric, rank) for r, rank in zip(REPORT_RULES, (7, 6, 5), strict=True)],
+# (key, header, drop rank: lower is dropped first, None never): the worst metrics are what a run table is for
+_RUN_COLUMNS = [("file", "file", None), ("start", "start", 0), ("mission", "mission", 3), ("ctrl", "ctrl", 1),
+                ("drones", "drones", 2), ("duration", "duration", 5), ("outcome", "outcome", None),
+                *[(r.metric, r.metric, rank) for r, rank in zip(REPORT_RULES, (7, 6, 4), strict=True)],
                 ("log", "log", None)]
 
 
@@ -64,7 +64,7 @@ def _run_cells(r: RunInfo) -> dict[str, Any]:
         "file": Text(name), "start": Text(r.start_time or "?"), "mission": Text(r.mission or "?"),
         "ctrl": Text(r.controller or "?"), "drones": Text(str(r.drones)),
         "duration": Text(_f(r.duration_s, ".1f") + " s"),
-        "outcome": Text(r.outcome + (f" ({r.reason})" if r.reason and r.outcome != "completed" else ""))}
+        "outcome": Text(r.outcome + (f" ({r.reason})" if r.reason and r.outcome == "aborted" else ""))}
     for rule in REPORT_RULES:
         w = r.worst.get(rule.metric, {})
         cells[rule.metric] = Text(_f(w.get("value")), style="red" if w.get("violated") else "")
@@ -82,9 +82,12 @@ def render_run_table(runs: list[RunInfo], width: int | None = None):
 
     rows = [_run_cells(r) for r in runs]
     keep = list(_RUN_COLUMNS)
+    caps = {"outcome": 24}  # wider cells fold
+    if width:  # at 80 columns: a 30-character file name (stamp and mission) and an 18-character outcome per line
+        caps = {"file": max(20, min(40, width * 3 // 8)), "outcome": max(12, min(28, width * 9 // 40))}
 
     def build(cols):
-        tab = _table("cfflock runs", *[(h, {"max_width": 28} if k == "outcome" else {}) for k, h, _ in cols])
+        tab = _table("cfflock runs", *[(h, {"max_width": caps[k]} if k in caps else {}) for k, h, _ in cols])
         for cells in rows:
             tab.add_row(*[cells.get(k, "") for k, _, _ in cols])
         return tab
@@ -137,7 +140,7 @@ def render_summary(s: dict):
         up_to = s.get("recovered_up_to_s")
         parts.append(Text("\n".join(_damage_lines(s) + ([f"recovered up to t = {up_to:.2f} s"]
                                                          if up_to is not None else [])), style="yellow"))
-    elif s.get("recovered"):
+    elif s.get("recovered") or s.get("note"):
         parts.append(Text(s.get("note") or "recovered", style="yellow"))
     if s.get("dropped"):
         parts.append(Text(f"dropped by recorder: {s['dropped']}", style="yellow"))

@@ -98,9 +98,12 @@ def analyse(data: LogData, light: bool = False) -> dict:
     if duration is None:
         duration = t_last
     drones = [str(d.get("id")) for d in mission.get("drones") or [] if isinstance(d, dict)]
+    name = mission.get("name")
+    if name is None and "/mission" not in data.messages:  # the /mission message lost: the metadata names it
+        name = (data.metadata.get("cfflock") or {}).get("mission")
     out: dict[str, Any] = {
         "path": str(data.path),
-        "mission": mission.get("name"), "controller": mission.get("controller"), "mode": mission.get("mode"),
+        "mission": name, "controller": mission.get("controller"), "mode": mission.get("mode"),
         "llc": mission.get("llc"), "seed": mission.get("seed"), "rate_hz": mission.get("rate_hz"),
         "drones": drones, "thresholds": thr,
         "start_unix_ns": data.start_ns,
@@ -125,6 +128,8 @@ def analyse(data: LogData, light: bool = False) -> dict:
         if not isinstance(raw, dict):
             raw = DroneStats.of_messages(data.payloads("/drone/state"), data.payloads("/estimate"))
         out["drone_stats"] = {did: DroneStats.report(s) for did, s in raw.items()}
+        if not out["drones"]:  # no /mission: the drones the log has messages of
+            out["drones"] = sorted(out["drone_stats"])
         out["timing"] = _timing(data.payloads("/loop/timing"))
     return out
 

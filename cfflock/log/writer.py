@@ -7,7 +7,10 @@ Why it looks like this:
   ``writer.flush()`` + ``os.fsync()`` every ``flush_interval_s`` so a SIGKILL loses at most that much
   (the Python writer otherwise keeps up to 1 MiB in memory and the header in an 8 KiB buffer).
 * The file is ``*.mcap.part`` until ``finish()`` succeeded, then renamed to ``*.mcap``: an unfinished
-  log is obvious from its name, and ``cfflock.log.reader`` recovers it by a linear scan.
+  log is obvious from its name, and ``cfflock.log.reader`` recovers it by a linear scan. A rename that fails
+  (the directory made read-only mid-flight, the name taken) loses nothing: the log is finished and complete
+  under its ``.part`` name, so it is not an error and not "records dropped"; ``kept_as_part`` says where and
+  why, and a warning on the ``cfflock.log`` logger says it at once.
 * What is written (topics, schemas, the version, JSON with ``null`` for non-finite floats, the per-drone
   figures of ``/summary``) is defined in ``cfflock.log.schema``, which the reader shares.
 
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import json
+import logging
 import os
 import re
 import threading
@@ -34,6 +38,8 @@ from mcap.writer import CompressionType, Writer
 from cfflock import __version__
 from cfflock.log.foxglove import log_message
 from cfflock.log.schema import ALL_SCHEMAS, LOG_VERSION, TOPIC_SCHEMAS, DroneStats, encode_json
+
+_log = logging.getLogger("cfflock.log")
 
 
 def _safe_name(mission: str) -> str:
@@ -80,6 +86,7 @@ class Recorder:
         self._dropped_loop: dict[str, int] = {}
         self._dropped_writer: dict[str, int] = {}
         self.errors: list[str] = []
+        self.kept_as_part: str | None = None  # finished and complete, but the rename to .mcap failed: why
         self.messages_written = 0
         self._closing = False
         self._closed = False
@@ -251,8 +258,10 @@ class Recorder:
             try:
                 os.replace(self._part, self._final)
                 self.path = self._final
-            except OSError as e:
-                self._fail("rename", e)
+            except OSError as e:  # every record is in the file: report the name, not a loss
+                self.kept_as_part = (f"the log is finished and complete but kept as {self._part}: renaming it to "
+                                     f"{self._final.name} failed ({type(e).__name__}: {e.strerror or e})")
+                _log.warning("cfflock: %s", self.kept_as_part)
 
 
 __all__ = ["Recorder"]
