@@ -212,3 +212,51 @@ def test_full_disk_counts_errors_and_keeps_part(tmp_path):
     assert rec.errors and "No space left" in rec.errors[0]
     dropped = rec.dropped["/drone/state"]
     assert 5000 <= dropped and rec.messages_written + dropped == 10_000 and not rec.complete
+
+
+def _block_rename(part: Path) -> Path:
+    """Take the log's final name with a non-empty directory, so renaming the .part onto it fails, for root too
+    (chmod 555 on the log directory, the case of issue 13, does not stop root)."""
+    final = part.with_name(part.name.removesuffix(".part"))
+    final.mkdir()
+    (final / "occupant").write_text("x")
+    return final
+
+
+def test_failed_rename_keeps_a_complete_part_and_is_not_dropped_records(tmp_path, caplog):
+    from cfflock.log.summary import summarize
+
+    rec = Recorder(tmp_path, "blocked", start_unix_ns=START)
+    final = _block_rename(rec.path)
+    for k in range(50):
+        rec.log("/metrics", k * 0.02, {"t": k * 0.02, "dist_min": 1.0, "comp_max": 1.0, "clear_obj": 1.0,
+                                       "in_window": True, "n_members": 3})
+    with caplog.at_level("WARNING", logger="cfflock.log"):
+        path = rec.close({"outcome": "completed"})
+    assert path == rec.path and path.name.endswith(".mcap.part") and path.exists() and final.is_dir()
+    assert rec.complete and rec.errors == [] and rec.dropped == {}  # nothing was lost, so nothing says so
+    assert str(path) in rec.kept_as_part and "Is a directory" in rec.kept_as_part
+    assert rec.kept_as_part in caplog.text  # where and why, at once
+    summary, msgs = _read_all(path)  # a finished, indexed file under the .part name
+    assert summary.statistics.message_count == len(msgs) == 51  # the 50 metrics and /summary
+    s = summarize(path)
+    assert s["finished"] and not s["recovered"] and s["log_complete"] and "damage" not in s
+    assert "under its .part name" in s["note"]
+
+
+def test_failed_rename_mid_flight_keeps_exit_and_result_truthful(tmp_path):
+    from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission import load_mission
+
+    logs = tmp_path / "logs"
+    blocked: list[Path] = []
+
+    def on_frame(frame: dict) -> None:  # mid-flight: the final name gets taken
+        if not blocked:
+            blocked.append(_block_rename(next(logs.glob("*.mcap.part"))))
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "hover9.yaml")
+    res = run_mission(m, RunOptions(mode="sim", log_dir=str(logs), on_frame=on_frame))
+    assert blocked and res.log_path.endswith(".mcap.part") and Path(res.log_path).exists()
+    assert res.log_complete is True  # the CLI's "incomplete: records dropped" and exit 3 hang on this
+    assert res.outcome == "completed"
