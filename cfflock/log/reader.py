@@ -121,22 +121,22 @@ def decode(data: bytes) -> dict | None:
 # trusting what no CRC protects
 
 
-def _derived_start(msgs: dict) -> int | None:
-    """The start time the messages imply: the median of log time minus ``t`` over the first few of each topic
-    (the loop writes ``t`` rounded to 0.1 ms, so single values scatter by up to 50 µs)."""
-    votes = []
-    for topic in ("/phase", "/metrics", "/loop/timing", "/drone/state", "/truth"):
-        for lt, p in msgs.get(topic, [])[:20]:
-            t = p.get("t")
-            if isinstance(t, (int, float)) and not isinstance(t, bool) and abs(t) < 1e7:
-                votes.append(lt - round(t * 1e9))
+WITNESSES = ("/phase", "/metrics", "/loop/timing", "/drone/state", "/truth")  # topics whose payload ``t`` is
+# their log time minus the start: the start time's check, decoded (the first 20 each) whatever was asked for
+
+
+def _derived_start(witness: dict[str, list[tuple[int, Any]]]) -> int | None:
+    """The start time the messages imply: the median of log time minus ``t`` over the first few of each witness
+    topic (the loop writes ``t`` rounded to 0.1 ms, so single values scatter by up to 50 µs)."""
+    votes = [lt - round(t * 1e9) for lst in witness.values() for lt, t in lst
+             if isinstance(t, (int, float)) and not isinstance(t, bool) and abs(t) < 1e7]
     return statistics.median_low(votes) if votes else None
 
 
-def _start_ns(meta: dict, msgs: dict, doubts: list[str]) -> int | None:
+def _start_ns(meta: dict, msgs: dict, witness: dict, doubts: list[str]) -> int | None:
     """The metadata's start time unless the messages disagree by more than their rounding (1 ms): a shift
     below that changes no figure of the report and cannot be told from rounding."""
-    derived = _derived_start(msgs)
+    derived = _derived_start(witness)
     raw = (meta.get("cfflock") or {}).get("start_unix_ns")
     try:
         start = int(raw) if raw is not None else None
@@ -252,6 +252,7 @@ def load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) ->
     chans = walk.channels
     msgs: dict[str, list] = {}
     pending: dict[int, list] = {}
+    witness: dict[str, list] = {t: [] for t in WITNESSES}
     corrupt = 0
     for raw, run in walk.runs():
         for cid, _seq, lt, _pt, s, e in run:
@@ -260,6 +261,9 @@ def load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) ->
                 pending.setdefault(cid, []).append((lt, raw[s + MSG_HEAD:e]))
                 continue
             topic = ch[1]
+            w = witness.get(topic)
+            if w is not None and len(w) < 20:
+                w.append((lt, (decode(raw[s + MSG_HEAD:e]) or {}).get("t")))
             if tset is None or topic in tset:
                 d = decode(raw[s + MSG_HEAD:e])
                 if d is None:
@@ -272,12 +276,17 @@ def load(path: str | Path, topics: tuple[str, ...] | list[str] | None = None) ->
     for lst in msgs.values():
         lst.sort(key=lambda x: x[0])
     meta = walk.metadata
-    if not any(msgs.values()) and "cfflock" not in meta:
-        if walk.problems:
+    if not any(c[0] for c in walk.counts.values()) and (walk.problems or "cfflock" not in meta):
+        if walk.problems:  # not one message: a .part killed before its first flush, or damage everywhere
             raise LogError(f"{path}: nothing readable in this log ({walk.problems[0]})")
         raise LogError(f"{path}: no cfflock data in this MCAP file")
+    if not any(msgs.values()) and "cfflock" not in meta:
+        raise LogError(f"{path}: no cfflock data in this MCAP file")
     _check_metadata(path, walk, msgs, doubts)
-    start = _start_ns(meta, msgs, doubts)
+    for topic, lst in witness.items():  # messages whose channel had to be recovered
+        if not lst:
+            lst.extend((lt, p.get("t")) for lt, p in msgs.get(topic, [])[:20])
+    start = _start_ns(meta, msgs, witness, doubts)
     damage = _damage(walk, meta, doubts, corrupt)
     finished = walk.indexed
     recovered = not finished or bool(walk.problems or doubts or corrupt)  # (a repaired copy: finished, intact)

@@ -270,8 +270,10 @@ class Walk:
                 footer = True
                 if mm[end:] != R.MAGIC:
                     extra = size - end
-                    self.problem(f"{extra} bytes after the footer at byte {end}" + (
-                        " (closing magic damaged)" if extra == 8 else ", not the closing magic"))
+                    self.problem(f"closing magic after the footer at byte {end} " + (
+                        "missing" if extra == 0 else "cut short" if extra < 8 else "damaged" if extra == 8 else
+                        f"followed by {extra - 8} more bytes" if mm[end:end + 8] == R.MAGIC else
+                        f"missing: {extra} other bytes instead"))
                 break
             pos = end
         else:
