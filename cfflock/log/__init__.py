@@ -4,7 +4,9 @@ those listed before it:
     foxglove  Foxglove schema documents and message builders (pure)
     schema    the format: version, topics, JSON schemas and conventions, per-drone statistics (DroneStats)
     writer    Recorder, the writer thread the flight loop logs into
-    reader    reading a finished, unfinished or damaged file (seeking, linear recovery); guard, load, stream
+    records   MCAP records parsed strictly at the byte level (damage shows up at the record it is in)
+    salvage   one pass over a file: through the CRC-checked index, or record by record over damage
+    reader    decoded messages of a finished, unfinished or damaged file, values cross-checked; load, stream
     summary   the analysis of a run: summarize(path), list_runs(dir)
     repair    repair(path, out): an indexed copy of what is readable
     playback  frames(path) for the dashboard
