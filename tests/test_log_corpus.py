@@ -16,6 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from cfflock.cli import main
+from cfflock.log.playback import frames
 from cfflock.log.reader import load
 
 HERE = Path(__file__).resolve().parent
@@ -61,6 +62,7 @@ def _messages(path: Path) -> Counter:
 
 BASE_COUNTS = _mcap_counts(BASE)
 BASE_MESSAGES = _messages(BASE)
+BASE_FRAMES = list(frames(BASE))
 
 
 def test_corpus_is_what_the_script_generates(tmp_path) -> None:
@@ -106,8 +108,11 @@ def test_replay_of_a_damaged_log(name: str, tmp_path, capsys) -> None:
     assert s["start_unix_ns"] == make_log_corpus.START  # never a shifted report
     got = _messages(path)
     assert not got - BASE_MESSAGES  # only the base log's own messages: nothing invented or altered
+    with _deadline(60):
+        played = list(frames(path))  # --watch plays what was read, in time order, over the gaps
+    assert [f["t"] for f in played] == sorted(f["t"] for f in played)
     if expect == "whole":
-        assert got == BASE_MESSAGES
+        assert got == BASE_MESSAGES and played == BASE_FRAMES
         assert [p["t"] for p in s["phases"]] == pytest.approx([0.0, 0.2, 0.5, 1.7, 1.9], abs=1e-12)
     else:
         assert sum(got.values()) < sum(BASE_MESSAGES.values())

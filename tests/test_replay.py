@@ -138,6 +138,33 @@ def _exercise(path: Path) -> None:
             assert str(e) and "\n" not in str(e)
 
 
+def test_one_flipped_bit_is_reported_or_harmless(logs, tmp_path):
+    """Any single flipped bit: an error, a report that says it is damaged, or the intact report exactly (a bit
+    that changes no decoded byte: the writer's name in the header, a zstd bit the decoder ignores). Never a
+    report that differs silently, e.g. a start time shifted by the last digit of the metadata."""
+    _, _, small = logs
+    data = small["path"].read_bytes()
+    want = {k: v for k, v in summarize(small["path"]).items() if k != "path"}
+    rng = random.Random(99)
+    target = tmp_path / "bit.mcap"
+    outcomes = {"error": 0, "damage": 0, "same": 0}
+    positions = [rng.randrange(len(data)) for _ in range(400)] + list(range(38, 181))  # + every metadata byte
+    for i in positions:
+        target.write_bytes(_flip(data, i, rng.randrange(8)))
+        try:
+            s = summarize(target)
+        except LogError:
+            outcomes["error"] += 1
+            continue
+        if "damage" in s:
+            outcomes["damage"] += 1
+            assert s["start_unix_ns"] == START + 10**9, i  # never a shifted run
+            continue
+        assert {k: v for k, v in s.items() if k != "path"} == want, f"byte {i}: a silently different report"
+        outcomes["same"] += 1
+    assert outcomes["damage"] > 0.9 * len(positions) and outcomes["same"] < 0.05 * len(positions), outcomes
+
+
 def test_fuzz_truncations_and_bit_flips(logs, tmp_path):
     _, _, small = logs
     data = small["path"].read_bytes()

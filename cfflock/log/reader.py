@@ -125,17 +125,20 @@ WITNESSES = ("/phase", "/metrics", "/loop/timing", "/drone/state", "/truth")  # 
 # their log time minus the start: the start time's check, decoded (the first 20 each) whatever was asked for
 
 
-def _derived_start(witness: dict[str, list[tuple[int, Any]]]) -> int | None:
-    """The start time the messages imply: the median of log time minus ``t`` over the first few of each witness
-    topic (the loop writes ``t`` rounded to 0.1 ms, so single values scatter by up to 50 µs)."""
+def _derived_start(witness: dict[str, list[tuple[int, Any]]]) -> tuple[int, int] | None:
+    """The start time the messages imply and how far it can be off: the median of log time minus ``t`` over
+    the first few of each witness topic, exact when they all agree (simulated time), else give or take 1 ms
+    (the loop writes a wall-clock ``t`` rounded to 0.1 ms, so single values scatter by up to 50 µs)."""
     votes = [lt - round(t * 1e9) for lst in witness.values() for lt, t in lst
              if isinstance(t, (int, float)) and not isinstance(t, bool) and abs(t) < 1e7]
-    return statistics.median_low(votes) if votes else None
+    if not votes:
+        return None
+    return statistics.median_low(votes), 0 if min(votes) == max(votes) else START_TOLERANCE_NS
 
 
 def _start_ns(meta: dict, msgs: dict, witness: dict, doubts: list[str]) -> int | None:
-    """The metadata's start time unless the messages disagree by more than their rounding (1 ms): a shift
-    below that changes no figure of the report and cannot be told from rounding."""
+    """The metadata's start time unless the messages disagree beyond their rounding: a shift below 1 ms in a
+    wall-clock log changes no figure of the report and cannot be told from rounding."""
     derived = _derived_start(witness)
     raw = (meta.get("cfflock") or {}).get("start_unix_ns")
     try:
@@ -143,12 +146,12 @@ def _start_ns(meta: dict, msgs: dict, witness: dict, doubts: list[str]) -> int |
     except ValueError:
         start = None
         doubts.append(f"metadata start_unix_ns {raw[:30]!r} is not a number; start time taken from the messages")
-    if start is not None and derived is not None and abs(start - derived) > START_TOLERANCE_NS:
-        doubts.append(f"metadata start_unix_ns {start} disagrees with the messages' times ({derived}); "
+    if start is not None and derived is not None and abs(start - derived[0]) > derived[1]:
+        doubts.append(f"metadata start_unix_ns {start} disagrees with the messages' times ({derived[0]}); "
                       "start time taken from the messages")
         start = None
-    if start is None:
-        start = derived
+    if start is None and derived is not None:
+        start = derived[0]
     if start is None:
         for lst in msgs.values():
             if lst:

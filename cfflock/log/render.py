@@ -129,8 +129,10 @@ def render_summary(s: dict):
     parts: list[Any] = []
     nd = len(s.get("drones") or [])
     damage = s.get("damage")
-    state = ("DAMAGED, partly recovered" if damage and not damage.get("unfinished") else
-             "UNFINISHED" if damage else "complete" if s.get("log_complete") else "INCOMPLETE")
+    lacking = damage and (damage.get("missing_s") or damage.get("missing_messages"))
+    state = ("UNFINISHED" if damage and damage.get("unfinished") else
+             "DAMAGED, partly recovered" if lacking else "DAMAGED, nothing found missing" if damage else
+             "complete" if s.get("log_complete") else "INCOMPLETE")
     head = (f"{s.get('mission')}  {s.get('controller')}/{s.get('mode')}  {nd} drones  "
             f"start {s.get('start_time')}  duration {_f(s.get('duration_s'), '.1f')} s\n"
             f"outcome: {s.get('outcome')}" + (f" — {s['reason']}" if s.get("reason") else "")
