@@ -149,12 +149,19 @@ def decompress(buf: Any, head: ChunkHead) -> bytes:
     """The chunk's records, decompressed and CRC-checked (a CRC of 0 means the writer computed none)."""
     data = buf[head.data]
     try:
+        # a frame header may claim any size (a flipped bit: 2^62 bytes): it must agree before anything is allocated
         if head.compression == "zstd":
+            if zstandard.frame_content_size(data) not in (head.usize, -1):
+                raise Damaged("zstd frame size disagrees with the chunk")
             raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=head.usize)
         elif head.compression == "lz4":
+            if lz4.frame.get_frame_info(data).get("content_size") not in (head.usize, 0, None):
+                raise Damaged("lz4 frame size disagrees with the chunk")
             raw = lz4.frame.decompress(data)
         else:
             raw = bytes(data)
+    except Damaged:
+        raise
     except Exception as e:  # zstd/lz4 raise their own classes on damaged frames
         raise Damaged(f"{head.compression} data damaged ({type(e).__name__})") from e
     if len(raw) != head.usize:

@@ -125,14 +125,14 @@ class Walk:
         pos = 8
         meta_seen: set[int] = set()
         while pos < s.start:
+            nxt = anchors[bisect.bisect_right(anchors, pos)] if pos < anchors[-1] else s.start
             if pos in chunks:
-                k, ci = chunks[pos]
+                k, ci = chunks.pop(pos)
                 run = self._indexed_chunk(mm, k, ci, s.start)
                 if run is not None:
                     yield run
-                pos = ci.offset + ci.length
+                pos = max(nxt, ci.offset + ci.length)  # (an index without CRC could name a length of 0)
                 continue
-            nxt = anchors[bisect.bisect_right(anchors, pos)] if pos < anchors[-1] else s.start
             try:
                 op, end, body = R.record_at(mm, pos, nxt)
                 self._data_record(mm, pos, op, body, s, data_end, meta_seen)
@@ -141,6 +141,8 @@ class Walk:
                 pos = nxt
                 continue
             pos = end
+        for k, ci in chunks.values():  # named inside another chunk's bytes: an index not to be believed
+            self._lose(f"chunk {k} at byte {ci.offset} overlaps another chunk; not read", ci.start, ci.end)
         for off, (_ln, name) in s.metadata.items():
             if off not in meta_seen:
                 self.problem(f"metadata record {name!r} at byte {off} unreadable")

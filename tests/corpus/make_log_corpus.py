@@ -131,6 +131,7 @@ def cases(data: bytes) -> dict[str, tuple[bytes, str]]:
         ("mid-chunk-length", mid[0] + 1, 7, "whole"),
         ("mid-chunk-records-length", mid[0] + 9 + 37, 2, "whole"),
         ("mid-chunk-end-time", mid[0] + 9 + 8 + 3, 0, "whole"),
+        ("mid-chunk-zstd-frame-size", mid[0] + 9 + CHUNK_DATA + 4, 7, "partial"),  # claims 7e18 bytes
         ("last-chunk-data", last[0] + last[1] - 20, 5, "partial"),  # the chunk holding /summary
         ("message-index-channel", mindex + 9, 3, "whole"),
         ("message-index-entry", mindex + 9 + 6 + 3, 4, "whole"),
