@@ -238,6 +238,7 @@ def _damage(walk: Walk, meta: dict, doubts: list[str], corrupt: int) -> Damage |
             d.missing_ns = json.loads(prior["missing_ns"]) + d.missing_ns
             for k, n in json.loads(prior["missing_messages"]).items():
                 d.missing_messages[k] = d.missing_messages.get(k, 0) + int(n)
+            d.unfinished = d.unfinished or json.loads(prior.get("unfinished", "false")) is True  # its recording
         except (KeyError, ValueError, TypeError, AttributeError):
             d.doubts.append(f"the {REPAIR_METADATA} metadata record is unreadable")
     if not (d.problems or d.doubts or d.missing_ns or d.missing_messages or d.unfinished):

@@ -82,7 +82,8 @@ def repair(path: str | Path, out: str | Path) -> dict:
                 w.add_metadata(REPAIR_METADATA, {
                     "source": src.name, "problems": json.dumps(report["problems"] + report["doubts"]),
                     "missing_ns": json.dumps(report["missing_ns"]),
-                    "missing_messages": json.dumps(report["missing_messages"])})
+                    "missing_messages": json.dumps(report["missing_messages"]),
+                    "unfinished": json.dumps(bool(data.damage and data.damage.unfinished))})
             w.finish()
         if n == 0:
             why = (data.damage.problems[0] if data.damage and data.damage.problems else "no messages")
