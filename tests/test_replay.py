@@ -99,9 +99,11 @@ def test_repair_gives_indexed_file(logs, tmp_path):
     s = summarize(out)
     assert s["finished"] and not s["recovered"]
     assert s["recovered_up_to_s"] is None and s["mission"] == "small"
-    # the copy is whole, but its run is not: it says so, as its source did
-    assert s["outcome"] == "unfinished" and s["damage"]["unfinished"] and s["damage"]["missing_s"][0][1] is None
     assert s["damage"]["problems"][0].startswith("repaired copy of a damaged log: no footer")
+    part.write_bytes(data[: int(len(data) * 0.4)])  # cut in the data: the run itself is unfinished
+    repair(part, out)
+    s = summarize(out)  # the copy is whole, but its run is not: it says so, as its source did
+    assert s["outcome"] == "unfinished" and s["damage"]["unfinished"] and s["damage"]["missing_s"][0][1] is None
 
 
 def test_frames_for_playback(logs):
