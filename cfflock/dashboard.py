@@ -7,6 +7,7 @@ events}. Building frames is the loop's (or the replayer's) job; this module only
 from __future__ import annotations
 
 import math
+from collections import Counter
 from typing import Any
 
 from rich.console import Group
@@ -22,6 +23,10 @@ STATE_STYLE: dict[str, str] = {
     DroneState.ESTOP: "bold red",
 }
 assert set(STATE_STYLE) == set(DroneState), "every drone state needs a style"
+MAX_ROWS = 20  # a larger flock gets state counts and its worst drones
+STALE_S = 0.3  # an estimate older than this is shown red (the default link timeout)
+LOW_V = 3.4
+URGENT_STATES = (DroneState.LOST, DroneState.ESTOP)
 
 
 def _fmt_vec(v: list[float] | None) -> str:
@@ -36,7 +41,28 @@ def _metric(rule: MetricRule, value: float | None, thr: float) -> Text:
                 style="bold red" if bad else "green")
 
 
-def render_frame(frame: dict[str, Any]) -> Group:
+def state_counts(drones: list[dict[str, Any]]) -> Text:
+    """One line for a large flock: how many drones are in each state, in the vocabulary's order."""
+    counts = Counter(str(d.get("state")) for d in drones)
+    return Text("  ").join(Text(f"{s.value} {counts[s.value]}", style=STATE_STYLE[s] if counts[s.value] else "dim")
+                           for s in DroneState)
+
+
+def _urgency(d: dict[str, Any]) -> tuple:
+    """Lower sorts first: lost or stopped drones, then stale estimates, low batteries, drones outside the flock."""
+    state = str(d.get("state"))
+    age, vb = d.get("age_s"), d.get("vbat")
+    return (state not in URGENT_STATES, not (age is None or age > STALE_S), -(age or 0.0) if age is not None else 0.0,
+            vb if vb is not None else 0.0, state == DroneState.FLOCK, str(d.get("drone")))
+
+
+def worst_drones(drones: list[dict[str, Any]], k: int) -> list[dict[str, Any]]:
+    """The k drones that most need the operator's eyes, in mission order (a 1000-row table helps nobody)."""
+    order = {id(d): i for i, d in enumerate(drones)}
+    return sorted(sorted(drones, key=_urgency)[:k], key=lambda d: order[id(d)])
+
+
+def render_frame(frame: dict[str, Any], max_rows: int = MAX_ROWS) -> Group:
     thr = frame.get("thresholds") or {}
     m = frame.get("metrics") or {}
     mission = frame.get("mission", "?")
@@ -52,19 +78,22 @@ def render_frame(frame: dict[str, Any]) -> Group:
         str(controller or "?"), "  target ", _fmt_vec(frame.get("target")),
     )
     metrics = Text("  ").join([_metric(r, m.get(r.metric), thr.get(r.threshold, r.default)) for r in METRIC_RULES])
-    table = Table(expand=False, box=None, header_style="bold", pad_edge=False)
+    drones = list(frame.get("drones", []))
+    shown = drones if len(drones) <= max_rows else worst_drones(drones, max_rows)
+    table = Table(expand=False, box=None, header_style="bold", pad_edge=False,
+                  title=None if shown is drones else f"the {len(shown)} drones that most need a look, of {len(drones)}")
     for col, just in (("drone", "left"), ("state", "left"), ("position", "right"), ("set-point", "right"),
                       ("speed", "right"), ("battery", "right"), ("age", "right"), ("link", "left")):
         table.add_column(col, justify=just)  # type: ignore[arg-type]
-    for d in frame.get("drones", []):
+    for d in shown:
         age = d.get("age_s")
         age_txt = Text("—" if age is None else f"{age * 1000:4.0f} ms",
-                       style="red" if age is None or age > 0.3 else "")
+                       style="red" if age is None or age > STALE_S else "")
         vb = d.get("vbat")
         table.add_row(
             str(d.get("drone")), Text(str(d.get("state")), style=STATE_STYLE.get(str(d.get("state")), "")),
             _fmt_vec(d.get("pos")), _fmt_vec(d.get("setpoint")), f"{d.get('speed') or 0.0:4.2f}",
-            Text("—" if vb is None else f"{vb:4.2f} V", style="red" if vb is not None and vb < 3.4 else ""),
+            Text("—" if vb is None else f"{vb:4.2f} V", style="red" if vb is not None and vb < LOW_V else ""),
             age_txt, str(d.get("link", "")),
         )
     events = frame.get("events") or []
@@ -72,4 +101,5 @@ def render_frame(frame: dict[str, Any]) -> Group:
         Text(f"{e['t']:7.2f} s  {e.get('drone') or 'flock'}: {e['kind']} → {e['action']}: {e['reason']}",
              style="yellow") for e in events[-5:]
     ) if events else Text("no safety events", style="dim")
-    return Group(Panel(Group(head, metrics), padding=(0, 1)), table, Panel(ev_text, title="events", padding=(0, 1)))
+    parts = [head, metrics] + ([state_counts(drones)] if shown is not drones else [])
+    return Group(Panel(Group(*parts), padding=(0, 1)), table, Panel(ev_text, title="events", padding=(0, 1)))
