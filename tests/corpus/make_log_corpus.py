@@ -184,6 +184,9 @@ def write(out: Path = OUT) -> dict[str, str]:
         (out / name).write_bytes(raw)
         index[name] = expect
     (out / "index.json").write_text(json.dumps(index, indent=1, sort_keys=True) + "\n")
+    # committed on purpose: the root .gitignore ignores *.mcap
+    (out / ".gitignore").write_text("# the damaged-log corpus is committed on purpose (the root .gitignore ignores "
+                                    "*.mcap)\n!*.mcap\n")
     return index
 
 
