@@ -44,7 +44,8 @@ def may_descend(pos: np.ndarray, waiting: np.ndarray, airborne: np.ndarray,
 def landing_spots(pos: np.ndarray, waiting: np.ndarray, grounded_xy: np.ndarray, airborne: np.ndarray,
                   descending: np.ndarray | None = None, bounds: tuple[np.ndarray, np.ndarray] | None = None,
                   clearance: float = SPOT_CLEARANCE_M, sep: float = SIDESTEP_SEP_M,
-                  layer: float = SIDESTEP_LAYER_M, prefer: np.ndarray | None = None) -> np.ndarray:
+                  layer: float = SIDESTEP_LAYER_M, prefer: np.ndarray | None = None,
+                  everywhere: np.ndarray | None = None) -> np.ndarray:
     """Where each waiting drone should touch down.
 
     Its own xy when that is at least `clearance` from every drone on (or about to reach) the ground;
@@ -54,8 +55,12 @@ def landing_spots(pos: np.ndarray, waiting: np.ndarray, grounded_xy: np.ndarray,
     (xy min, xy max: the fence shrunk by its margin); at least `sep` in xy from every `descending` drone and
     from every other airborne drone within `layer` of its height; and the straight way there keeps `sep`
     (or the distance the two have now, if smaller) from those drones at its height and from the side-steps
-    already granted this tick at that height. With no free point the drone gets NaN and waits where it is
-    (it is not at a clear spot, so it does not descend).
+    already granted this tick at that height. The way also keeps `sep` (or the distance now) from every
+    `descending` drone, whatever its height: a drone coming down passes through the side-stepper's altitude
+    (a loop stall at take-off: a side-step 0.55 m toward a descending neighbour came to 0.122 m in ground
+    truth). Drones marked `everywhere` (lost: height unknown, a cylinder) count as airborne at every height.
+    With no free point the drone gets NaN and waits where it is (it is not at a clear spot, so it does not
+    descend).
 
     Why each part (measured over 66 dense 30-drone landings, docs/safety.md): targets re-chosen every tick
     swung with the moving flock, so two side-stepping drones crossed paths (0.015 m) and a lone drone could
@@ -73,10 +78,11 @@ def landing_spots(pos: np.ndarray, waiting: np.ndarray, grounded_xy: np.ndarray,
     lo = np.asarray(bounds[0], float) if has_bounds else np.zeros(2)
     hi = np.asarray(bounds[1], float) if has_bounds else np.zeros(2)
     pref = np.full((n, 2), np.nan) if prefer is None else np.ascontiguousarray(prefer, dtype=np.float64)
+    every = np.zeros(n, bool) if everywhere is None else np.ascontiguousarray(everywhere, bool)
     spots = pos[:, :2].copy()
     _spots(pos, finite, order, grounded, np.ascontiguousarray(airborne, bool), desc, descending is not None,
-           has_bounds, np.ascontiguousarray(lo), np.ascontiguousarray(hi), _RING, float(clearance), float(sep),
-           float(layer), pref, spots)
+           every, has_bounds, np.ascontiguousarray(lo), np.ascontiguousarray(hi), _RING, float(clearance),
+           float(sep), float(layer), pref, spots)
     return spots
 
 
@@ -106,7 +112,7 @@ def _seg_seg(ax, ay, bx, by, cx, cy, dx, dy):  # pragma: no cover - compiled: di
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bounds, lo, hi, clearance, sep,
+def _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, every, has_bounds, lo, hi, clearance, sep,
           layer, paths, npth):  # pragma: no cover - compiled: may drone i side-step to (cx, cy)?
     for k in range(nt):
         dx, dy = cx - taken[k, 0], cy - taken[k, 1]
@@ -117,15 +123,17 @@ def _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bound
     for j in range(pos.shape[0]):
         if j == i or not finite[j]:
             continue
-        near = airborne[j] and abs(pos[j, 2] - pos[i, 2]) < layer
-        if near or (use_desc and desc[j]):
-            dx, dy = cx - pos[j, 0], cy - pos[j, 1]
-            if not (math.sqrt(dx * dx + dy * dy) >= sep):
-                return False
-            if near:  # the way there too: never closer than sep, or than the two are now
-                now = math.sqrt((pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2)
-                if not (_pt_seg(pos[j, 0], pos[j, 1], pos[i, 0], pos[i, 1], cx, cy) >= min(sep, now)):
-                    return False
+        # at its height (or lost: at any height), or descending through it
+        near = (airborne[j] and abs(pos[j, 2] - pos[i, 2]) < layer) or every[j] or (use_desc and desc[j])
+        if not near:
+            continue
+        dx, dy = cx - pos[j, 0], cy - pos[j, 1]
+        if not (math.sqrt(dx * dx + dy * dy) >= sep):
+            return False
+        # the way there too: never closer than sep, or than the two are now
+        now = math.sqrt((pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2)
+        if not (_pt_seg(pos[j, 0], pos[j, 1], pos[i, 0], pos[i, 1], cx, cy) >= min(sep, now)):
+            return False
     for q in range(npth):  # and clear of the side-steps already granted this tick at this altitude
         j = int(paths[q, 4])
         if abs(pos[j, 2] - pos[i, 2]) >= layer:
@@ -138,9 +146,9 @@ def _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bound
 
 
 @njit("void(float64[:, ::1], boolean[::1], int64[::1], float64[:, ::1], boolean[::1], boolean[::1], boolean, "
-      "boolean, float64[::1], float64[::1], float64[:, ::1], float64, float64, float64, float64[:, ::1], "
-      "float64[:, ::1])", cache=True, nogil=True)  # compiled at import: never in the middle of a landing
-def _spots(pos, finite, order, grounded, airborne, desc, use_desc, has_bounds, lo, hi, ring, clearance, sep,
+      "boolean[::1], boolean, float64[::1], float64[::1], float64[:, ::1], float64, float64, float64, "
+      "float64[:, ::1], float64[:, ::1])", cache=True, nogil=True)  # compiled at import: never mid-landing
+def _spots(pos, finite, order, grounded, airborne, desc, use_desc, every, has_bounds, lo, hi, ring, clearance, sep,
            layer, prefer, spots):  # pragma: no cover - compiled; the waiting drones, lowest first
     taken = np.empty((grounded.shape[0] + order.shape[0], 2))
     nt = grounded.shape[0]
@@ -162,14 +170,14 @@ def _spots(pos, finite, order, grounded, airborne, desc, use_desc, has_bounds, l
         found = False
         cx, cy = prefer[i, 0], prefer[i, 1]
         if math.isfinite(cx) and math.isfinite(cy):  # keep last tick's target while it stays free
-            found = _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bounds, lo, hi,
+            found = _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, every, has_bounds, lo, hi,
                           clearance, sep, layer, paths, npth)
         if not found:
             for radius in _RADII:
                 for r in range(ring.shape[0]):
                     cx, cy = px + radius * ring[r, 0], py + radius * ring[r, 1]
-                    if _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, has_bounds, lo, hi,
-                             clearance, sep, layer, paths, npth):
+                    if _free(cx, cy, i, pos, finite, taken, nt, airborne, desc, use_desc, every, has_bounds, lo,
+                             hi, clearance, sep, layer, paths, npth):
                         found = True
                         break
                 if found:

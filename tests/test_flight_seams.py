@@ -1,6 +1,8 @@
 """The flight loop's public seams: observers, the controller, the tick's named steps, faults that wrap, the LLC.
 
 Every test flies a short hover9 (take-off, flocking on two targets, land: about 8 s simulated, 0.2 s wall).
+The controller comes on at 2.0 s, 0.5 s after the take-off's duration: a drone joins the flock once its
+take-off is confirmed near the commanded height, and at 20 Hz with the LLC's 1 m/s climb that takes ~1.8 s.
 """
 
 from __future__ import annotations
@@ -21,17 +23,17 @@ from cfflock.sim.llc import LLC_MODELS
 
 TIMELINE = [
     {"t": 0.0, "action": "takeoff", "height": 1.2, "duration": 1.5},
-    {"t": 1.5, "action": "enable_controller"},
-    {"t": 1.5, "action": "set_target", "target": [0.0, 0.0, 1.4]},
-    {"t": 2.2, "action": "set_target", "target": [0.3, 0.0, 1.4]},
-    {"t": 3.0, "action": "land", "duration": 1.5},
+    {"t": 2.0, "action": "enable_controller"},
+    {"t": 2.0, "action": "set_target", "target": [0.0, 0.0, 1.4]},
+    {"t": 2.7, "action": "set_target", "target": [0.3, 0.0, 1.4]},
+    {"t": 3.5, "action": "land", "duration": 1.5},
 ]
 STEPS = ["ingest", "states", "timeline", "operator", "safety", "control", "landings", "holds", "keepalive", "measure"]
 
 
 @pytest.fixture
 def mission():
-    return load_mission(HOVER9, overrides={"timeline": TIMELINE, "metrics_window": [1.5, 3.0]})
+    return load_mission(HOVER9, overrides={"timeline": TIMELINE, "metrics_window": [2.0, 3.5]})
 
 
 class Tape(Observer):
@@ -60,11 +62,11 @@ def test_observers_receive_every_ticks_record(mission):
     assert [r["tick"] for r in rows] == list(range(1, res.ticks + 1))
     np.testing.assert_allclose(np.diff([r["t"] for r in rows]), 1 / mission.rate_hz, atol=1e-9)
     assert rows[-1]["t"] == res.mission_time and list(rows[-1]["states"]) == res.final_states
-    assert [rows[k]["phase"] for k in (0, 29, 30, 59, 60)] == ["takeoff", "takeoff", "flock", "flock", "land"]
+    assert [rows[k]["phase"] for k in (0, 39, 40, 69, 70)] == ["takeoff", "takeoff", "flock", "flock", "land"]
     assert sum(r["n_est"] for r in rows) >= 9 * 20 * 7  # 20 Hz per drone for most of the ~8 s
     # the run's verdict numbers are the observed window's: worst values and violation counts
     win = [r["metrics"] for r in rows if r["metrics"]["in_window"]]
-    assert len(win) == 30  # 20 Hz from 1.5 s until the land event at 3.0 s queues the flock
+    assert len(win) == 30  # 20 Hz from 2.0 s until the land event at 3.5 s queues the flock
     assert res.worst["dist_min"] == min(m["dist_min"] for m in win)
     assert res.worst["comp_max"] == max(m["comp_max"] for m in win)
     assert res.violations["dist_thr"] == sum(m["dist_min"] < mission.thresholds.dist_thr for m in win) == 0
@@ -87,8 +89,8 @@ def test_an_injected_controller_is_called_and_its_output_flown(mission):
     res = run_mission(mission, RunOptions(log_dir=None, controller=controller, observers=[tape]))
     assert res.outcome == "completed", res.reason
     flocking = [r for r in tape.rows if r["members"].any()]
-    assert len(calls) == len(flocking) == 30  # every flocking tick, 1.5 s .. 3.0 s (the land tick lands them)
-    assert calls[0][0] == pytest.approx(1.5) and calls[0][1] == list(range(9)) and calls[0][2] == [0.0, 0.0, 1.4]
+    assert len(calls) == len(flocking) == 30  # every flocking tick, 2.0 s .. 3.5 s (the land tick lands them)
+    assert calls[0][0] == pytest.approx(2.0) and calls[0][1] == list(range(9)) and calls[0][2] == [0.0, 0.0, 1.4]
     assert calls[-1][2] == [0.3, 0.0, 1.4]
     ref = run_mission(mission, RunOptions(log_dir=None))
     assert res.worst["dist_min"] != ref.worst["dist_min"]  # the 1 mm changed the flight
@@ -98,7 +100,7 @@ def test_a_wrapped_controller_raising_lands_the_flock(mission):
     inner = mission_controller(mission)
 
     def flaky(t, idx, views, target, obstacles):
-        if t >= 2.0:
+        if t >= 2.5:
             raise RuntimeError("lost the plot")
         return inner(t, idx, views, target, obstacles)
 
@@ -108,9 +110,9 @@ def test_a_wrapped_controller_raising_lands_the_flock(mission):
     assert res.reason == "exception: controller raised RuntimeError: lost the plot"
     assert res.final_states == ["landed"] * 9
     ev = [e for e in res.events if e["kind"] == "exception"]
-    assert ev[0] == {"t": 2.0, "drone": None, "kind": "exception", "action": "land_all",
+    assert ev[0] == {"t": 2.5, "drone": None, "kind": "exception", "action": "land_all",
                      "reason": "controller raised RuntimeError: lost the plot"}
-    after = [r for r in tape.rows if r["t"] >= 2.0]
+    after = [r for r in tape.rows if r["t"] >= 2.5]
     assert not any(r["members"].any() for r in after)  # nobody flocks after the failure
 
 
@@ -127,15 +129,15 @@ def test_the_tick_is_named_steps_and_times_them(mission):
 
 
 def test_loop_stall_is_a_step_at_the_end_of_the_tick(mission):
-    fault = parse_fault_option("loop_stall@2.5:magnitude=0.6")
+    fault = parse_fault_option("loop_stall@3.0:magnitude=0.6")
     run = wire(mission, RunOptions(log_dir=None, faults=[fault]))
     assert [name for name, _ in run.loop.steps] == [*STEPS[:-1], "loop_stall", "measure"]
     tape = Tape()
     res = run_mission(mission, RunOptions(log_dir=None, faults=[fault], observers=[tape]))
-    k = next(i for i, r in enumerate(tape.rows) if r["t"] >= 2.5)
+    k = next(i for i, r in enumerate(tape.rows) if r["t"] >= 3.0)
     stalled, after = tape.rows[k], tape.rows[k + 1]
-    assert stalled["t"] == pytest.approx(2.5) and stalled["missed"] == 0
-    assert after["t"] == pytest.approx(3.1) and after["lag"] == pytest.approx(0.55)  # 0.6 s after the stalled tick
+    assert stalled["t"] == pytest.approx(3.0) and stalled["missed"] == 0
+    assert after["t"] == pytest.approx(3.6) and after["lag"] == pytest.approx(0.55)  # 0.6 s after the stalled tick
     assert after["missed"] == int(after["lag"] // (1 / mission.rate_hz)) >= 10  # the ticks it slept through
     assert res.outcome == "aborted" and res.reason.startswith("overrun: control loop stalled for 0.50 s")
 
@@ -148,10 +150,10 @@ def test_controller_exception_fault_wraps_the_controller(mission):
         calls.append(t)
         return inner(t, idx, views, target, obstacles)
 
-    fault = parse_fault_option("controller_exception@2.0:duration=0.5")
+    fault = parse_fault_option("controller_exception@2.5:duration=0.5")
     res = run_mission(mission, RunOptions(log_dir=None, faults=[fault], controller=counting))
-    assert res.outcome == "aborted" and "InjectedFault: injected controller exception at t = 2.00 s" in res.reason
-    assert calls and max(calls) < 2.0  # the fault raised before the controller it wraps ran
+    assert res.outcome == "aborted" and "InjectedFault: injected controller exception at t = 2.50 s" in res.reason
+    assert calls and max(calls) < 2.5  # the fault raised before the controller it wraps ran
     assert res.final_states == ["landed"] * 9
 
 

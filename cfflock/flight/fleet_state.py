@@ -4,6 +4,12 @@ Estimates come in (`ingest`), the state machine advances on them (`update`), the
 layer's actions move drones (`take_off`, `join_flock`, `apply`), and a landing flock goes down column by
 column through the landing queue (`queue_landing`, `release_landings`), each drone handed over to its
 high-level commander (`land_drone`). Everything here talks to the radio only through `Radio`.
+
+What a drone reports decides its state, not what it was told: a take-off counts once the drone is near the
+commanded height with the supervisor's flying bit set (`takeoff.confirmed`); a landing counts once the
+supervisor says it no longer flies and it is low, or the HL land's duration has passed (an estimate may be
+frozen in the air); a locked supervisor is a drone its firmware stopped. Each such finding that is not a
+plain landing is a journal event, so every drone that does not end `landed` has one with its reason.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ import numpy as np
 from cfflock.flight.journal import Journal
 from cfflock.landing import SPOT_TOLERANCE_M, landing_spots, may_descend
 from cfflock.mission import Mission
-from cfflock.radio.base import SUP_FLYING, SUP_LOCKED, EstimateBatch, LinkState, Radio
+from cfflock.radio.base import SUP_CRASHED, SUP_FLYING, SUP_LOCKED, EstimateBatch, LinkState, Radio
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
 from cfflock.vocab import (
     AIRBORNE_STATES,
@@ -33,6 +39,12 @@ from cfflock.vocab import (
 SPEED_WINDOW_S = 0.5  # the displayed speed is the displacement over at least this long: robust to LPS noise
 NEAR_GROUND_M = 0.35
 SMOOTH_TAU_S = 0.5  # time constant of the smoothed estimates used for landing decisions
+DOWN_Z_M = 0.15  # an estimate this low with the supervisor's flying bit clear: on the ground
+# a take-off is confirmed within max(TAKEOFF_TOL_M, TAKEOFF_TOL_FRAC · height) of the commanded height (LPS z
+# noise is σ ≈ 0.12 m); one not confirmed TAKEOFF_GRACE_S after the take-off's duration is given up
+TAKEOFF_TOL_M = 0.3
+TAKEOFF_TOL_FRAC = 0.25
+TAKEOFF_GRACE_S = 2.0
 
 
 class FleetState:
@@ -66,6 +78,16 @@ class FleetState:
         self._speed_ref_t = np.full(n, -np.inf)
         self._speed_ref_p = self.est.copy()
         self._queue_reason, self._queue_kind = "timeline", "timeline"
+        self.landing_all = False  # a flock-wide landing is under way (the timeline's, or a safety rule's)
+        self.flown = np.zeros(n, bool)  # told to take off (its firmware watchdog may be armed)
+        self.takeoff_z = self.hover[:, 2].copy()  # the commanded take-off height
+        self.takeoff_t = np.full(n, np.inf)  # mission time of the take-off command
+        self.takeoff_end = np.full(n, np.inf)  # ... and by when it must be confirmed
+        self.join_pending = False  # the flock was enabled: drones join as their take-off is confirmed
+        self._goto_s: float | None = None  # the go-to-start's duration, once it was given
+        self.land_t = np.full(n, np.inf)  # mission time of the HL land command
+        self.land_T = np.zeros(n)  # ... and its duration
+        self.lost_t = np.full(n, np.inf)  # mission time the drone was declared lost
 
     def members(self) -> np.ndarray:
         key = tuple(self.state)  # states change a few times per flight; this is asked several times a tick
@@ -124,15 +146,55 @@ class FleetState:
             return  # nothing below can change (the usual flocking tick)
         for i in range(self.n):
             s = st[i]
-            if s in AIRBORNE_STATES and self.sup[i] & SUP_LOCKED and self.est_t[i] > self.t_start:
-                st[i] = ESTOP  # the firmware stopped it (watchdog, e-stop): it is down, motors off
-            elif s == LANDING or s == LOST:
-                flying = bool(self.sup[i] & SUP_FLYING)
-                down = not flying and self.est[i, 2] < 0.15 and self.est_t[i] > self.t_start
-                if down or (self.sup[i] & SUP_LOCKED):
-                    st[i] = LANDED if not self.sup[i] & SUP_LOCKED else ESTOP
-            elif s == TAKEOFF and t > 0 and self.est[i, 2] > 0.5 * self.hover[i, 2]:
-                st[i] = HOVER
+            sup = int(self.sup[i])
+            heard = self.est_t[i] > self.t_start
+            if s in AIRBORNE_STATES and sup & SUP_LOCKED and heard:
+                self._stopped_by_firmware(i, s, sup)
+            elif (s == LANDING or s == LOST) and heard and not sup & SUP_FLYING:
+                low = self.est[i, 2] < DOWN_Z_M
+                if low or (s == LANDING and t >= self.land_t[i] + self.land_T[i]):
+                    st[i] = LANDED
+                    if not low:  # the supervisor and the HL land's duration say down; the estimate does not
+                        frozen = "estimate frozen" if self.safety.estimate_frozen(i) else "estimate off"
+                        self.journal.event("estimate", "landed", f"landed ({frozen}): supervisor not flying "
+                                           f"{t - self.land_t[i]:.1f} s after the HL land, estimate still at "
+                                           f"z {self.est[i, 2]:.2f} m", i)
+            elif s == TAKEOFF and t > 0:
+                self._judge_takeoff(i, t, sup)
+
+    def _stopped_by_firmware(self, i: int, was: DroneState, sup: int) -> None:
+        """A locked supervisor: the firmware cut the motors (emergency-stop or commander watchdog, e-stop)."""
+        self.state[i] = ESTOP
+        why = ("its link was lost, so the keep-alives stopped (emergency-stop watchdog, 1 s)" if was == LOST
+               else "set-points or keep-alives stopped reaching it (firmware watchdog)")
+        fell = "it fell and crashed" if sup & SUP_CRASHED else "it fell"
+        self.journal.event("watchdog", "stopped", f"motors stopped by its firmware while {was}, {fell} "
+                           f"(supervisor locked): {why}", i)
+
+    def _judge_takeoff(self, i: int, t: float, sup: int) -> None:
+        """Confirm a take-off (near the commanded height, flying bit set), or give up on it after the take-off's
+        duration and TAKEOFF_GRACE_S: a drone in the air is landed, one on the ground stays there."""
+        h, z = float(self.takeoff_z[i]), float(self.est[i, 2])
+        flying = bool(sup & SUP_FLYING)
+        if flying and abs(z - h) <= max(TAKEOFF_TOL_M, TAKEOFF_TOL_FRAC * h) and self.est_t[i] > self.t_start:
+            if self.join_pending:
+                self.state[i] = FLOCK
+                self.last_sent[i] = self.hover[i]
+            else:
+                self.state[i] = HOVER
+                if self._goto_s is not None:  # the go-to-start came while it was still climbing
+                    self.radio.go_to(i, self.hover[i], self._goto_s)
+            return
+        if t < self.takeoff_end[i]:
+            return
+        why = (f"take-off not confirmed: estimate z {z:.2f} m (commanded {h:.2f} m), supervisor "
+               f"{'flying' if flying else 'not flying'} {t - self.takeoff_t[i]:.1f} s after the take-off")
+        if flying or z > NEAR_GROUND_M:
+            self.land_drone(i, why, kind="takeoff")
+        else:  # never left the ground: stop its take-off and leave it there
+            self.radio.land(i, 0.0, self.m.spec.safety.land_duration_s)
+            self.state[i] = GROUND
+            self.journal.event("takeoff", "stay_on_ground", why, i)
 
     def snapshot(self, t: float) -> Snapshot:
         """What the safety layer judges; its link states are also what the tick records."""
@@ -142,21 +204,29 @@ class FleetState:
 
     # ------------------------------------------------------------------ the timeline's moves
     def take_off(self, height: float | None, duration: float) -> None:
+        t = self.journal.t
         for i in range(self.n):
-            if self.state[i] == GROUND:
-                self.radio.takeoff(i, height if height is not None else float(self.hover[i, 2]), duration)
+            if self.state[i] == GROUND and not self.flown[i]:
+                h = height if height is not None else float(self.hover[i, 2])
+                self.radio.takeoff(i, h, duration)
                 self.state[i] = TAKEOFF
+                self.flown[i] = True
+                self.takeoff_z[i], self.takeoff_t[i] = h, t
+                self.takeoff_end[i] = t + duration + TAKEOFF_GRACE_S
 
     def go_to_start(self, duration: float) -> None:
+        """Confirmed drones fly to their start; one still climbing goes there once its take-off is confirmed."""
+        self._goto_s = duration
         for i in range(self.n):
-            if self.state[i] in (TAKEOFF, HOVER):
+            if self.state[i] == HOVER:
                 self.radio.go_to(i, self.hover[i], duration)
-                self.state[i] = HOVER
 
     def join_flock(self) -> None:
+        """Confirmed drones join now; one still climbing joins once its take-off is confirmed."""
         self.controller_on = True
+        self.join_pending = True
         for i in range(self.n):
-            if self.state[i] in (TAKEOFF, HOVER):
+            if self.state[i] == HOVER:
                 self.state[i] = FLOCK
                 self.last_sent[i] = self.hover[i]
 
@@ -170,15 +240,25 @@ class FleetState:
                 if act.kind == "estop":
                     self.estop_drone(i, act.reason)
                 elif act.kind == "lost":
-                    if self.state[i] in (FLOCK, HOVER, TAKEOFF, QUEUED):
-                        # still try the HL handover: if packets get through, the drone lands itself
-                        self.land_drone(i, act.reason, kind="link")
-                        self.state[i] = LOST
+                    self._lose(i, act.reason)
                 elif act.drone is None:
                     self.queue_landing(act.reason, act.cause)
                     break
                 else:
                     self.land_drone(i, act.reason, kind=act.cause)
+
+    def _lose(self, i: int, reason: str) -> None:
+        """No word from drone i: it leaves the flock and the landing queue (a cylinder for the others)."""
+        s = self.state[i]
+        if s in (FLOCK, HOVER, TAKEOFF, QUEUED):
+            # still try the HL handover: if packets get through, the drone lands itself
+            self.land_drone(i, reason, kind="link")
+        elif s == LANDING:  # its HL land goes on on board; nobody waits for it
+            self.journal.event("link", "lost", reason + " while landing", i)
+        else:
+            return
+        self.state[i] = LOST
+        self.lost_t[i] = self.journal.t
 
     def land_drone(self, i: int, reason: str, kind: str = "land") -> None:
         """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land."""
@@ -186,8 +266,10 @@ class FleetState:
             return
         if self.state[i] in (FLOCK, LOST, QUEUED):
             self.radio.notify_setpoint_stop(i)
-        self.radio.land(i, 0.0, self.m.spec.safety.land_duration_s if kind != "timeline" else self.land_duration)
+        duration = self.m.spec.safety.land_duration_s if kind != "timeline" else self.land_duration
+        self.radio.land(i, 0.0, duration)
         self.state[i] = LANDING
+        self.land_t[i], self.land_T[i] = self.journal.t, duration
         if kind != "timeline":
             self.journal.event(kind, "land", reason, i)
 
@@ -199,6 +281,7 @@ class FleetState:
     def queue_landing(self, reason: str, kind: str) -> None:
         """Land the whole flock, lowest drone of each column first (cfflock.landing)."""
         self.controller_on = False
+        self.landing_all = True
         for i in range(self.n):
             if self.state[i] in (TAKEOFF, HOVER, FLOCK):
                 if self.state[i] == TAKEOFF and np.all(np.isfinite(self.est[i])):
@@ -217,13 +300,16 @@ class FleetState:
         # drone above as soon as the one below starts descending was tried: pairs came within 0.07 m.)
         pos = self.est_smooth
         landing = np.array([s == LANDING for s in self.state])
+        # a lost drone never holds the queue: it blocks no column, and it is avoided as a cylinder at every
+        # height where it was last seen, which is also where it comes down if its firmware stops it
+        lost = np.array([s == LOST for s in self.state])
         near = landing & (pos[:, 2] < NEAR_GROUND_M)
-        airborne = np.array([s in AIRBORNE_STATES for s in self.state]) & ~near
-        touchdown = np.array([s in FINAL_STATES for s in self.state]) | landing  # where drones come down
+        airborne = np.array([s in AIRBORNE_STATES for s in self.state]) & ~near & ~lost
+        touchdown = np.array([s in FINAL_STATES for s in self.state]) | landing | lost  # where drones come down
         margin = self.m.spec.geofence.margin
         bounds = (self.m.fence_min[:2] + margin, self.m.fence_max[:2] - margin)
         spots = landing_spots(pos, waiting, pos[touchdown, :2], airborne, descending=landing, bounds=bounds,
-                              prefer=np.where(waiting[:, None], self._spot, np.nan))
+                              prefer=np.where(waiting[:, None], self._spot, np.nan), everywhere=lost)
         self._spot = np.where(waiting[:, None], spots, np.nan)
         has_spot = np.all(np.isfinite(spots), axis=1)
         off = np.linalg.norm(spots - pos[:, :2], axis=1)
@@ -262,6 +348,10 @@ class FleetState:
     # ------------------------------------------------------------------ the end
     def all_down(self) -> bool:
         return all(s in FINAL_STATES or s == GROUND for s in self.state)
+
+    def in_the_air(self) -> list[int]:
+        """Drones the ground station still flies or waits for (lost ones excepted)."""
+        return [i for i, s in enumerate(self.state) if s in AIRBORNE_STATES and s != LOST]
 
     def not_down(self) -> str:
         """The drones not (yet) safely on the ground, for a timed-out landing's reason."""

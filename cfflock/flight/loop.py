@@ -20,12 +20,14 @@ from typing import Any
 import numpy as np
 
 from cfflock.clock import Clock
+from cfflock.flight import ending
 from cfflock.flight.control import Controller, SharedViews, Views, mission_controller
 from cfflock.flight.fleet_state import FleetState
 from cfflock.flight.journal import Journal, MessageSink
 from cfflock.flight.observers import MetricsWindow, Observer, TickRecord, measure
 from cfflock.flight.preflight import run_preflight
 from cfflock.flight.result import RunResult, judge
+from cfflock.flight.truth import FlightTruth
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, Radio
 from cfflock.safety.layer import Action, SafetyLayer
@@ -34,7 +36,6 @@ from cfflock.vocab import Phase
 #: one step of a tick: a name (timings, docs) and a function of the mission time
 Step = tuple[str, Callable[[float], None]]
 _NO_ESTIMATES = EstimateBatch.concat([])
-_ENDING = (Phase.LAND, Phase.ABORTED)  # the phases a run may end in
 
 
 class FlightLoop:
@@ -62,12 +63,17 @@ class FlightLoop:
         self.views = views or SharedViews()
         self.window = mission.metrics_window()
         self.metrics = MetricsWindow(mission)
-        self.observers: list[Observer] = [self.metrics, *observers]
+        self.truth = FlightTruth(mission)
+        self.observers: list[Observer] = [self.metrics, self.truth, *observers]
         self.time_steps = time_steps
         self.on_preflight = on_preflight
         self.preflight_report: Any = None
         self.target: np.ndarray | None = None
         self.abort_requested = 0  # 1: land everyone, 2: emergency-stop everyone airborne
+        self.abort_reason: str | None = None  # the first request's, for the verdict
+        self.land_event_run = False  # the timeline's land event came (else an end is early)
+        self.observer_errors: list[str] = []
+        self._abort_source = "Ctrl-C"
         self.t_start = 0.0
         self._timeline: deque[Any] = deque()
         self._batch = _NO_ESTIMATES
@@ -89,9 +95,13 @@ class FlightLoop:
             ("measure", self._measure),
         ]
 
-    def request_abort(self) -> None:
-        """Operator abort: the first request lands everyone, the second emergency-stops the airborne."""
-        self.abort_requested += 1
+    def request_abort(self, source: str = "Ctrl-C", escalate: bool = True) -> None:
+        """Operator abort: the first request lands everyone, the second emergency-stops the airborne.
+        `escalate=False` (SIGTERM, SIGHUP: a service stop or a closed SSH session) only ever lands."""
+        if self.abort_reason is None:
+            self.abort_reason = "operator abort" if source == "Ctrl-C" else f"operator abort ({source})"
+            self._abort_source = source
+        self.abort_requested = self.abort_requested + 1 if escalate else max(self.abort_requested, 1)
 
     # ------------------------------------------------------------------ the steps
     def _ingest(self, t: float) -> None:
@@ -101,7 +111,8 @@ class FlightLoop:
     def _run_timeline(self, t: float) -> None:
         while self._timeline and self._timeline[0].t <= t + 1e-9:
             ev = self._timeline.popleft()
-            if self.abort_requested == 0 and self.journal.phase != Phase.ABORTED:
+            # a flock-wide landing (abort, safety rule, the land event) ends the timeline
+            if self.abort_requested == 0 and self.journal.phase != Phase.ABORTED and not self.fleet.landing_all:
                 self._run_event(ev)
 
     def _run_event(self, ev: Any) -> None:
@@ -118,13 +129,14 @@ class FlightLoop:
             self.target = np.array(ev.target, float)
             journal.note(1, f"flock target {list(ev.target)}")
         elif a == "land":
+            self.land_event_run = True
             journal.set_phase(Phase.LAND)
             fleet.land_duration = ev.duration
             fleet.queue_landing("timeline", "timeline")
 
     def _operator_abort(self, t: float) -> None:
         if self.abort_requested and self.journal.phase != Phase.ABORTED:
-            self.journal.event("abort", "land_all", "operator abort (Ctrl-C)")
+            self.journal.event("abort", "land_all", f"operator abort ({self._abort_source})")
             self.fleet.queue_landing("operator abort", "abort")
             self.journal.set_phase(Phase.ABORTED, "operator abort")
         if self.abort_requested >= 2:
@@ -133,10 +145,15 @@ class FlightLoop:
     def _safety(self, t: float) -> None:
         actions = self.safety.check(self.fleet.snapshot(t))
         if actions:
-            self.fleet.apply(actions)
-            if any(a.drone is None for a in actions) and self.journal.phase == Phase.FLOCK:
-                self.fleet.controller_on = False
-                self.journal.set_phase(Phase.LAND, actions[0].reason)
+            self._apply(actions)
+
+    def _apply(self, actions: list[Action]) -> None:
+        """Safety actions; a flock-wide one also ends the flocking phase (in any phase but an abort)."""
+        self.fleet.apply(actions)
+        flock_wide = [a for a in actions if a.drone is None]
+        if flock_wide and self.journal.phase not in (Phase.ABORTED, Phase.LAND):
+            self.fleet.controller_on = False
+            self.journal.set_phase(Phase.LAND, flock_wide[0].reason)
 
     def _control(self, t: float) -> None:
         f = self.fleet
@@ -157,7 +174,7 @@ class FlightLoop:
                     views = views[np.ix_(idx, idx)] if views.ndim == 3 else views[idx]
                 f.raw[idx] = self.controller(t, idx, views, self.target, obstacles)
             except Exception as exc:  # any controller failure lands the flock, it never crashes the loop
-                f.apply([Action("land", None, f"controller raised {type(exc).__name__}: {exc}", "exception")])
+                self._apply([Action("land", None, f"controller raised {type(exc).__name__}: {exc}", "exception")])
                 return
         sent, evs = self.safety.filter(t, idx, f.raw[idx], f.est[idx], f.last_sent[idx])
         for i_local, kind, reason in evs:
@@ -168,7 +185,7 @@ class FlightLoop:
         self.radio.send_positions(idx, sent)
 
     def _keepalive(self, t: float) -> None:
-        for i in self.safety.keepalives_due(t, self.fleet.state):
+        for i in self.safety.keepalives_due(t, self.fleet.state, self.fleet.flown):
             self.radio.keepalive(i)
 
     def _measure(self, t: float) -> None:
@@ -178,13 +195,11 @@ class FlightLoop:
         self._metrics_now = measure(t, pos, self.m.obstacles, self.window, mem)
 
     # ------------------------------------------------------------------ the schedule
-    def _done(self, t: float) -> tuple[bool, str]:
-        if self.fleet.all_down() and self.journal.phase in _ENDING:
-            return True, ""
-        waves = max(4.0, float(self.n))  # room for staggered landing waves: a column may hold many drones
-        if t > self.m.end_time + 15.0 + waves * max(self.m.spec.safety.land_duration_s, self.fleet.land_duration):
-            return True, "landing timed out: " + self.fleet.not_down()
-        return False, ""
+    def _done(self, t: float) -> tuple[bool, bool]:
+        """(over, timed out): see `cfflock.flight.ending`."""
+        if ending.over(self.fleet, self.journal, t):
+            return True, False
+        return t > ending.deadline(self.m, self.fleet), t > ending.deadline(self.m, self.fleet)
 
     def _tick(self, t: float) -> dict[str, float] | None:
         if not self.time_steps:
@@ -216,6 +231,7 @@ class FlightLoop:
         if reason is not None:
             self.journal.set_phase(Phase.ABORTED, reason)
             self.journal.event("preflight", "no_go", reason)
+            ending.account(self.fleet, self.journal, False, no_go=reason)
             return self._result("aborted", f"preflight: {reason}", 0, 0, 0, wall0, [])
         # everything built so far (mission, radio, cflib, numba) lives for the whole flight: move it out of
         # the collector's reach so a full collection mid-flight scans only what the flight itself allocates
@@ -227,7 +243,7 @@ class FlightLoop:
         self._timeline = deque(self.m.timeline)
         k = ticks = missed = late = 0
         lateness: list[float] = []
-        outcome, why = "completed", ""
+        outcome, why, timed_out = "completed", "", False
         try:
             while True:
                 sched = self.t_start + k * period
@@ -246,13 +262,11 @@ class FlightLoop:
                 tick0 = time.perf_counter()
                 step_s = self._tick(t)
                 ticks += 1
-                rec = self._record(ticks, t, lag, time.perf_counter() - tick0, missed, late, step_s)
-                for ob in self.observers:
-                    ob.on_tick(rec)
-                done, why_done = self._done(t)
+                self._notify(self._record(ticks, t, lag, time.perf_counter() - tick0, missed, late, step_s))
+                done, timed_out = self._done(t)
                 if done:
-                    if why_done:
-                        outcome, why = "aborted", why_done
+                    if timed_out:
+                        outcome, why = "aborted", "landing timed out: " + self.fleet.not_down()
                     break
                 k += 1
         except Exception as exc:  # a bug in the loop itself: bring everyone down, then report
@@ -260,9 +274,27 @@ class FlightLoop:
             self.fleet.land_all_now("flight loop exception", "exception")
             outcome, why = "aborted", f"flight loop exception: {type(exc).__name__}: {exc}"
         gc.unfreeze()
+        ending.account(self.fleet, self.journal, timed_out)
         if outcome == "completed":
-            outcome, why = judge(self.journal.events, self.fleet.state, self.fleet.ids, bool(self.abort_requested))
+            early = None if self.land_event_run or self.fleet.landing_all else self._land_event()
+            outcome, why = judge(self.journal.events, self.fleet.state, self.fleet.ids, self.abort_reason, early)
+        ending.end_phase(self.fleet, self.journal, timed_out)
         return self._result(outcome, why, ticks, missed, late, wall0, lateness)
+
+    def _land_event(self) -> str:
+        lands = [ev.t for ev in self.m.timeline if ev.action == "land"]
+        return f"the land event at {lands[0]:g} s" if lands else "a land event (the timeline has none)"
+
+    def _notify(self, rec: TickRecord) -> None:
+        """Every observer sees the tick; one that raises (a dashboard on a closed terminal) is dropped with a
+        log line, and the flight goes on: landing is never left to whether a display works."""
+        for ob in self.observers:
+            try:
+                ob.on_tick(rec)
+            except Exception as exc:  # noqa: BLE001 - see the docstring
+                self.observers = [o for o in self.observers if o is not ob]
+                self.observer_errors.append(f"{type(ob).__name__}: {type(exc).__name__}: {exc}")
+                self.journal.note(4, f"observer {self.observer_errors[-1]} (dropped; the flight goes on)")
 
     def _result(self, outcome: str, why: str, ticks: int, missed: int, late: int, wall0: float,
                 lateness: list[float]) -> RunResult:
@@ -273,5 +305,6 @@ class FlightLoop:
             worst=self.metrics.worst, violations=self.metrics.violations,
             final_states=[s.value for s in self.fleet.state], events=self.journal.events,
             lateness_p50=float(np.percentile(lat, 50)), lateness_p99=float(np.percentile(lat, 99)),
+            flight=self.truth.to_json(),
         )
 

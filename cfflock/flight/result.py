@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from cfflock.vocab import ESTOP, METRIC_RULES, DroneState
+from cfflock.vocab import ESTOP, LOST, METRIC_RULES, DroneState
 
 
 @dataclass
@@ -27,6 +27,7 @@ class RunResult:
     lateness_p99: float = 0.0
     log_path: str | None = None
     log_complete: bool = True
+    flight: dict[str, Any] = field(default_factory=dict)  # whole-flight truth (cfflock.flight.truth)
 
     @property
     def realtime_factor(self) -> float:
@@ -49,6 +50,7 @@ class RunResult:
             "final_states": self.final_states,
             "log": self.log_path,
             "log_complete": self.log_complete,
+            **self.flight,
         }
 
 
@@ -56,18 +58,28 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def judge(events: list[dict[str, Any]], states: list[DroneState], ids: list[str],
-          operator_abort: bool) -> tuple[str, str]:
-    """A run is aborted if the operator aborted, anything was emergency-stopped or the flock was landed
-    early; it completed (with a note) if only single drones were landed by a safety rule."""
+def judge(events: list[dict[str, Any]], states: list[DroneState], ids: list[str], abort: str | None,
+          early: str | None = None) -> tuple[str, str]:
+    """A run is aborted if a drone was emergency-stopped (by the ground station or its firmware) or lost, if
+    the operator aborted (`abort`: the reason), if the flock was landed early by a safety rule, or if every
+    drone came down before the timeline's land event (`early`: that event, e.g. single battery landings of
+    every drone); it completed (with a note) if only single drones were landed by a safety rule or did not
+    take off."""
     landings = [e for e in events if e["action"] in ("land", "land_all", "emergency_stop", "no_go")]
-    if any(s == ESTOP for s in states):
-        return "aborted", "emergency stop: " + ", ".join(ids[i] for i, s in enumerate(states) if s == ESTOP)
-    if operator_abort:
-        return "aborted", "operator abort"
+    stopped = [ids[i] for i, s in enumerate(states) if s == ESTOP]
+    lost = [ids[i] for i, s in enumerate(states) if s == LOST]
+    if stopped or lost:
+        return "aborted", "; ".join(f"{what}: {', '.join(who)}" for what, who in
+                                    (("emergency stop", stopped), ("lost", lost)) if who)
+    if abort:
+        return "aborted", abort
     flock_wide = [e for e in landings if e["drone"] is None]
     if flock_wide:
         return "aborted", f"{flock_wide[0]['kind']}: {flock_wide[0]['reason']}"
-    if landings:
-        return "completed", "safety landed " + "; ".join(f"{e['drone']} ({e['kind']})" for e in landings)
+    notes = [f"{e['drone']} ({e['kind']})" for e in landings]
+    if early:
+        return "aborted", f"every drone down before {early}" + (": safety landed " + "; ".join(notes) if notes else "")
+    stayed = [f"{e['drone']} did not take off" for e in events if e["action"] == "stay_on_ground" and e["drone"]]
+    if landings or stayed:
+        return "completed", "; ".join(([("safety landed " + "; ".join(notes))] if notes else []) + stayed)
     return "completed", ""

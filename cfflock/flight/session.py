@@ -102,15 +102,33 @@ def wire(mission: Mission, opts: RunOptions) -> Run:
     return Run(loop, radio, clock, injector, rec)
 
 
+#: the signals that land the flock: Ctrl-C (a second one emergency-stops the airborne), and the ways a ground
+#: station is usually stopped, which only ever land: a service stop (SIGTERM) and a closed terminal (SIGHUP).
+#: Left to their default they kill the process, and 1 s later the dead-man switch drops every drone.
+ABORT_SIGNALS = {"SIGINT": "Ctrl-C", "SIGTERM": "SIGTERM", "SIGHUP": "SIGHUP"}
+
+
+def _abort_on_signals(loop: FlightLoop) -> dict[int, Any]:
+    """Route ABORT_SIGNALS to `loop.request_abort`; returns the handlers they replaced."""
+    old: dict[int, Any] = {}
+    for name, source in ABORT_SIGNALS.items():
+        signum = getattr(signal, name, None)
+        if signum is None:  # SIGHUP does not exist on Windows
+            continue
+
+        def on_signal(num: int, frame: Any, source: str = source) -> None:
+            loop.request_abort(source, escalate=source == "Ctrl-C")
+
+        old[signum] = signal.signal(signum, on_signal)
+    return old
+
+
 def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
     run = wire(mission, opts)
     loop, radio, rec = run.loop, run.radio, run.recorder
-    old_handler = None
+    old_handlers: dict[int, Any] = {}
     if opts.handle_sigint and threading.current_thread() is threading.main_thread():
-        def on_sigint(signum: int, frame: Any) -> None:
-            loop.request_abort()
-
-        old_handler = signal.signal(signal.SIGINT, on_sigint)
+        old_handlers = _abort_on_signals(loop)
     if opts.mode != "sim":
         sys.setswitchinterval(0.0005)  # the loop thread gets the GIL back quickly from the recorder
     result: RunResult | None = None
@@ -118,8 +136,8 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
         result = loop.run()
         return result
     finally:
-        if old_handler is not None:
-            signal.signal(signal.SIGINT, old_handler)
+        for signum, handler in old_handlers.items():
+            signal.signal(signum, handler)
         try:
             radio.close()
         except Exception:  # noqa: BLE001 - closing must never hide the run's outcome

@@ -19,7 +19,7 @@ import numpy as np
 
 from cfflock.radio.base import SUP_CAN_FLY, SUP_LOCKED, LinkState
 from cfflock.safety import rules
-from cfflock.vocab import AIRBORNE_STATES, CONTROLLED_STATES, LANDED, LANDING, LOST, DroneState
+from cfflock.vocab import AIRBORNE_STATES, CONTROLLED_STATES, GROUND, LANDED, LANDING, LOST, DroneState
 
 if TYPE_CHECKING:
     from cfflock.mission import Mission
@@ -27,6 +27,10 @@ if TYPE_CHECKING:
 INVALID_HOLD_S = 0.3  # estimates rejected for this long → the drone is landed
 JUMP_MARGIN_M = 0.35  # noise allowance on top of max_speed·dt before an estimate counts as a jump
 FENCE_HOLD_S = 0.15  # outside the fence for this long (a few estimates) → land; one outlier is not a breach
+# below the floor (the ground) and nowhere else outside for this long → land. Longer than FENCE_HOLD_S because
+# LPS z noise near the ground is correlated over ~0.3 s (2 of 20 hover9 seeds read 0.3 m under the floor for
+# 0.15 s at take-off) and the ground itself stops a drone there; a drifting estimator still trips it
+FLOOR_HOLD_S = 1.0
 
 
 _REJECTED_BECAUSE = {
@@ -84,7 +88,8 @@ class SafetyLayer:
         self._reason = [""] * n
         self._overrun_s = 0.0
         self._next_keepalive = 0.0
-        self._done: set[tuple[str, int | None]] = set()
+        self._done: set[tuple[str, int | None, int]] = set()
+        self._episode = np.zeros(n, dtype=np.int64)  # link losses so far, per drone
         self.t_offset = 0.0
         self.rejected_total = 0
         self._states_key: tuple[DroneState, ...] | None = None
@@ -117,12 +122,15 @@ class SafetyLayer:
         self._overrun_s = max(self._overrun_s, seconds)
 
     # ----------------------------------------------------------------- per-tick decisions
-    def _state_masks(self, states: list[DroneState]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(controlled, airborne, lost) masks; states change a few times per flight, so they are cached."""
+    def _state_masks(self, states: list[DroneState]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(controlled, link watched, airborne, lost) masks; states change a few times per flight, so they are
+        cached. A landing drone's link is watched too: a drone that goes silent while it lands is lost (a
+        cylinder for the others, never a drone the landing queue or the end of the flight waits for)."""
         key = tuple(states)
         if key != self._states_key:
             self._states_key = key
-            self._state_cache = (np.array([st in CONTROLLED_STATES for st in key], bool),
+            ctrl = np.array([st in CONTROLLED_STATES for st in key], bool)
+            self._state_cache = (ctrl, ctrl | np.array([st == LANDING for st in key], bool),
                                  np.array([st in AIRBORNE_STATES for st in key], bool),
                                  np.array([st == LOST for st in key], bool))
         return self._state_cache
@@ -138,11 +146,11 @@ class SafetyLayer:
     def check(self, s: Snapshot) -> list[Action]:
         out: list[Action] = []
         now = s.t + self.t_offset
-        ctrl, air, was_lost = self._state_masks(s.states)
+        ctrl, watch, air, was_lost = self._state_masks(s.states)
         link_down, link_up = self._link_masks(s.links)
 
-        def once(kind: str, drone: int | None, reason: str, cause: str) -> None:
-            key = (cause, drone)
+        def once(kind: str, drone: int | None, reason: str, cause: str, episode: int = 0) -> None:
+            key = (cause, drone, episode)
             if key not in self._done:
                 self._done.add(key)
                 out.append(Action(kind, drone, reason, cause))
@@ -159,7 +167,8 @@ class SafetyLayer:
             self._invalid_since, self._frozen_since, (self._out_since, self._low_since, self._crit_since),
             link_timeout=self.cfg.link_timeout_s, invalid_hold=INVALID_HOLD_S, fence_lo=self.m.fence_min - tol,
             fence_hi=self.m.fence_max + tol, fence_hold=FENCE_HOLD_S, land_v=self.cfg.battery_land_v,
-            crit_v=self.cfg.battery_critical_v, sustain=self.cfg.battery_sustain_s)
+            crit_v=self.cfg.battery_critical_v, sustain=self.cfg.battery_sustain_s, watch=watch,
+            floor_hold=FLOOR_HOLD_S)
         if not anything:  # the usual tick
             return out
 
@@ -171,11 +180,14 @@ class SafetyLayer:
             link = s.links[i].value
             why = f"link {link}" if s.links[i] is not LinkState.UP else (
                 f"no estimate for {age[i]:.2f} s (timeout {self.cfg.link_timeout_s} s)")
-            once("lost", int(i), why, "link")
+            once("lost", int(i), why, "link", int(self._episode[i]))
 
-        # a lost drone that is heard again is landed through the HL commander (it held its last set-point)
+        # a lost drone that is heard again is landed through the HL commander (it held its last set-point);
+        # it may be lost again later (a new episode)
         for i in _each(has(rules.BACK)):
-            once("land", int(i), f"link back after a loss; landing (last packet {age[i]:.2f} s ago)", "link_back")
+            once("land", int(i), f"link back after a loss; landing (last packet {age[i]:.2f} s ago)", "link_back",
+                 int(self._episode[i]))
+            self._episode[i] += 1
 
         invalid = has(rules.INVALID)
         for i in _each(invalid & ~lost):
@@ -227,14 +239,20 @@ class SafetyLayer:
         self._filtering = bool(self._held.any() or self._short.any() or self._clamp.any())
         return sp, events
 
-    def keepalives_due(self, t: float, states: list[DroneState]) -> list[int]:
-        """The emergency-stop watchdog keep-alive, sent by the safety layer, not the controller."""
+    def estimate_frozen(self, i: int) -> bool:
+        """Drone i's estimate repeats bit for bit now (the frozen-estimate timer runs)."""
+        return bool(np.isfinite(self._frozen_since[i]))
+
+    def keepalives_due(self, t: float, states: list[DroneState], also: np.ndarray | None = None) -> list[int]:
+        """The emergency-stop watchdog keep-alive, sent by the safety layer, not the controller; `also` marks
+        drones on the ground that were told to take off (their watchdog may be armed)."""
         if not self.cfg.watchdog or t + 1e-9 < self._next_keepalive:
             return []
         period = 1.0 / self.cfg.keepalive_hz  # a fixed schedule: no drift from float steps or late ticks
         self._next_keepalive = max(self._next_keepalive + period, t + 0.5 * period)
         # landed drones too: once armed, the firmware watchdog would lock them on the ground 1 s after landing
-        return [i for i, st in enumerate(states) if st in AIRBORNE_STATES or st == LANDED]
+        return [i for i, st in enumerate(states)
+                if st in AIRBORNE_STATES or st == LANDED or (also is not None and also[i] and st == GROUND)]
 
     def obstacles_with_gaps(self, obstacles: np.ndarray, states: list[DroneState], est: np.ndarray) -> np.ndarray:
         gone = [i for i, st in enumerate(states) if st in (LANDING, LOST)]

@@ -190,19 +190,19 @@ LOST, BACK, INVALID, FROZEN, OUTSIDE, LOW, CRITICAL = 1, 2, 4, 8, 16, 32, 64
 _V, _B = "float64[::1]", "boolean[::1]"
 
 
-@njit(f"boolean(float64, {_R}, {_V}, {_V}, {_V}, {_B}, {_B}, {_B}, {_B}, {_B}, {_V}, {_V}, {_V}, {_V}, {_V}, "
-      f"float64, float64, {_V}, {_V}, float64, float64, float64, float64, float64, int64[::1], {_V})",
+@njit(f"boolean(float64, {_R}, {_V}, {_V}, {_V}, {_B}, {_B}, {_B}, {_B}, {_B}, {_B}, {_V}, {_V}, {_V}, {_V}, "
+      f"{_V}, float64, float64, {_V}, {_V}, float64, float64, float64, float64, float64, float64, int64[::1], {_V})",
       cache=True, nogil=True)
-def _tick(now, est, est_t, heard_t, vbat, ctrl, air, was_lost, link_down, link_up, invalid_since, frozen_since,
-          out_since, low_since, crit_since, link_timeout, invalid_hold, lo, hi, fence_hold, land_v, crit_v,
-          sustain, crit_sustain, flags, age):  # pragma: no cover - compiled
+def _tick(now, est, est_t, heard_t, vbat, ctrl, watch, air, was_lost, link_down, link_up, invalid_since,
+          frozen_since, out_since, low_since, crit_since, link_timeout, invalid_hold, lo, hi, fence_hold, floor_hold,
+          land_v, crit_v, sustain, crit_sustain, flags, age):  # pragma: no cover - compiled
     anything = False
     for i in range(est.shape[0]):
         f = 0
         a = now - max(est_t[i], heard_t[i])
         age[i] = a
         stale = not (a <= link_timeout)  # never heard (NaN/inf) counts as stale
-        if (stale or link_down[i]) and ctrl[i]:
+        if (stale or link_down[i]) and watch[i]:
             f |= 1
         if was_lost[i] and not stale and link_up[i]:
             f |= 2
@@ -210,12 +210,13 @@ def _tick(now, est, est_t, heard_t, vbat, ctrl, air, was_lost, link_down, link_u
             f |= 4
         if ctrl[i] and math.isfinite(frozen_since[i]) and now - frozen_since[i] >= invalid_hold:
             f |= 8
-        inside = True
+        walls = True  # inside every face but the floor
         for c in range(3):
-            inside = inside and (est[i, c] >= lo[c]) and (est[i, c] <= hi[c])
+            walls = walls and (est[i, c] >= lo[c] or c == 2) and (est[i, c] <= hi[c])
+        inside = walls and est[i, 2] >= lo[2]
         # debounced conditions: the start time is kept while the condition holds, reset when it does not
         out_since[i] = min(out_since[i], now) if not inside else math.inf
-        if not inside and now - out_since[i] >= fence_hold:
+        if not inside and now - out_since[i] >= (floor_hold if walls else fence_hold):
             f |= 16
         vb = vbat[i] if math.isfinite(vbat[i]) else math.inf
         low = vb < land_v
@@ -236,10 +237,16 @@ def tick_decisions(now: float, est: np.ndarray, est_t: np.ndarray, heard_t: np.n
                    link_up: np.ndarray, invalid_since: np.ndarray, frozen_since: np.ndarray,
                    timers: tuple[np.ndarray, np.ndarray, np.ndarray], *, link_timeout: float, invalid_hold: float,
                    fence_lo: np.ndarray, fence_hi: np.ndarray, fence_hold: float, land_v: float, crit_v: float,
-                   sustain: float) -> tuple[bool, np.ndarray, np.ndarray]:
+                   sustain: float, watch: np.ndarray | None = None,
+                   floor_hold: float | None = None) -> tuple[bool, np.ndarray, np.ndarray]:
     """Every per-drone condition of one tick in one pass: a stale link (no packet for `link_timeout`, never
-    heard counts), `outside_fence` and the debounced fence and battery conditions, applied to the flock's
-    state (fence bounds already widened by the tolerance). The tests hold it to the composed numpy rules.
+    heard counts) of a `watch`ed drone (default: the controlled ones), `outside_fence` and the debounced fence
+    and battery conditions, applied to the flock's state (fence bounds already widened by the tolerance).
+    The tests hold it to the composed numpy rules.
+
+    The floor is debounced for `floor_hold` (default `fence_hold`) when it is the only face crossed: the
+    floor is the ground, which no drone flies through, so an estimate below it is positioning noise near the
+    ground (LPS noise is correlated over ~0.3 s) or a broken estimator, never a drone leaving the volume.
 
     `timers` = (outside, battery low, battery critical) start times, updated in place. Returns
     (anything set, flags (n,) of the bits above, age of the last packet heard (n,)).
@@ -247,10 +254,12 @@ def tick_decisions(now: float, est: np.ndarray, est_t: np.ndarray, heard_t: np.n
     n = len(est)
     flags, age = np.empty(n, np.int64), np.empty(n)
     out_since, low_since, crit_since = timers
-    anything = _tick(float(now), est, est_t, heard_t, vbat, ctrl, air, was_lost, link_down, link_up,
+    watch = ctrl if watch is None else watch
+    floor_hold = fence_hold if floor_hold is None else floor_hold
+    anything = _tick(float(now), est, est_t, heard_t, vbat, ctrl, watch, air, was_lost, link_down, link_up,
                      invalid_since, frozen_since, out_since, low_since, crit_since, float(link_timeout),
-                     float(invalid_hold), _vec3(fence_lo), _vec3(fence_hi), float(fence_hold), float(land_v),
-                     float(crit_v), float(sustain), min(1.0, float(sustain)), flags, age)
+                     float(invalid_hold), _vec3(fence_lo), _vec3(fence_hi), float(fence_hold), float(floor_hold),
+                     float(land_v), float(crit_v), float(sustain), min(1.0, float(sustain)), flags, age)
     return bool(anything), flags, age
 
 
