@@ -31,6 +31,20 @@ def over(fleet: FleetState, journal: Journal, t: float) -> bool:
     return all(t - fleet.lost_t[i] >= LOST_GRACE_S for i, s in enumerate(fleet.state) if s == LOST)
 
 
+def check(mission: Mission, fleet: FleetState, journal: Journal, t: float) -> tuple[bool, bool]:
+    """(over, timed out) at mission time `t`."""
+    if over(fleet, journal, t):
+        return True, False
+    late = t > deadline(mission, fleet)
+    return late, late
+
+
+def land_event(mission: Mission) -> str:
+    """The timeline's land event, as the verdict of a flight that ended before it names it."""
+    lands = [ev.t for ev in mission.timeline if ev.action == "land"]
+    return f"the land event at {lands[0]:g} s" if lands else "a land event (the timeline has none)"
+
+
 def deadline(mission: Mission, fleet: FleetState) -> float:
     """Mission time after which a landing that has not brought everyone down is given up."""
     waves = max(4.0, float(mission.n))  # room for staggered landing waves: a column may hold many drones

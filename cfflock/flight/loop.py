@@ -195,12 +195,6 @@ class FlightLoop:
         self._metrics_now = measure(t, pos, self.m.obstacles, self.window, mem)
 
     # ------------------------------------------------------------------ the schedule
-    def _done(self, t: float) -> tuple[bool, bool]:
-        """(over, timed out): see `cfflock.flight.ending`."""
-        if ending.over(self.fleet, self.journal, t):
-            return True, False
-        return t > ending.deadline(self.m, self.fleet), t > ending.deadline(self.m, self.fleet)
-
     def _tick(self, t: float) -> dict[str, float] | None:
         if not self.time_steps:
             for _, step in self.steps:
@@ -263,7 +257,7 @@ class FlightLoop:
                 step_s = self._tick(t)
                 ticks += 1
                 self._notify(self._record(ticks, t, lag, time.perf_counter() - tick0, missed, late, step_s))
-                done, timed_out = self._done(t)
+                done, timed_out = ending.check(self.m, self.fleet, self.journal, t)
                 if done:
                     if timed_out:
                         outcome, why = "aborted", "landing timed out: " + self.fleet.not_down()
@@ -276,14 +270,10 @@ class FlightLoop:
         gc.unfreeze()
         ending.account(self.fleet, self.journal, timed_out)
         if outcome == "completed":
-            early = None if self.land_event_run or self.fleet.landing_all else self._land_event()
+            early = None if self.land_event_run or self.fleet.landing_all else ending.land_event(self.m)
             outcome, why = judge(self.journal.events, self.fleet.state, self.fleet.ids, self.abort_reason, early)
         ending.end_phase(self.fleet, self.journal, timed_out)
         return self._result(outcome, why, ticks, missed, late, wall0, lateness)
-
-    def _land_event(self) -> str:
-        lands = [ev.t for ev in self.m.timeline if ev.action == "land"]
-        return f"the land event at {lands[0]:g} s" if lands else "a land event (the timeline has none)"
 
     def _notify(self, rec: TickRecord) -> None:
         """Every observer sees the tick; one that raises (a dashboard on a closed terminal) is dropped with a

@@ -94,6 +94,10 @@ def wire(mission: Mission, opts: RunOptions) -> Run:
         sink = RecorderSink(rec, mission, opts.record_every)
         sink.log_mission(opts.mode)
         observers.append(sink)
+        if isinstance(clock, SimClock):
+            from cfflock.flight.pacing import RecorderPacing
+
+            observers.append(RecorderPacing(rec))
     if opts.on_frame is not None:
         observers.append(FrameSink(opts.on_frame, mission))
     loop = FlightLoop(mission, radio, clock, controller=controller, views=views,
