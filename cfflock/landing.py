@@ -191,3 +191,59 @@ def _spots(pos, finite, order, grounded, airborne, desc, use_desc, every, has_bo
             npth += 1
         else:
             spots[i, 0] = spots[i, 1] = np.nan  # no clear spot yet: hold and wait
+
+
+KEEP_APART_M = 0.45  # queued drones closer than this (3-D) to an airborne drone are pushed apart
+KEEP_APART_FLOOR_M = 0.5  # ... never below this height (or their held height, if lower)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _finite_row(a, i):  # pragma: no cover - compiled
+    return math.isfinite(a[i, 0]) and math.isfinite(a[i, 1]) and math.isfinite(a[i, 2])
+
+
+@njit("void(float64[:, ::1], float64[:, ::1], boolean[::1], boolean[::1], float64, float64, float64[:, ::1])",
+      cache=True, nogil=True)
+def _keep_apart(pos, hold, active, others, radius, floor, out):  # pragma: no cover - compiled
+    n = pos.shape[0]
+    for i in range(n):
+        out[i, 0], out[i, 1], out[i, 2] = hold[i, 0], hold[i, 1], hold[i, 2]
+        if not active[i] or not _finite_row(pos, i) or not _finite_row(hold, i):
+            continue
+        px = py = pz = 0.0
+        for j in range(n):
+            if j == i or not others[j] or not _finite_row(pos, j):
+                continue
+            dx, dy, dz = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if d < radius:
+                if d > 1e-9:
+                    k = (radius - d) / d
+                    px, py, pz = px + k * dx, py + k * dy, pz + k * dz
+                else:  # on top of each other: the higher index goes up
+                    pz = pz + (radius if i > j else -radius)
+        m = math.sqrt(px * px + py * py + pz * pz)
+        if m > radius:
+            px, py, pz = px * radius / m, py * radius / m, pz * radius / m
+        out[i, 0], out[i, 1] = hold[i, 0] + px, hold[i, 1] + py
+        out[i, 2] = max(hold[i, 2] + pz, min(hold[i, 2], floor))
+
+
+
+def keep_apart(pos: np.ndarray, hold: np.ndarray, active: np.ndarray, others: np.ndarray,
+               radius: float = KEEP_APART_M, floor: float = KEEP_APART_FLOOR_M) -> np.ndarray:
+    """Held set-points of the `active` (queued) drones, each pushed away from every drone of `others` (the
+    airborne: queued, side-stepping, descending) closer than `radius` in 3-D, by `radius − d` along the line
+    between them (summed, at most `radius` long), and never below `floor` (or the held height if lower).
+
+    Why (docs/safety.md): a queued drone used to hold its last flock set-point, which SPC puts up to N·ε
+    (0.9 m) from the drone, so two queued drones still closed in on each other (0.16 m in ground truth)
+    while nobody steered them: SPC's separation term no longer applied once they left the flock. This is
+    that term for drones waiting to land: a spring with the hold as its rest point, so two drones whose
+    holds coincide settle 2/3 `radius` apart. Drones not active keep their hold (rows copied)."""
+    pos = np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3)
+    hold = np.ascontiguousarray(hold, dtype=np.float64).reshape(-1, 3)
+    out = np.empty_like(hold)
+    _keep_apart(pos, hold, np.ascontiguousarray(active, bool), np.ascontiguousarray(others, bool), float(radius),
+                float(floor), out)
+    return out

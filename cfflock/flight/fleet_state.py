@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from cfflock.flight.journal import Journal
-from cfflock.landing import SPOT_TOLERANCE_M, landing_spots, may_descend
+from cfflock.landing import SPOT_TOLERANCE_M, keep_apart, landing_spots, may_descend
 from cfflock.mission import Mission
 from cfflock.radio.base import SUP_CRASHED, SUP_FLYING, SUP_LOCKED, EstimateBatch, LinkState, Radio
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
@@ -45,6 +45,7 @@ DOWN_Z_M = 0.15  # an estimate this low with the supervisor's flying bit clear: 
 TAKEOFF_TOL_M = 0.3
 TAKEOFF_TOL_FRAC = 0.25
 TAKEOFF_GRACE_S = 2.0
+SETTLE_S = 1.5  # a queued drone whose hold moved waits this long before it descends (LLC A: 1.3 s to reach)
 
 
 class FleetState:
@@ -75,6 +76,7 @@ class FleetState:
         self._members_key: tuple[DroneState, ...] = ()
         self._members = np.zeros(n, bool)
         self._spot = np.full((n, 2), np.nan)  # side-step targets of queued drones, kept while they stay free
+        self._moved_t = np.full(n, -np.inf)  # when a queued drone's held set-point last moved in xy
         self._speed_ref_t = np.full(n, -np.inf)
         self._speed_ref_p = self.est.copy()
         self._queue_reason, self._queue_kind = "timeline", "timeline"
@@ -313,16 +315,27 @@ class FleetState:
         self._spot = np.where(waiting[:, None], spots, np.nan)
         has_spot = np.all(np.isfinite(spots), axis=1)
         off = np.linalg.norm(spots - pos[:, :2], axis=1)
-        at_spot = has_spot & (off <= SPOT_TOLERANCE_M) | ~np.all(np.isfinite(pos), axis=1)
-        for i in np.flatnonzero(waiting & has_spot & ~at_spot):
-            if np.all(np.isfinite(self.last_sent[i])):
-                self.last_sent[i, :2] = spots[i]  # streamed by stream_holds at the held altitude
+        t = self.journal.t
+        # a drone that was moved (side-step, or stopped) descends only once its hold stayed put for SETTLE_S:
+        # the smoothed estimate lags a moving drone (0.45 m at a side-step's speed), so a drone passing
+        # its spot, or whose spot became "here" while it still moved, looked settled and came down 0.13 m from
+        # a landed one (landing_check --wide, paper_obs3 30 drones seed 1)
+        settled = t - self._moved_t >= SETTLE_S
+        at_spot = has_spot & (off <= SPOT_TOLERANCE_M) & settled | ~np.all(np.isfinite(pos), axis=1)
+        for i in np.flatnonzero(waiting & has_spot & (off > SPOT_TOLERANCE_M)):
+            self._hold_xy(i, spots[i], t)  # streamed by stream_holds at the held altitude
         for i in np.flatnonzero(waiting & ~has_spot & np.isfinite(pos).all(-1)):
-            if np.all(np.isfinite(self.last_sent[i])):
-                self.last_sent[i, :2] = pos[i, :2]  # no free spot now: stop where it is, not at a stale target
+            self._hold_xy(i, pos[i, :2], t)  # no free spot now: stop where it is, not at a stale target
         for i in np.flatnonzero(may_descend(pos, waiting & at_spot, airborne)):
             self.state[i] = FLOCK  # streaming until the handover below
             self.land_drone(int(i), self._queue_reason, kind=self._queue_kind)
+
+    def _hold_xy(self, i: int, xy: np.ndarray, t: float) -> None:
+        """Move queued drone i's held set-point in xy (and note when, for SETTLE_S)."""
+        if np.all(np.isfinite(self.last_sent[i])):
+            if np.hypot(*(self.last_sent[i, :2] - xy)) > 1e-3:
+                self._moved_t[i] = t
+            self.last_sent[i, :2] = xy
 
     def estop_drone(self, i: int, reason: str) -> None:
         if self.state[i] in FINAL_STATES or self.state[i] == GROUND:
@@ -339,11 +352,17 @@ class FleetState:
     def stream_holds(self) -> None:
         """Streaming drones outside the flock (lost, waiting to land) keep receiving their last set-point:
         the firmware levels out after 0.5 s and cuts the motors after 2 s without one."""
+        if LOST not in self.state and QUEUED not in self.state:
+            return
+        queued = np.array([s == QUEUED for s in self.state])
+        airborne = np.array([s in AIRBORNE_STATES and s != LOST for s in self.state])
+        # queued drones are kept apart from every airborne drone, as SPC's separation did while they flocked
+        hold = keep_apart(self.est, self.last_sent, queued, airborne) if queued.any() else self.last_sent
         for i in range(self.n):
             if self.state[i] in (LOST, QUEUED) and self.radio.link(i).state is LinkState.UP:
                 if self.state[i] == QUEUED and not np.all(np.isfinite(self.last_sent[i])):
                     continue
-                self.radio.send_position(i, self.last_sent[i], 0.0)
+                self.radio.send_position(i, hold[i], 0.0)
 
     # ------------------------------------------------------------------ the end
     def all_down(self) -> bool:
