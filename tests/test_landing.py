@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from cfflock.landing import SIDESTEP_LAYER_M, SIDESTEP_SEP_M, SPOT_CLEARANCE_M, landing_spots, may_descend
+from cfflock.landing import (
+    KEEP_APART_M,
+    SIDESTEP_LAYER_M,
+    SIDESTEP_SEP_M,
+    SPOT_CLEARANCE_M,
+    keep_apart,
+    landing_spots,
+    may_descend,
+)
 
 
 def test_stacked_drones_land_lowest_first():
@@ -141,3 +150,86 @@ def test_a_lone_drone_finds_a_spot_beside_a_dense_landed_field():
     assert np.isfinite(spot).all()
     assert np.min(np.linalg.norm(g - spot, axis=1)) >= SPOT_CLEARANCE_M
     assert np.linalg.norm(spot - [0.1, 0.1]) > 1.25  # beyond the rings the old search stopped at
+
+
+def _ref_keep_apart(pos, hold, active, others, radius, floor):
+    """The numpy formulation `keep_apart` compiles."""
+    out = hold.copy()
+    n = len(pos)
+    for i in range(n):
+        if not active[i] or not np.isfinite(pos[i]).all() or not np.isfinite(hold[i]).all():
+            continue
+        push = np.zeros(3)
+        for j in range(n):
+            if j == i or not others[j] or not np.isfinite(pos[j]).all():
+                continue
+            v = pos[i] - pos[j]
+            d = float(np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+            if d < radius:
+                push = push + ((radius - d) / d * v if d > 1e-9 else np.array([0.0, 0.0, radius if i > j else -radius]))
+        m = float(np.sqrt(push[0] * push[0] + push[1] * push[1] + push[2] * push[2]))
+        if m > radius:
+            push = push * radius / m
+        out[i, :2] = hold[i, :2] + push[:2]
+        out[i, 2] = max(hold[i, 2] + push[2], min(hold[i, 2], floor))
+    return out
+
+
+def test_keep_apart_equals_its_numpy_formulation():
+    rng = np.random.default_rng(12)
+    pushed = 0
+    for _ in range(300):
+        n = int(rng.integers(1, 20))
+        pos = rng.uniform([-1, -1, 0.2], [1, 1, 2.0], size=(n, 3))
+        pos[rng.random(n) < 0.05] = np.nan
+        if n > 1 and rng.random() < 0.1:
+            pos[1] = pos[0]  # on top of each other
+        hold = pos + rng.normal(0, 0.2, size=(n, 3))
+        active, others = rng.random(n) < 0.6, rng.random(n) < 0.8
+        got = keep_apart(pos, hold, active, others, 0.45, 0.5)
+        ref = _ref_keep_apart(pos, hold, active, others, 0.45, 0.5)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+        pushed += int(np.any(np.abs(got - hold) > 1e-12))
+    assert pushed > 50
+
+
+def test_two_queued_drones_with_one_hold_settle_apart():
+    """The vertical case of docs/safety.md: both hold the same point; the spring parts them by 2/3 radius."""
+    pos = np.array([[0.0, 0.0, 1.5], [0.0, 0.0, 1.9]])
+    hold = np.array([[0.0, 0.0, 1.7], [0.0, 0.0, 1.7]])
+    both = np.ones(2, bool)
+    for _ in range(300):  # the drones follow their set-points with a lag, as the LLC does
+        pos = pos + 0.2 * (keep_apart(pos, hold, both, both) - pos)
+    assert np.linalg.norm(pos[0] - pos[1]) == pytest.approx(2 / 3 * KEEP_APART_M, abs=1e-6)
+    assert pos[1, 2] > pos[0, 2]
+
+
+def test_keep_apart_leaves_distant_and_inactive_drones_on_their_hold():
+    pos = np.array([[0.0, 0.0, 1.5], [1.0, 0.0, 1.5], [0.1, 0.0, 1.5]])
+    hold = pos.copy()
+    out = keep_apart(pos, hold, np.array([False, True, False]), np.ones(3, bool))
+    np.testing.assert_array_equal(out, hold)  # drone 1 is 0.9 m from the others; 0 and 2 are not queued
+    low = keep_apart(np.array([[0.0, 0.0, 0.6], [0.0, 0.0, 0.9]]), np.array([[0.0, 0.0, 0.6], [0, 0, 0.9]]),
+                     np.array([True, False]), np.ones(2, bool))
+    assert low[0, 2] == pytest.approx(0.5)  # pushed down, but never below the floor
+
+
+def test_the_way_to_a_side_step_keeps_clear_of_a_descending_drone_at_any_height():
+    """The loop_stall@1 near miss: a side-step 0.55 m toward a neighbour coming down through its height."""
+    pos = np.array([[0.0, 0.0, 0.6], [0.55, 0.0, 0.3], [0.0, 0.1, 0.0]])
+    waiting = np.array([True, False, False])
+    airborne = np.array([True, False, False])  # drone 1 is below NEAR_GROUND: not airborne, but descending
+    descending = np.array([False, True, False])
+    spot = landing_spots(pos, waiting, pos[[1, 2], :2], airborne, descending=descending)[0]
+    assert np.isfinite(spot).all()
+    assert _dist_to_segment(pos[1, :2], pos[0, :2], spot) >= SIDESTEP_SEP_M - 1e-12
+
+
+def test_a_lost_drone_is_avoided_at_every_height():
+    pos = np.array([[0.0, 0.0, 2.0], [0.6, 0.0, 0.5]])  # drone 1 lost: last seen 1.5 m lower
+    args = (pos, np.array([True, False]), np.array([[0.0, 0.1]]), np.array([True, False]))
+    free = landing_spots(*args)[0]
+    assert np.allclose(free, [0.5, 0.0])  # another height: the first ring point, right over it
+    spot = landing_spots(*args, everywhere=np.array([False, True]))[0]
+    assert np.linalg.norm(spot - pos[1, :2]) >= SIDESTEP_SEP_M
+    assert _dist_to_segment(pos[1, :2], pos[0, :2], spot) >= SIDESTEP_SEP_M - 1e-12

@@ -11,7 +11,7 @@ from cfflock.lab.matrix import HOVER9
 from cfflock.mission import load_mission
 from cfflock.radio.base import SUP_CAN_FLY, SUP_LOCKED, LinkState
 from cfflock.safety import rules
-from cfflock.safety.layer import FENCE_HOLD_S, INVALID_HOLD_S, SafetyLayer, Snapshot
+from cfflock.safety.layer import FENCE_HOLD_S, FLOOR_HOLD_S, INVALID_HOLD_S, SafetyLayer, Snapshot
 
 LO, HI = np.array([-2.5, -2.5, 0.0]), np.array([2.5, 2.5, 2.8])
 
@@ -149,6 +149,46 @@ def test_fence_breach_is_debounced(on_breach, drone):
     assert s.check(snap(m, 1.0 + FENCE_HOLD_S / 2, est=est)) == []
     assert kinds(s.check(snap(m, 1.0 + FENCE_HOLD_S + 1e-6, est=est))) == [("land", drone, "geofence")]
     assert s.check(snap(m, 1.0 + 2 * FENCE_HOLD_S, est=est)) == []  # decided once
+
+
+def test_an_estimate_under_the_floor_alone_needs_the_floor_hold(mission):
+    """LPS z noise near the ground read 0.42 m under the floor for 0.15 s in 2 of 20 hover9 seeds."""
+    s = SafetyLayer(mission)
+    est = np.array([d.hover for d in mission.drones])
+    est[3] = [-0.5, 0.0, -mission.spec.geofence.outside_tolerance - 0.12]
+    states = ["takeoff"] * mission.n
+    assert s.check(snap(mission, 1.0, est=est, states=states)) == []
+    assert s.check(snap(mission, 1.0 + 5 * FENCE_HOLD_S, est=est, states=states)) == []
+    assert kinds(s.check(snap(mission, 1.0 + FLOOR_HOLD_S, est=est, states=states))) == [("land", 3, "geofence")]
+    s2 = SafetyLayer(mission)  # under the floor and outside a wall: the wall's short hold
+    est[3, 0] = 2.5 + mission.spec.geofence.outside_tolerance + 0.1
+    assert s2.check(snap(mission, 1.0, est=est, states=states)) == []
+    assert kinds(s2.check(snap(mission, 1.0 + FENCE_HOLD_S + 1e-6, est=est, states=states))) == [("land", 3, "geofence")]
+
+
+def test_a_landing_drones_link_is_watched(mission):
+    s = SafetyLayer(mission)
+    states = ["flock"] * mission.n
+    states[2] = "landing"
+    est_t = np.full(mission.n, 10.0)
+    est_t[2] = 10.0 - mission.spec.safety.link_timeout_s - 0.01
+    assert kinds(s.check(snap(mission, 10.0, est_t=est_t, states=states))) == [("lost", 2, "link")]
+    states[2] = "landed"  # on the ground nobody waits for its link
+    assert SafetyLayer(mission).check(snap(mission, 10.0, est_t=est_t, states=states)) == []
+
+
+def test_a_drone_lost_twice_is_reported_twice(mission):
+    s = SafetyLayer(mission)
+    est_t = np.full(mission.n, 10.0)
+    est_t[2] = 9.0
+    assert kinds(s.check(snap(mission, 10.0, est_t=est_t))) == [("lost", 2, "link")]
+    states = ["flock"] * mission.n
+    states[2] = "lost"
+    assert kinds(s.check(snap(mission, 11.0, states=states))) == [("land", 2, "link_back")]
+    states[2] = "landing"
+    est_t = np.full(mission.n, 13.0)
+    est_t[2] = 12.0
+    assert kinds(s.check(snap(mission, 13.0, est_t=est_t, states=states))) == [("lost", 2, "link")]
 
 
 def test_fence_outlier_then_back_inside_is_no_breach(mission):
@@ -345,7 +385,7 @@ def test_fused_tick_decisions_equal_the_composed_rules():
     n = 7
     timers = [np.full(n, np.inf) for _ in range(3)]
     ref_timers = [t.copy() for t in timers]
-    fired = 0
+    fired = floor_only = 0
     for k in range(300):
         now = 10.0 + 0.02 * k
         est = _messy(rng, n) * 0.3
@@ -353,33 +393,41 @@ def test_fused_tick_decisions_equal_the_composed_rules():
         heard = now - rng.choice([0.01, 0.4, np.inf], size=n)
         vbat = rng.choice([3.9, 3.3, 3.0, np.nan], size=n)
         ctrl, air, was_lost, down, up = (rng.random(n) < 0.7 for _ in range(5))
+        watch = ctrl | (rng.random(n) < 0.3)  # the link rule also watches landing drones
+        est[rng.random(n) < 0.2, 2] = -0.4  # under the floor (only, or with another face)
+        est[0] = [0.0, 0.0, -0.4] if k < 150 else [2.5, 0.0, -0.4]  # the floor alone for 3 s, then a wall too
         inv = np.where(rng.random(n) < 0.3, now - rng.uniform(0, 0.6, n), np.inf)
         frz = np.where(rng.random(n) < 0.3, now - rng.uniform(0, 0.6, n), np.inf)
         anything, flags, age = rules.tick_decisions(
             now, est, est_t, heard, vbat, ctrl, air, was_lost, down, up, inv, frz, tuple(timers),
             link_timeout=0.3, invalid_hold=0.3, fence_lo=lo - 0.3, fence_hi=hi + 0.3, fence_hold=0.15,
-            land_v=3.4, crit_v=3.1, sustain=2.0)
+            land_v=3.4, crit_v=3.1, sustain=2.0, watch=watch, floor_hold=1.0)
         # the same decisions from the rules one by one
         ref_age = now - np.maximum(est_t, heard)
         old = stale(ref_age, 0.3)
-        out, ref_timers[0] = sustained(rules.outside_fence(est, lo, hi, 0.3), ref_timers[0], now, 0.15)
+        outside = rules.outside_fence(est, lo, hi, 0.3)
+        walls = rules.outside_fence(np.column_stack([est[:, :2], np.maximum(est[:, 2], lo[2])]), lo, hi, 0.3)
+        _, ref_timers[0] = sustained(outside, ref_timers[0], now, 0.0)
+        out = outside & (now - ref_timers[0] >= np.where(walls, 0.15, 1.0))  # the floor alone: 1 s
         vb = np.where(np.isfinite(vbat), vbat, np.inf)
         low, ref_timers[1] = sustained(vb < 3.4, ref_timers[1], now, 2.0)
         crit, ref_timers[2] = sustained(vb < 3.1, ref_timers[2], now, 1.0)
         expect = {
-            rules.LOST: (old | down) & ctrl, rules.BACK: was_lost & ~old & up,
+            rules.LOST: (old | down) & watch, rules.BACK: was_lost & ~old & up,
             rules.INVALID: ctrl & np.isfinite(inv) & (now - inv >= 0.3),
             rules.FROZEN: ctrl & np.isfinite(frz) & (now - frz >= 0.3),
             rules.OUTSIDE: out, rules.LOW: low, rules.CRITICAL: crit,
         }
         for bit, mask in expect.items():
             np.testing.assert_array_equal((flags & bit) != 0, mask, err_msg=f"bit {bit} at tick {k}")
+        floor_only += int((out & ~walls).sum())
         np.testing.assert_array_equal(age, ref_age)
         for got, ref in zip(timers, ref_timers, strict=True):
             np.testing.assert_array_equal(got, ref)
         assert anything == bool(flags.any())
         fired += int(flags.any())
     assert fired > 100  # the random states exercise the bits, not just the quiet path
+    assert floor_only > 5  # and the floor's own, longer debounce
 
 
 def _ref_accept(idx, pos, t_recv, var, prev, prev_t, st, max_speed=4.0, margin=0.35, max_var=0.01):
