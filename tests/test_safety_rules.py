@@ -163,7 +163,8 @@ def test_an_estimate_under_the_floor_alone_needs_the_floor_hold(mission):
     s2 = SafetyLayer(mission)  # under the floor and outside a wall: the wall's short hold
     est[3, 0] = 2.5 + mission.spec.geofence.outside_tolerance + 0.1
     assert s2.check(snap(mission, 1.0, est=est, states=states)) == []
-    assert kinds(s2.check(snap(mission, 1.0 + FENCE_HOLD_S + 1e-6, est=est, states=states))) == [("land", 3, "geofence")]
+    late = snap(mission, 1.0 + FENCE_HOLD_S + 1e-6, est=est, states=states)
+    assert kinds(s2.check(late)) == [("land", 3, "geofence")]
 
 
 def test_a_landing_drones_link_is_watched(mission):
