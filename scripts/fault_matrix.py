@@ -1,4 +1,5 @@
-"""Run every fault in every phase over a few seeds and write the fault matrix into docs/safety.md.
+"""Run every fault in every phase, and pairs of faults at once, over a few seeds and write the fault matrix
+into docs/safety.md.
 
     python scripts/fault_matrix.py            # 3 seeds, 2 processes, rewrites the table in docs/safety.md
     python scripts/fault_matrix.py --seeds 0 1 --jobs 1 --out -   # print the table instead
@@ -59,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=str(M.ROOT / "docs" / "safety.md"), help="file to update, or - for stdout")
     a = ap.parse_args(argv)
-    cases = [(k, p, s) for k in KINDS for p in M.PHASES for s in a.seeds]
+    cases = ([(k, p, s) for k in KINDS for p in M.PHASES for s in a.seeds]
+             + [(k, p, s) for k in M.COMBOS for p in M.COMBO_PHASES for s in a.seeds])
     with ProcessPoolExecutor(a.jobs) as pool:
         results = list(pool.map(_one, cases))
     cmd = "python scripts/fault_matrix.py" + ("" if a.seeds == [0, 1, 2] else " --seeds " + " ".join(map(str, a.seeds)))
@@ -73,8 +75,10 @@ def main(argv: list[str] | None = None) -> int:
         _, tail = rest.split(END, 1)
         path.write_text(f"{head}{START}\n{text}\n{END}{tail}")
     failed = sum(1 for r in results if r.problems)
-    print(f"{len(results)} runs, {failed} with broken promises", file=sys.stderr)
-    return 0
+    worst = min(r.min_pair for r in results)
+    print(f"{len(results)} runs, {failed} with broken promises; closest airborne pair {worst:.3f} m, deepest fence "
+          f"excursion {max(r.max_excursion for r in results):.2f} m", file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

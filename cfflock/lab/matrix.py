@@ -1,4 +1,4 @@
-"""The fault matrix: inject one fault into a simulated flight and judge the run against ground truth.
+"""The fault matrix: inject faults into a simulated flight and judge the run against ground truth.
 
 Shared by tests/test_faults.py and scripts/fault_matrix.py so the table in docs/safety.md and the tests
 prove the same thing. A `TruthSpy` observer records the closest pair of drones and the largest fence
@@ -6,6 +6,12 @@ excursion in each tick's ground truth (and in the settling after the run); `expe
 safety rules promise for each fault, and `check()` compares a run with it. The run is wired by
 `cfflock.flight.session.wire`, as every run is; scenarios act only through its public seams (an
 observer, a wrapped controller, the operator's abort).
+
+A case is one fault kind, or two at once (`COMBOS`, "a+b": the first on the phase's drone, the second on
+its neighbour or the ground station), in a phase: hovering, in transit, passing obstacles, during the
+take-off and during the landing. Whatever the case, ground truth must show no airborne pair under
+2 r_drone (0.14 m), no fence excursion over `FENCE_LIMIT_M`, every healthy drone landed, and an event for
+every drone that does not end `landed`.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ EXTRA_KINDS = ("battery_critical", "dead_man", "operator_abort", "operator_abort
 ALL_KINDS = FAULT_KINDS + EXTRA_KINDS
 FLIGHT_Z = 0.3  # m: below this a drone is taking off, touching down or on the ground (see docs/safety.md)
 SETTLE_S = 2.5  # simulated time after the run for commands in flight and falls to finish
-FENCE_SLACK_M = 0.05  # ground truth may exceed the fence tolerance by this much (LLC overshoot)
+FENCE_LIMIT_M = 0.1  # the deepest ground-truth excursion outside the fence a run may show
 
 # Each phase: mission, the time the fault starts, the drone it hits, and a shortened timeline (land a few
 # seconds after the fault) so a case runs in about a second.
@@ -63,16 +69,29 @@ class Phase:
     drone: str
     drones: int | None
     timeline: list[dict[str, Any]]
+    second: str = "cf04"  # the second drone of a two-fault case (a neighbour of `drone`)
+    events: bool = True  # the per-drone faults' own events are promised (not while the flock lands)
 
 
 PHASES = {
     # hover9: flocking on the start target, before the first target move at 12 s
     "hover": Phase("hover", HOVER9, 8.0, "cf05", None, HOVER9_TIMELINE),
     # hover9: 1 s into the move to (0, 1, 1.4)
-    "transit": Phase("transit", HOVER9, 13.0, "cf02", None, HOVER9_TIMELINE),
+    "transit": Phase("transit", HOVER9, 13.0, "cf02", None, HOVER9_TIMELINE, second="cf03"),
     # paper_obs3 with 4 drones heading for (0, 5, 2): the flock passes the obstacle at (0, 3) at 12-15 s
-    "obstacles": Phase("obstacles", OBS3, 12.5, "cf01", 4, OBS3_TIMELINE),
+    "obstacles": Phase("obstacles", OBS3, 12.5, "cf01", 4, OBS3_TIMELINE, second="cf02"),
+    # hover9, 1 s into the 3 s take-off (about 0.4 m up)
+    "takeoff": Phase("takeoff", HOVER9, 1.0, "cf05", None, HOVER9_TIMELINE),
+    # hover9, 1 s after the land event: the first wave descends, the others wait in the queue. A drone's
+    # own event depends on where in the queue the fault finds it (queued: judged; descending on its HL land:
+    # a landing drone's link is still watched, nothing else), so only the flock-wide events are promised
+    "landing": Phase("landing", HOVER9, 23.0, "cf05", None, HOVER9_TIMELINE, events=False),
 }
+#: two faults at once: the first kind on the phase's drone, the second on `Phase.second` (a drone fault) or on
+#: the ground station
+COMBOS = ("link_drop+battery_sag", "silent_link+estimate_freeze", "estimate_outliers+packet_loss",
+          "latency_spike+nonfinite_estimate", "loop_stall+link_drop", "controller_exception+silent_link")
+COMBO_PHASES = ("hover", "transit", "takeoff", "landing")
 
 
 @dataclass(frozen=True)
@@ -188,9 +207,35 @@ class CaseResult:
         return sorted({e["kind"] for e in self.events})
 
 
+@dataclass(frozen=True)
+class Case:
+    """What one case promises: its scope, each faulty drone's rule, and the events that must show."""
+
+    scope: str  # flock | drone | none, the widest of its faults
+    faulty: dict[int, Expect]  # drone index -> the rule of the fault that hit it
+    events: tuple[str, ...]
+
+
+def case(kind: str, ph: Phase, ids: list[str]) -> Case:
+    """The promises of `kind` ("a" or "a+b") in phase `ph` (see `COMBOS`)."""
+    parts = [(k, ph.drone if n == 0 else ph.second) for n, k in enumerate(kind.split("+"))]
+    rules = [(expect(k), ids.index(d)) for k, d in parts]
+    faulty: dict[int, Expect] = {}
+    for e, _ in rules:  # a flock-wide fault hits every drone; a drone's own fault refines its rule
+        if e.scope == "flock":
+            faulty.update({i: e for i in range(len(ids)) if i not in faulty})
+    for e, i in rules:
+        if e.scope != "flock":
+            faulty[i] = e
+    scope = next((s for s in ("flock", "drone", "none") if any(e.scope == s for e, _ in rules)), "none")
+    events = tuple(w for e, _ in rules if e.scope == "flock" or ph.events for w in e.events)
+    return Case(scope, faulty, events)
+
+
 def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], Controller] | None = None,
              overrides: dict[str, Any] | None = None) -> CaseResult:
-    """Fly `phase` with `kind` injected and judge it; `wrap(controller)` may wrap the run's controller."""
+    """Fly `phase` with `kind` ("a" or "a+b") injected and judge it; `wrap(controller)` may wrap the run's
+    controller."""
     from cfflock.flight.control import mission_controller
     from cfflock.flight.session import RunOptions, wire
     from cfflock.mission import FaultSpec, load_mission
@@ -199,15 +244,19 @@ def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], C
     ph = PHASES[phase]
     mission = load_mission(ph.mission, drones=ph.drones, seed=seed,
                            overrides={"timeline": ph.timeline, **(overrides or {})})
-    specs = [FaultSpec(**f) for f in fault_specs(kind, ph.t, ph.drone)]
+    kinds = kind.split("+")
+    drones = [ph.drone, ph.second]
+    specs = [FaultSpec(**f) for n, k in enumerate(kinds) for f in fault_specs(k, ph.t, drones[n])]
     ids = [d.id for d in mission.drones]
-    faulty = [ids.index(ph.drone)] if expect(kind).scope == "drone" else list(range(mission.n))
+    promise = case(kind, ph, ids)
     controller = mission_controller(mission)
-    if kind == "nonfinite_controller":
-        controller = nan_controller(controller, ids.index(ph.drone), ph.t, ph.t + 2.0)
+    for n, k in enumerate(kinds):
+        if k == "nonfinite_controller":
+            controller = nan_controller(controller, ids.index(drones[n]), ph.t, ph.t + 2.0)
     if wrap is not None:
         controller = wrap(controller)
-    presses = {"operator_abort": (ph.t,), "operator_abort_twice": (ph.t, ph.t + 1.0)}.get(kind, ())
+    abort = next((k for k in kinds if k.startswith("operator_abort")), "")
+    presses = {"operator_abort": (ph.t,), "operator_abort_twice": (ph.t, ph.t + 1.0)}.get(abort, ())
 
     def operator(rec: TickRecord) -> None:  # Ctrl-C at the phase's fault time (and again 1 s later)
         if len(presses) > run.loop.abort_requested and rec.t >= presses[run.loop.abort_requested]:
@@ -219,9 +268,9 @@ def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], C
     settle(run, spy)
     modes = [DroneMode(int(m)).name for m in run.radio.fleet.mode]
     out = CaseResult(kind, phase, seed, res.outcome, res.reason, spy.min_pair, spy.min_ground_pair, spy.max_excursion,
-                     res.final_states, modes, res.events, faulty, mission.params.r_drone,
+                     res.final_states, modes, res.events, sorted(promise.faulty), mission.params.r_drone,
                      mission.spec.geofence.outside_tolerance)
-    out.problems = check(out, expect(kind), ids)
+    out.problems = check(out, promise, ids)
     return out
 
 
@@ -252,44 +301,49 @@ def nan_controller(inner: Controller, i: int, t0: float, t1: float) -> Controlle
     return nan_batch
 
 
-def check(r: CaseResult, e: Expect, ids: list[str]) -> list[str]:
+def check(r: CaseResult, c: Case, ids: list[str]) -> list[str]:
     """Every promise of the safety layer that this run broke (empty: the run proves the rule)."""
     bad = []
+    # ground truth, whatever the faults
     if r.min_pair < 2 * r.r_drone:
         bad.append(f"drones {r.min_pair:.3f} m apart in ground truth (< 2 r_drone = {2 * r.r_drone} m)")
-    if r.max_excursion > r.tolerance + FENCE_SLACK_M:
-        bad.append(f"a drone {r.max_excursion:.2f} m outside the fence (tolerance {r.tolerance} m)")
-    on_ground = {"LANDED", "LOCKED"}
+    if r.max_excursion > FENCE_LIMIT_M:
+        bad.append(f"a drone {r.max_excursion:.2f} m outside the fence (limit {FENCE_LIMIT_M} m)")
     for i, m in enumerate(r.truth_modes):
-        if m not in on_ground:
+        if m not in ("LANDED", "LOCKED"):
             bad.append(f"{ids[i]} ends {m} in ground truth")
+    named = {ev["drone"] for ev in r.events}
+    for i, s in enumerate(r.final_states):
+        if s != "landed" and ids[i] not in named:
+            bad.append(f"{ids[i]} ends {s} without an event naming it")
+    # the faults' own promises
     kinds = {ev["kind"] for ev in r.events}
-    for want in e.events:
+    for want in dict.fromkeys(c.events):
         if want not in kinds:
             bad.append(f"no {want!r} safety event (got {sorted(kinds)})")
-    for i in r.faulty:
+    for i, e in c.faulty.items():
         if r.final_states[i] not in e.faulty_final:
             bad.append(f"{ids[i]} ends {r.final_states[i]}, expected one of {e.faulty_final}")
         if e.locked and r.truth_modes[i] != "LOCKED":
             bad.append(f"{ids[i]} is {r.truth_modes[i]}, expected LOCKED (stopped by its firmware)")
-    others = [i for i in range(len(ids)) if i not in r.faulty]
-    if e.scope in ("drone", "none"):
-        for i in others:
-            if r.final_states[i] != "landed" or r.truth_modes[i] != "LANDED":
-                bad.append(f"{ids[i]} (not faulty) ends {r.final_states[i]} / {r.truth_modes[i]}")
-        flock_wide = [ev for ev in r.events if ev["drone"] is None and ev["action"] in ("land", "land_all")]
-        if flock_wide:
-            bad.append(f"flock landed early: {flock_wide[0]['reason']}")
-        early = [ev for ev in r.events if ev["action"] == "land" and ev["drone"] in [ids[i] for i in others]]
-        if early:
-            bad.append(f"a healthy drone was landed: {early[0]}")
-        # the verdict calls any emergency stop an abort, also the faulty drone's own dead-man switch
-        stopped = "emergency stop: " + ", ".join(ids[i] for i in r.faulty)
-        if r.outcome != "completed" and not (e.locked and r.reason == stopped):
-            bad.append(f"outcome {r.outcome} ({r.reason}), expected completed")
-        if e.scope == "none" and any(ev["action"] == "land" for ev in r.events):
-            bad.append("a drone was landed although the rule is to ride the fault out")
-    else:
+    others = [i for i in range(len(ids)) if i not in c.faulty]
+    for i in others:
+        if r.final_states[i] != "landed" or r.truth_modes[i] != "LANDED":
+            bad.append(f"{ids[i]} (not faulty) ends {r.final_states[i]} / {r.truth_modes[i]}")
+    if c.scope == "flock":
         if r.outcome != "aborted":
             bad.append(f"outcome {r.outcome}, expected aborted (flock-wide landing)")
+        return bad
+    flock_wide = [ev for ev in r.events if ev["drone"] is None and ev["action"] in ("land", "land_all")]
+    if flock_wide:
+        bad.append(f"flock landed early: {flock_wide[0]['reason']}")
+    early = [ev for ev in r.events if ev["action"] == "land" and ev["drone"] in [ids[i] for i in others]]
+    if early:
+        bad.append(f"a healthy drone was landed: {early[0]}")
+    # the verdict calls any emergency stop or lost drone an abort, also a faulty drone's own dead-man switch
+    down = [i for i, s in enumerate(r.final_states) if s in ("estop", "lost")]
+    if r.outcome != "completed" and not (down and all(i in c.faulty for i in down)):
+        bad.append(f"outcome {r.outcome} ({r.reason}), expected completed")
+    if c.scope == "none" and any(ev["action"] == "land" for ev in r.events):
+        bad.append("a drone was landed although the rule is to ride the fault out")
     return bad
