@@ -1,4 +1,5 @@
-"""Every fault kind, in hover, in transit and passing obstacles, over several seeds, judged on ground truth.
+"""Every fault kind, in hover, in transit, passing obstacles, during the take-off and during the landing, and
+pairs of faults at once, over several seeds, judged on ground truth.
 
 The scenarios and the promises live in cfflock.lab.matrix (shared with scripts/fault_matrix.py, which
 writes the table in docs/safety.md): no pair of flying drones closer than 2 r_drone, no drone beyond the
@@ -37,6 +38,33 @@ def test_fault_hover9(kind, phase, seed):
 @pytest.mark.parametrize("kind", KINDS)
 def test_fault_passing_obstacles(kind, seed):
     _case(kind, "obstacles", seed)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("phase", ["takeoff", "landing"])
+@pytest.mark.parametrize("kind", KINDS)
+def test_fault_during_takeoff_and_landing(kind, phase, seed):
+    _case(kind, phase, seed)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("phase", M.COMBO_PHASES)
+@pytest.mark.parametrize("kind", M.COMBOS)
+def test_two_faults_at_once(kind, phase, seed):
+    r = _case(kind, phase, seed)
+    assert len(r.faulty) >= 2  # both faults hit a drone (or the whole flock)
+
+
+def test_a_case_judges_ground_truth_whatever_the_fault():
+    """The promises every case keeps, checked on a made-up run that breaks each of them."""
+    ids = [f"cf0{i}" for i in range(1, 5)]
+    c = M.case("none", M.PHASES["hover"], ids)
+    r = M.CaseResult("none", "hover", 0, "completed", "", 0.13, 0.5, 0.11, ["landed", "lost", "landed", "landed"],
+                     ["LANDED", "STREAM", "LANDED", "LANDED"], [], [], 0.07, 0.3)
+    problems = " | ".join(M.check(r, c, ids))
+    for words in ("0.130 m apart", "0.11 m outside the fence", "cf02 ends STREAM in ground truth",
+                  "cf02 ends lost without an event naming it", "cf02 (not faulty) ends lost"):
+        assert words in problems, problems
 
 
 def test_every_injector_kind_is_covered():

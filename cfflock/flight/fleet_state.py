@@ -17,9 +17,17 @@ from __future__ import annotations
 import numpy as np
 
 from cfflock.flight.journal import Journal
-from cfflock.landing import SPOT_TOLERANCE_M, keep_apart, landing_spots, may_descend
+from cfflock.flight.landing_queue import NEAR_GROUND_M, LandingQueue
 from cfflock.mission import Mission
-from cfflock.radio.base import SUP_CRASHED, SUP_FLYING, SUP_LOCKED, EstimateBatch, LinkState, Radio
+from cfflock.radio.base import (
+    SUP_CRASHED,
+    SUP_FLYING,
+    SUP_HL_ACTIVE,
+    SUP_LOCKED,
+    EstimateBatch,
+    LinkState,
+    Radio,
+)
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
 from cfflock.vocab import (
     AIRBORNE_STATES,
@@ -37,7 +45,6 @@ from cfflock.vocab import (
 )
 
 SPEED_WINDOW_S = 0.5  # the displayed speed is the displacement over at least this long: robust to LPS noise
-NEAR_GROUND_M = 0.35
 SMOOTH_TAU_S = 0.5  # time constant of the smoothed estimates used for landing decisions
 DOWN_Z_M = 0.15  # an estimate this low with the supervisor's flying bit clear: on the ground
 # a take-off is confirmed within max(TAKEOFF_TOL_M, TAKEOFF_TOL_FRAC · height) of the commanded height (LPS z
@@ -45,10 +52,11 @@ DOWN_Z_M = 0.15  # an estimate this low with the supervisor's flying bit clear: 
 TAKEOFF_TOL_M = 0.3
 TAKEOFF_TOL_FRAC = 0.25
 TAKEOFF_GRACE_S = 2.0
-SETTLE_S = 1.5  # a queued drone whose hold moved waits this long before it descends (LLC A: 1.3 s to reach)
+HANDOVER_S, HANDOVER_TRIES = 0.3, 3  # a land the supervisor does not show as HL is sent again after this
+LAND_COPIES = 3
 
 
-class FleetState:
+class FleetState(LandingQueue):
     """Per drone: the last accepted estimate, battery, supervisor bits, state and set-points."""
 
     def __init__(self, mission: Mission, radio: Radio, safety: SafetyLayer, journal: Journal) -> None:
@@ -90,6 +98,7 @@ class FleetState:
         self.land_t = np.full(n, np.inf)  # mission time of the HL land command
         self.land_T = np.zeros(n)  # ... and its duration
         self.lost_t = np.full(n, np.inf)  # mission time the drone was declared lost
+        self._handovers = np.zeros(n, dtype=np.int64)  # repeated HL handovers of a landing drone
 
     def members(self) -> np.ndarray:
         key = tuple(self.state)  # states change a few times per flight; this is asked several times a tick
@@ -156,13 +165,34 @@ class FleetState:
                 low = self.est[i, 2] < DOWN_Z_M
                 if low or (s == LANDING and t >= self.land_t[i] + self.land_T[i]):
                     st[i] = LANDED
-                    if not low:  # the supervisor and the HL land's duration say down; the estimate does not
-                        frozen = "estimate frozen" if self.safety.estimate_frozen(i) else "estimate off"
+                    frozen = self.safety.estimate_frozen(i)
+                    # the supervisor and the HL land's duration say down, the estimate does not: said when the
+                    # estimate is frozen or clearly in the air, not for LPS noise at touchdown
+                    if not low and (frozen or self.est[i, 2] > NEAR_GROUND_M):
+                        frozen = "estimate frozen" if frozen else "estimate off"
                         self.journal.event("estimate", "landed", f"landed ({frozen}): supervisor not flying "
                                            f"{t - self.land_t[i]:.1f} s after the HL land, estimate still at "
                                            f"z {self.est[i, 2]:.2f} m", i)
             elif s == TAKEOFF and t > 0:
                 self._judge_takeoff(i, t, sup)
+            if s == LANDING and sup & SUP_FLYING and not sup & SUP_HL_ACTIVE:
+                self._retry_handover(i, t)
+
+    def _retry_handover(self, i: int, t: float) -> None:
+        """A landing drone still flying but not on its HL commander HANDOVER_S after the land: the notify or
+        the land was lost on the radio. Hand over again (a streaming drone levels out 0.5 s after its last
+        set-point and drops at 2 s), at most HANDOVER_TRIES times."""
+        heard = self.est_t[i] - self.t_start
+        if heard < self.land_t[i] + HANDOVER_S or self._handovers[i] >= HANDOVER_TRIES:
+            return
+        if self.radio.link(i).state is not LinkState.UP:
+            return
+        self._handovers[i] += 1
+        self.radio.notify_setpoint_stop(i)
+        self._send_land(i, float(self.land_T[i]))
+        self.land_t[i] = t
+        self.journal.note(3, f"{self.ids[i]}: not on its HL commander {HANDOVER_S} s after the land; handing over "
+                             f"again ({self._handovers[i]} of {HANDOVER_TRIES})")
 
     def _stopped_by_firmware(self, i: int, was: DroneState, sup: int) -> None:
         """A locked supervisor: the firmware cut the motors (emergency-stop or commander watchdog, e-stop)."""
@@ -269,73 +299,24 @@ class FleetState:
         if self.state[i] in (FLOCK, LOST, QUEUED):
             self.radio.notify_setpoint_stop(i)
         duration = self.m.spec.safety.land_duration_s if kind != "timeline" else self.land_duration
-        self.radio.land(i, 0.0, duration)
+        self._send_land(i, duration)
         self.state[i] = LANDING
+        self._handovers[i] = 0
         self.land_t[i], self.land_T[i] = self.journal.t, duration
         if kind != "timeline":
             self.journal.event(kind, "land", reason, i)
+
+    def _send_land(self, i: int, duration: float) -> None:
+        """The HL land, LAND_COPIES times: a land lost after a delivered notify-setpoint-stop drops the drone
+        within one firmware tick, and a repeated land only restarts the same descent from the planner's
+        position (at 30 % packet loss one copy failed a handover in 40 landings of the fault matrix)."""
+        for _ in range(LAND_COPIES):
+            self.radio.land(i, 0.0, duration)
 
     def land_all_now(self, reason: str, kind: str) -> None:
         """Every airborne drone straight to its commander, no queue (the loop itself failed)."""
         for i in range(self.n):
             self.land_drone(i, reason, kind=kind)
-
-    def queue_landing(self, reason: str, kind: str) -> None:
-        """Land the whole flock, lowest drone of each column first (cfflock.landing)."""
-        self.controller_on = False
-        self.landing_all = True
-        for i in range(self.n):
-            if self.state[i] in (TAKEOFF, HOVER, FLOCK):
-                if self.state[i] == TAKEOFF and np.all(np.isfinite(self.est[i])):
-                    self.last_sent[i] = self.est[i]  # an aborted take-off holds where it is, not at the top
-                self.state[i] = QUEUED
-        self._queue_reason, self._queue_kind = reason, kind
-        self.release_landings()
-
-    def release_landings(self) -> None:
-        """Queued drones first move clear of drones already on the ground, then land column by column."""
-        if QUEUED not in self.state:
-            return
-        waiting = np.array([s == QUEUED for s in self.state])
-        # a drone about to touch down (landing, below NEAR_GROUND_M) no longer blocks its column: the drone
-        # above needs a whole land duration to come down; it does claim its touchdown spot. (Releasing the
-        # drone above as soon as the one below starts descending was tried: pairs came within 0.07 m.)
-        pos = self.est_smooth
-        landing = np.array([s == LANDING for s in self.state])
-        # a lost drone never holds the queue: it blocks no column, and it is avoided as a cylinder at every
-        # height where it was last seen, which is also where it comes down if its firmware stops it
-        lost = np.array([s == LOST for s in self.state])
-        near = landing & (pos[:, 2] < NEAR_GROUND_M)
-        airborne = np.array([s in AIRBORNE_STATES for s in self.state]) & ~near & ~lost
-        touchdown = np.array([s in FINAL_STATES for s in self.state]) | landing | lost  # where drones come down
-        margin = self.m.spec.geofence.margin
-        bounds = (self.m.fence_min[:2] + margin, self.m.fence_max[:2] - margin)
-        spots = landing_spots(pos, waiting, pos[touchdown, :2], airborne, descending=landing, bounds=bounds,
-                              prefer=np.where(waiting[:, None], self._spot, np.nan), everywhere=lost)
-        self._spot = np.where(waiting[:, None], spots, np.nan)
-        has_spot = np.all(np.isfinite(spots), axis=1)
-        off = np.linalg.norm(spots - pos[:, :2], axis=1)
-        t = self.journal.t
-        # a drone that was moved (side-step, or stopped) descends only once its hold stayed put for SETTLE_S:
-        # the smoothed estimate lags a moving drone (0.45 m at a side-step's speed), so a drone passing
-        # its spot, or whose spot became "here" while it still moved, looked settled and came down 0.13 m from
-        # a landed one (landing_check --wide, paper_obs3 30 drones seed 1)
-        settled = t - self._moved_t >= SETTLE_S
-        at_spot = has_spot & (off <= SPOT_TOLERANCE_M) & settled | ~np.all(np.isfinite(pos), axis=1)
-        for i in np.flatnonzero(waiting & has_spot & (off > SPOT_TOLERANCE_M)):
-            self._hold_xy(i, spots[i], t)  # streamed by stream_holds at the held altitude
-        for i in np.flatnonzero(waiting & ~has_spot & np.isfinite(pos).all(-1)):
-            self._hold_xy(i, pos[i, :2], t)  # no free spot now: stop where it is, not at a stale target
-        for i in np.flatnonzero(may_descend(pos, waiting & at_spot, airborne)):
-            self.state[i] = FLOCK  # streaming until the handover below
-            self.land_drone(int(i), self._queue_reason, kind=self._queue_kind)
-
-    def _hold_xy(self, i: int, xy: np.ndarray, t: float) -> None:
-        """Move queued drone i's held set-point in xy (and note when, for SETTLE_S)."""
-        if np.all(np.isfinite(self.last_sent[i])):
-            if np.hypot(*(self.last_sent[i, :2] - xy)) > 1e-3:
-                self._moved_t[i] = t
-            self.last_sent[i, :2] = xy
 
     def estop_drone(self, i: int, reason: str) -> None:
         if self.state[i] in FINAL_STATES or self.state[i] == GROUND:
@@ -348,21 +329,6 @@ class FleetState:
         for i in range(self.n):
             if self.state[i] in AIRBORNE_STATES:
                 self.estop_drone(i, reason)
-
-    def stream_holds(self) -> None:
-        """Streaming drones outside the flock (lost, waiting to land) keep receiving their last set-point:
-        the firmware levels out after 0.5 s and cuts the motors after 2 s without one."""
-        if LOST not in self.state and QUEUED not in self.state:
-            return
-        queued = np.array([s == QUEUED for s in self.state])
-        airborne = np.array([s in AIRBORNE_STATES and s != LOST for s in self.state])
-        # queued drones are kept apart from every airborne drone, as SPC's separation did while they flocked
-        hold = keep_apart(self.est, self.last_sent, queued, airborne) if queued.any() else self.last_sent
-        for i in range(self.n):
-            if self.state[i] in (LOST, QUEUED) and self.radio.link(i).state is LinkState.UP:
-                if self.state[i] == QUEUED and not np.all(np.isfinite(self.last_sent[i])):
-                    continue
-                self.radio.send_position(i, hold[i], 0.0)
 
     # ------------------------------------------------------------------ the end
     def all_down(self) -> bool:

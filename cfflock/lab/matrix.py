@@ -71,6 +71,7 @@ class Phase:
     timeline: list[dict[str, Any]]
     second: str = "cf04"  # the second drone of a two-fault case (a neighbour of `drone`)
     events: bool = True  # the per-drone faults' own events are promised (not while the flock lands)
+    controller: bool = True  # the controller runs at `t` (not during the take-off nor the landing)
 
 
 PHASES = {
@@ -81,17 +82,18 @@ PHASES = {
     # paper_obs3 with 4 drones heading for (0, 5, 2): the flock passes the obstacle at (0, 3) at 12-15 s
     "obstacles": Phase("obstacles", OBS3, 12.5, "cf01", 4, OBS3_TIMELINE, second="cf02"),
     # hover9, 1 s into the 3 s take-off (about 0.4 m up)
-    "takeoff": Phase("takeoff", HOVER9, 1.0, "cf05", None, HOVER9_TIMELINE),
+    "takeoff": Phase("takeoff", HOVER9, 1.0, "cf05", None, HOVER9_TIMELINE, controller=False),
     # hover9, 1 s after the land event: the first wave descends, the others wait in the queue. A drone's
     # own event depends on where in the queue the fault finds it (queued: judged; descending on its HL land:
     # a landing drone's link is still watched, nothing else), so only the flock-wide events are promised
-    "landing": Phase("landing", HOVER9, 23.0, "cf05", None, HOVER9_TIMELINE, events=False),
+    "landing": Phase("landing", HOVER9, 23.0, "cf05", None, HOVER9_TIMELINE, events=False, controller=False),
 }
 #: two faults at once: the first kind on the phase's drone, the second on `Phase.second` (a drone fault) or on
 #: the ground station
 COMBOS = ("link_drop+battery_sag", "silent_link+estimate_freeze", "estimate_outliers+packet_loss",
           "latency_spike+nonfinite_estimate", "loop_stall+link_drop", "controller_exception+silent_link")
 COMBO_PHASES = ("hover", "transit", "takeoff", "landing")
+CONTROLLER_KINDS = ("controller_exception", "nonfinite_controller")
 
 
 @dataclass(frozen=True)
@@ -219,7 +221,8 @@ class Case:
 def case(kind: str, ph: Phase, ids: list[str]) -> Case:
     """The promises of `kind` ("a" or "a+b") in phase `ph` (see `COMBOS`)."""
     parts = [(k, ph.drone if n == 0 else ph.second) for n, k in enumerate(kind.split("+"))]
-    rules = [(expect(k), ids.index(d)) for k, d in parts]
+    idle = Expect("none", (), ("landed",))  # a controller fault while no controller runs changes nothing
+    rules = [(idle if k in CONTROLLER_KINDS and not ph.controller else expect(k), ids.index(d)) for k, d in parts]
     faulty: dict[int, Expect] = {}
     for e, _ in rules:  # a flock-wide fault hits every drone; a drone's own fault refines its rule
         if e.scope == "flock":
