@@ -105,7 +105,8 @@ def test_sigterm_and_sighup_land_the_flock_like_the_first_ctrl_c(tmp_path, sig):
     s = summarize(log)
     name = signal.Signals(sig).name
     assert s["outcome"] == "aborted" and s["reason"] == f"operator abort ({name})" and s["log_complete"]
-    assert [e["reason"] for e in s["events"] if e["kind"] == "abort"] == [f"operator abort ({name})"]
+    assert [e["reason"] for e in s["events"] if e["kind"] == "abort" and e["drone"] is None] == [
+        f"operator abort ({name})"]  # one flock-wide abort event, then each drone's landing in turn
     assert not [e for e in s["events"] if e["kind"] == "estop"]
     assert s["duration_s"] < 30.0
 
