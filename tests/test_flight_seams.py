@@ -185,3 +185,26 @@ def test_fault_option_mistakes_are_one_line_usage_errors(spec, words):
 def test_fault_option_fields():
     f = parse_fault_option("latency_spike@20:cf05:magnitude=0.3,duration=3")
     assert (f.kind, f.t, f.drone, f.magnitude, f.duration, f.rate) == ("latency_spike", 20.0, "cf05", 0.3, 3.0, None)
+
+
+class Broken(Observer):
+    """An observer that raises from 2.5 s on, as a dashboard does on a terminal that closed (SIGHUP)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def on_tick(self, rec) -> None:
+        self.calls += 1
+        if rec.t >= 2.5:
+            raise OSError(5, "Input/output error")
+
+
+def test_an_observer_that_raises_is_dropped_and_the_flight_goes_on(mission):
+    broken, tape = Broken(), Tape()
+    run = wire(mission, RunOptions(log_dir=None, observers=[broken, tape]))
+    res = run.loop.run()
+    assert res.outcome == "completed" and res.final_states == ["landed"] * 9  # the landing was the queue's own
+    assert not [e for e in res.events if e["kind"] == "exception"]
+    assert broken.calls == 51  # 2.5 s at 20 Hz, then the tick it raised on; never called again
+    assert len(tape.rows) == res.ticks  # the observers after it still saw every tick
+    assert run.loop.observer_errors == ["Broken: OSError: [Errno 5] Input/output error"]
