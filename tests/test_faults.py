@@ -57,10 +57,11 @@ def test_two_faults_at_once(kind, phase, seed):
 
 def test_a_case_judges_ground_truth_whatever_the_fault():
     """The promises every case keeps, checked on a made-up run that breaks each of them."""
-    ids = [f"cf0{i}" for i in range(1, 5)]
+    ids = [f"cf0{i}" for i in range(1, 10)]
     c = M.case("none", M.PHASES["hover"], ids)
-    r = M.CaseResult("none", "hover", 0, "completed", "", 0.13, 0.5, 0.11, ["landed", "lost", "landed", "landed"],
-                     ["LANDED", "STREAM", "LANDED", "LANDED"], [], [], 0.07, 0.3)
+    states, modes = ["landed"] * 9, ["LANDED"] * 9
+    states[1], modes[1] = "lost", "STREAM"
+    r = M.CaseResult("none", "hover", 0, "completed", "", 0.13, 0.5, 0.11, states, modes, [], [], 0.07, 0.3)
     problems = " | ".join(M.check(r, c, ids))
     for words in ("0.130 m apart", "0.11 m outside the fence", "cf02 ends STREAM in ground truth",
                   "cf02 ends lost without an event naming it", "cf02 (not faulty) ends lost"):
