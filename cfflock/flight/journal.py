@@ -14,8 +14,9 @@ from cfflock.vocab import Phase
 
 #: a message sink: `Recorder.log(topic, t, payload)`
 MessageSink = Callable[[str, float, dict[str, Any]], None]
-#: foxglove.Log levels of the events that end a flight (ERROR); every other event is a WARNING
-_ERROR_KINDS = ("abort", "estop", "exception")
+#: foxglove.Log levels of the events that end a flight or a drone's (ERROR: an abort, a drone stopped by the
+#: ground station or by its firmware, a failure, a landing given up); every other event is a WARNING
+_ERROR_KINDS = ("abort", "estop", "exception", "watchdog", "timeout")
 
 
 class Journal:
