@@ -84,10 +84,19 @@ def _print_result(res: Any, as_json: bool) -> None:
     def f(x: Any) -> str:
         return "—" if x is None else f"{x:.3f} m"
 
-    tab.add_row("min dist_min", f(j["min_dist_min"]), str(j["violations"]["dist_thr"]))
-    tab.add_row("max comp_max", f(j["max_comp_max"]), str(j["violations"]["comp_thr"]))
-    tab.add_row("min clear_obj", f(j["min_clear_obj"]), str(j["violations"]["clear_thr"]))
+    from cfflock.vocab import METRIC_RULES
+
+    for r in METRIC_RULES:
+        tab.add_row(r.summary_key.replace("_", " ", 1), f(j[r.summary_key]), str(j["violations"][r.threshold]))
     con.print(tab)
+    if j.get("flight_truth"):  # over the whole flight, take-off and landing included
+        pair = j.get("flight_min_pair_m")
+        who = " and ".join(j.get("flight_min_pair_drones") or [])
+        con.print(f"whole flight ({j['flight_truth']}): closest airborne pair "
+                  + ("—" if pair is None else f"{pair:.3f} m ({who} at {j['flight_min_pair_t']:.1f} s)")
+                  + f"; deepest fence excursion {f(j.get('flight_max_fence_excursion_m'))}"
+                  + ("" if j.get("flight_max_obstacle_excursion_m") is None else
+                     f"; deepest obstacle excursion {f(j['flight_max_obstacle_excursion_m'])}"), soft_wrap=True)
     con.print(f"window {j['window'][0]:g}–{j['window'][1]:g} s; {j['ticks']} ticks, {j['missed_ticks']} missed, "
               f"{j['late_ticks']} late; mission {j['mission_time_s']:.1f} s in {j['wall_time_s']:.2f} s wall "
               f"({j['realtime_factor']:.1f}× real time)")
