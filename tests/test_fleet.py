@@ -350,7 +350,7 @@ def test_estimates_and_supervisor_on_ground():
     np.testing.assert_array_equal(f.estimate(1), e[1])  # same t: same shared error
     assert f.yaw_deg(0) == 0.0
     info = f.supervisor_info(0)
-    assert info & 1 and info & 2 and info & B_CAN_FLY and info & B_HL_DONE
+    assert info == 0x20E  # armed, auto-armed, can fly, HL trajectory finished (a CF2.1 at rest, supervisor.c)
     assert not info & (B_FLYING | B_LOCKED | B_CRASHED | B_HL_ACTIVE)
     assert not f.airborne().any()
 
@@ -388,3 +388,82 @@ def test_compiled_telemetry_matches_the_per_drone_fields_in_every_mode():
         assert sup.tolist() == [f.supervisor_info(i) for i in range(4)]
         seen_bits.update(sup.tolist())
     assert len(seen_bits) >= 4  # landed, HL flying, streaming, locked all showed up
+
+
+# ---------------------------------------------------------------------- firmware 2026.08 rules (docs/vcf.md)
+def test_streaming_priority_lasts_until_notify_setpoint_stop():
+    """commander.c: no timeout lowers a streamed set-point's priority; close_link's zero thrust holds it too."""
+    f = make(noise=False)
+    f.stop_setpoint(0)  # what cflib's close_link() sends, on the ground
+    f.advance_to(10.0)  # far past any watchdog
+    assert f.hl_takeoff(0, 1.0, 1.0) == 0  # the planner accepts it ...
+    f.advance_to(12.0)
+    assert f.mode[0] == DroneMode.LANDED and f.pos[0, 2] == 0.0  # ... but its set-points are ignored
+    info = f.supervisor_info(0)
+    assert info & B_HL_ACTIVE and not info & B_FLYING
+    assert f.hl_takeoff(0, 1.0, 1.0) == 1  # planner.c: not idle any more
+    f.position_setpoint(0, [0.0, 0.0, 0.0])  # a streamed set-point stops the planner: the hidden plan is gone
+    f.stop_setpoint(0)
+    f.notify_setpoint_stop(0)  # relaxed: the next take-off flies
+    assert f.hl_takeoff(0, 1.0, 1.0) == 0
+    f.advance_to(14.0)
+    assert f.mode[0] == DroneMode.HL and f.pos[0, 2] == pytest.approx(1.0, abs=0.05)
+
+
+def test_notify_setpoint_stop_hands_over_to_a_hidden_plan():
+    f = make(noise=False)
+    f.stop_setpoint(0)
+    f.hl_takeoff(0, 1.0, 1.0)
+    f.advance_to(3.0)
+    f.notify_setpoint_stop(0)  # the planner's finished take-off now drives the drone
+    f.advance_to(5.0)
+    assert f.mode[0] == DroneMode.HL and f.pos[0, 2] == pytest.approx(1.0, abs=0.05)
+
+
+def test_planner_refuses_takeoff_in_flight_and_land_while_landing():
+    f = make(noise=False)
+    assert f.hl_takeoff(0, 1.0, 1.0) == 0
+    f.advance_to(2.0)
+    assert f.hl_takeoff(0, 1.5, 1.0) == 1  # planner.c: take-off only from an idle planner
+    assert f.hl_land(0, 0.0, 2.0) == 0
+    assert f.hl_land(0, 0.0, 1.0) == 1  # already landing
+    f.advance_to(5.0)
+    assert f.mode[0] == DroneMode.LANDED
+    assert f.hl_takeoff(0, 1.0, 1.0) == 0  # idle again after the land
+
+
+def test_emergency_stop_shows_locked_within_a_supervisor_tick_while_falling():
+    f = make(noise=False)
+    f.hl_takeoff(0, 1.0, 1.0)
+    f.advance_to(2.0)
+    f.emergency_stop(0)
+    assert f.hl_takeoff(0, 1.0, 1.0) == 16  # EBUSY: the supervisor blocks the planner
+    f.advance_to(2.1)  # free fall from 1 m lasts 0.45 s
+    assert f.mode[0] == DroneMode.FALLING and f.supervisor_info(0) & B_LOCKED
+    assert not f.supervisor_info(0) & B_CAN_FLY
+    _, sup = f.telemetry()
+    assert sup[0] == f.supervisor_info(0)
+
+
+def test_arming_required_platform():
+    """CF2.1 Brushless / Bolt (CONFIG_MOTORS_REQUIRE_ARMING): nothing flies before an arming request."""
+    f = make(n=2, noise=False, arming_required=True)
+    assert f.supervisor_info(0) == 0x201  # can be armed, not armed, not auto-armed, trajectory finished
+    assert f.hl_takeoff(0, 1.0, 1.0) == 16
+    f.position_setpoint(0, [0.0, 0.0, 1.0])
+    f.advance_to(1.0)
+    assert f.mode[0] == DroneMode.LANDED
+    assert f.arm(0, True) == (True, True) and f.supervisor_info(0) == 0x20A
+    assert f.hl_takeoff(0, 1.0, 1.0) == 0
+    f.advance_to(3.0)
+    assert f.pos[0, 2] == pytest.approx(1.0, abs=0.05) and f.arm(0, True) == (True, True)
+    f.hl_land(0, 0.0, 1.0)
+    f.advance_to(5.2)
+    assert f.mode[0] == DroneMode.LANDED and f.armed[0]
+    f.advance_to(8.5)  # LANDING_TIMEOUT_MS: disarmed 3 s after touching down
+    assert not f.armed[0]
+    assert f.arm(1, True) == (True, True)
+    f.advance_to(f.t + 30.5)  # PREFLIGHT_TIMEOUT_MS: armed but not flying for 30 s
+    assert not f.armed[1] and f.supervisor_info(1) & 1
+    g = make(noise=False)
+    assert g.arm(0, True) == (True, True)  # a brushed CF2.1 is armed already

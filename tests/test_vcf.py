@@ -405,6 +405,29 @@ def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
 
 
 @pytest.mark.slow
+def test_streaming_priority_lasts_after_close_link(fleet9, cache):
+    """commander.c (firmware 2026.08): close_link's zero-thrust set-point holds the streaming priority for good;
+    the next session's HL take-off is planned but not flown until a notify-setpoint-stop hands over to it."""
+    i = 5
+    scf = connect(fleet9.uris[i], cache)
+    scf.close_link()  # on the ground: what a no-go preflight does
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
+    try:
+        cf.high_level_commander.takeoff(0.8, 1.0)
+        time.sleep(1.5)
+        t = truth(fleet9)
+        assert t["mode"][i] == "LANDED" and t["pos"][i][2] == 0.0, t["mode"][i]
+        assert t["supervisor"][i] & (1 << 8) and not t["supervisor"][i] & (1 << 4)  # HL "active", not flying
+        cf.commander.send_notify_setpoint_stop()  # relaxed: the planner's take-off drives the drone now
+        assert wait_until(lambda: abs(truth(fleet9)["pos"][i][2] - 0.8) < 0.05, 3.0)
+        cf.high_level_commander.land(0.0, 1.0)
+        assert wait_until(lambda: truth(fleet9)["mode"][i] == "LANDED", 3.0)
+    finally:
+        scf.close_link()
+
+
+@pytest.mark.slow
 def test_swarm_of_nine_opens_in_parallel(cache):
     proc, uris = spawn_fleet(9, env=cli_env())
     try:

@@ -1,15 +1,19 @@
-"""Simulated Crazyflie fleet: the firmware's commander/supervisor rules on top of the drones' physics.
+"""Simulated Crazyflie fleet: the firmware's commander/supervisor rules on top of the planner and the physics.
 
 Pure state + explicit rng + explicit time: nothing here reads a clock, sleeps or starts a thread. Time
 advances only through ``advance_to(t)``; commands act at the current ``t`` and take effect from the next
 integration substep (zero-order hold). Substeps lie on the fixed global grid k·dt, so results do not
 depend on how ``advance_to`` calls are chunked. The bodies, the dynamics rows per mode and the battery are
-`cfflock.sim.physics`; timers (watchdogs, relax grace, HL trajectory ends) are checked only when the
-earliest pending deadline has passed.
+`cfflock.sim.physics`, the high-level planner `cfflock.sim.planner`; timers (watchdogs, relax grace, HL
+trajectory ends, disarming) are checked only when the earliest pending deadline has passed.
 
-Firmware rules modelled (cflib-notes §7): CRTP set-points beat the HL planner; notify-setpoint-stop hands
-over to HL or drops the drone; the commander watchdog (0.5 s level-out, 2 s free fall then lock);
-stop set-point; latched emergency stop; the emergency-stop watchdog; crash on hard ground contact.
+Firmware rules modelled (crazyflie-firmware 2026.08, table in docs/vcf.md): CRTP set-points beat the HL
+planner and their priority lasts until notify-setpoint-stop (commander.c; no timeout since d9fc6f99);
+notify-setpoint-stop hands over to HL or drops the drone; the commander watchdog (0.5 s level-out, 2 s free
+fall then lock); stop set-point; latched emergency stop, shown as locked one supervisor tick (25 Hz) after
+the free fall starts; the emergency-stop watchdog; arming (a platform setting: CF2.1 brushed auto-arms, the
+CF2.1 Brushless and the Bolt need an arming request, disarm 30 s after arming without flying and 3 s after
+landing); crash on hard ground contact.
 """
 
 from __future__ import annotations
@@ -31,19 +35,25 @@ from cfflock.sim.physics import (  # noqa: F401 - DroneMode: imported from here 
     AIRBORNE_Z,
     BatteryModel,
     DroneMode,
-    FleetPhysics,
 )
+from cfflock.sim.planner import EBUSY, LANDED_Z, PLAN_OK, PLAN_REFUSED, HLPlanner  # noqa: F401 - re-exported
 
 WDT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
 WDT_SHUTDOWN_S = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
 ESTOP_WDT_S = 1.0  # DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
 RELAX_GRACE_S = 0.02  # after notify-setpoint-stop, the HL command must follow within ~one tick
-LANDED_Z = 0.05  # m above ground: an HL land that ends this low switches the motors off
 CRASH_SPEED = 0.5  # m/s vertical impact speed above which a fall is a crash
+SUP_TICK_S = 0.04  # RATE_SUPERVISOR: the supervisor's state machine runs at 25 Hz
+PREFLIGHT_TIMEOUT_S = 30.0  # PREFLIGHT_TIMEOUT_MS: armed but not flying -> disarmed
+LANDING_TIMEOUT_S = 3.0  # LANDING_TIMEOUT_MS: landed -> reset (disarmed)
 
 
-class SimFleet(FleetPhysics):
-    """n simulated Crazyflies; see the module docstring and docs/mock.md."""
+class SimFleet(HLPlanner):
+    """n simulated Crazyflies; see the module docstring and docs/mock.md.
+
+    ``arming_required``: the platform needs `arm(i, True)` before its motors may run (CF2.1 Brushless, Bolt:
+    CONFIG_MOTORS_REQUIRE_ARMING); False is a brushed CF2.1, which arms itself.
+    """
 
     def __init__(
         self,
@@ -53,26 +63,21 @@ class SimFleet(FleetPhysics):
         dt: float = 0.005,
         battery: BatteryModel | None = None,
         ground_z: float = 0.0,
+        arming_required: bool = False,
     ) -> None:
         super().__init__(starts, llc, rng, dt, battery, ground_z)
         n = self.n
+        self.arming_required = bool(arming_required)
         self.crashes = np.zeros(n, dtype=np.int64)  # crash count (kept across reboots)
         self.crashed = np.zeros(n, dtype=bool)  # supervisor "crashed" bit, cleared by reboot
         self.last_setpoint_t = np.full(n, -math.inf)
-        self._crtp = np.zeros(n, dtype=bool)  # CRTP priority held (else HL/lowest)
-        self._relax_t = np.full(n, math.inf)  # notify-setpoint-stop time, pending an HL command
         self._doomed = np.zeros(n, dtype=bool)  # free fall that ends LOCKED (watchdog, e-stop)
+        self._lock_t = np.full(n, math.inf)  # when the supervisor shows a doomed drone locked
         self._estop = np.zeros(n, dtype=bool)  # latched emergency stop
         self._wd_armed = np.zeros(n, dtype=bool)
         self._wd_last = np.full(n, -math.inf)
-        self._hl_p0 = self.pos.copy()
-        self._hl_dp = np.zeros((n, 3))
-        self._hl_t0 = np.zeros(n)
-        self._hl_T = np.ones(n)
-        self._hl_running = np.zeros(n, dtype=bool)
-        self._hl_land = np.zeros(n, dtype=bool)  # running/finished trajectory is a land to the ground
-        self._hl_idx = np.zeros(0, dtype=np.int64)
-        self._next_event = -math.inf
+        self._armed = np.full(n, not self.arming_required)
+        self._disarm_t = np.full(n, math.inf)  # preflight / landing timeout of an arming-required platform
         self._set_mode(np.arange(n), _LANDED)
 
     # ------------------------------------------------------------------ supervisor view
@@ -80,9 +85,9 @@ class SimFleet(FleetPhysics):
     def locked(self) -> np.ndarray:
         return self.mode == _LOCKED
 
-    def hl_finished(self) -> np.ndarray:
-        """(n,) bool: the HL planner is idle or its trajectory has ended (supervisor bit 9)."""
-        return ~self._hl_running
+    @property
+    def armed(self) -> np.ndarray:
+        return self._armed & ~self._doomed & (self.mode != _LOCKED)
 
     def telemetry(self) -> tuple[np.ndarray, np.ndarray]:
         """(vbat, supervisor bits) of every drone in one compiled pass: what each log packet carries."""
@@ -90,23 +95,24 @@ class SimFleet(FleetPhysics):
         sup = np.empty(self.n, np.int64)
         b = self.battery
         telemetry(self.mode, self._on, self.pos, self.ground_z + AIRBORNE_Z, self.crashed, self._hl_running,
+                  self._hl_hidden, self._doomed, self._lock_t, self._armed, self.t, self.arming_required,
                   self.charge, self.battery_offset, b.v_empty, b.v_full, b.sag_flying, vb, sup)
         return vb, sup
 
     def supervisor_info(self, i: int) -> int:
-        """The drone's ``supervisor.info`` bit field (cflib-notes §4)."""
+        """The drone's ``supervisor.info`` bit field (supervisor.c `updateLogData`); idle CF2.1: 0x20E."""
         m = int(self.mode[i])
-        locked = m == _LOCKED
-        bits = 0
-        if not locked:
-            bits |= (1 << 0) | (1 << 1) | (1 << 3)  # can be armed, armed (CF2.1 auto-arms), can fly
-        if m in _MOTORS_ON and self.pos[i, 2] > self.ground_z + AIRBORNE_Z:
-            bits |= 1 << 4
+        locked = m == _LOCKED or (bool(self._doomed[i]) and self.t >= self._lock_t[i])
+        bits = 0 if self.arming_required else 1 << 2  # auto-armed platform
         if locked:
             bits |= 1 << 6
+        elif not self._doomed[i]:  # not in the free fall (ExceptFreeFall) before the lock
+            bits |= (1 << 1) | (1 << 3) if self._armed[i] else 1 << 0  # armed + can fly, or can be armed
+        if m in _MOTORS_ON and self.pos[i, 2] > self.ground_z + AIRBORNE_Z:
+            bits |= 1 << 4
         if self.crashed[i]:
             bits |= 1 << 7
-        if m == _HL:
+        if m == _HL or self._hl_hidden[i]:
             bits |= 1 << 8
         if not self._hl_running[i]:
             bits |= 1 << 9
@@ -151,7 +157,7 @@ class SimFleet(FleetPhysics):
         age = tk - self.last_setpoint_t
         # estop watchdog first: it latches and overrides everything
         for i in np.flatnonzero(self._wd_armed & ~self._estop & (tk - self._wd_last > ESTOP_WDT_S)):
-            self._do_emergency_stop(int(i))
+            self._do_emergency_stop(int(i), tk)
         stream_like = self._stream_like()
         for i in np.flatnonzero(stream_like & ~self._crtp & (tk - self._relax_t >= RELAX_GRACE_S)):
             # relaxed priority, no HL command followed: the stopped planner outputs motors-off
@@ -159,14 +165,15 @@ class SimFleet(FleetPhysics):
         stream_like = self._stream_like()
         for i in np.flatnonzero(stream_like & self._crtp & (age > WDT_SHUTDOWN_S)):
             self._doomed[i] = True
+            self._lock_t[i] = _lock_time(tk)
             self._motors_off(int(i), force_fall=True)
         for i in np.flatnonzero((self.mode == _STREAM) & self._crtp & (age > WDT_LEVEL_OUT_S)):
             self._set_mode(int(i), _LEVEL_OUT)
-        # HL trajectory ends
+        # HL trajectory ends (a hidden plan ends too, but its set-points never reach the drone)
         ended = self._hl_running & (tk >= self._hl_t0 + self._hl_T)
         if ended.any():
             idx = np.flatnonzero(ended)
-            self._update_hl_ref(tk, idx)
+            self._update_hl_ref(tk, idx[self.mode[idx] == _HL])
             self._hl_running[idx] = False
             self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
         landing = (self.mode == _HL) & self._hl_land & ~self._hl_running
@@ -174,6 +181,9 @@ class SimFleet(FleetPhysics):
         for i in np.flatnonzero(touched):
             self.pos[i, 2] = self.ground_z
             self._set_mode(int(i), _LANDED)
+        if self.arming_required:  # supervisor.c preflight and landing timeouts disarm the platform
+            for i in np.flatnonzero(self._armed & (self.mode == _LANDED) & (tk >= self._disarm_t)):
+                self._armed[i] = False
         # next deadline (a lower bound is enough: an early check just finds nothing to do)
         m = self.mode
         flying_stream = self._stream_like()
@@ -185,6 +195,8 @@ class SimFleet(FleetPhysics):
             np.where(self._wd_armed & ~self._estop, self._wd_last + ESTOP_WDT_S, inf),
             np.where(self._hl_running, self._hl_t0 + self._hl_T, inf),
         ]
+        if self.arming_required:
+            cands.append(np.where(self._armed & (m == _LANDED), self._disarm_t, inf))
         nxt = min(float(c.min()) for c in cands)
         if (landing & ~touched).any():
             nxt = tk  # poll a landing every substep until it touches down
@@ -196,12 +208,24 @@ class SimFleet(FleetPhysics):
 
     def _set_mode(self, idx, mode: int) -> None:
         """Set the mode of drones ``idx``: their dynamics rows, and the planner state a mode change ends."""
+        if self.arming_required:
+            t_now = self._k * self.dt
+            was = self.mode[idx]
+            if mode == _LANDED:
+                self._disarm_t[idx] = np.where(was != _LANDED, t_now + LANDING_TIMEOUT_S, self._disarm_t[idx])
+            elif mode in _MOTORS_ON:
+                self._disarm_t[idx] = math.inf
         self._set_rows(idx, mode)
         if mode in (_LANDED, _LOCKED):
             self._hl_running[idx] = False
             self._doomed[idx] = False
-        if mode != _HL:
+            self._lock_t[idx] = math.inf
+            if mode == _LOCKED and self._any_hidden:
+                self._forget_hidden(idx)
+        if mode != _HL and not self._any_hidden:
             self._hl_running[idx] = False
+        elif mode != _HL:
+            self._hl_running[idx] &= self._hl_hidden[idx]  # a hidden plan is not ended by the drone's mode
         self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
         self._next_event = -math.inf
 
@@ -215,10 +239,13 @@ class SimFleet(FleetPhysics):
         else:
             self._set_mode(i, _LANDED)
 
-    def _do_emergency_stop(self, i: int) -> None:
+    def _do_emergency_stop(self, i: int, t: float | None = None) -> None:
         self._estop[i] = True
         self._doomed[i] = True
+        self._lock_t[i] = _lock_time(self.t if t is None else t)
         self._crtp[i] = False
+        if self._hl_hidden[i]:
+            self._forget_hidden(i)
         if self.mode[i] in (_LANDED, _LOCKED) or self.pos[i, 2] <= self.ground_z:
             self._set_mode(i, _LOCKED)
         else:
@@ -228,66 +255,17 @@ class SimFleet(FleetPhysics):
         """False while locked or in a latched free fall."""
         return self.mode[i] != _LOCKED and not self._doomed[i]
 
-    # ------------------------------------------------------------------ high-level commander
-    def _planner_pos(self, i: int) -> np.ndarray:
-        """Where a new HL trajectory starts: the planner's output if HL flies, else the current state."""
-        if self.mode[i] == _HL:
-            return self._ref[i].copy()
-        return self.pos[i].copy()
-
-    def _hl_accepts(self, i: int) -> bool:
-        # a CRTP set-point holds priority until relaxed (or until it is older than the shutdown timeout)
-        return self._accepts(i) and (not self._crtp[i] or self.t - self.last_setpoint_t[i] > WDT_SHUTDOWN_S)
-
-    def _start_hl(self, i: int, goal, duration: float, land: bool) -> None:
-        p0 = self._planner_pos(i)
-        self._crtp[i] = False
-        self._relax_t[i] = math.inf
-        if self.mode[i] != _HL:
-            self._ref[i] = p0
-            self._set_mode(i, _HL)
-        self._hl_p0[i] = p0
-        self._hl_dp[i] = np.asarray(goal, dtype=float) - p0
-        self._hl_t0[i] = self.t
-        self._hl_T[i] = max(float(duration), 1e-3)
-        self._hl_running[i] = True
-        self._hl_land[i] = land
-        self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
-        self._next_event = -math.inf
-
-    def _update_hl_ref(self, tk: float, idx: np.ndarray) -> None:
-        # minimum-jerk (quintic) profile: zero velocity and acceleration at both ends
-        s = np.clip((tk - self._hl_t0[idx]) / self._hl_T[idx], 0.0, 1.0)
-        s = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-        self._ref[idx] = self._hl_p0[idx] + self._hl_dp[idx] * s[:, None]
-
-    def hl_takeoff(self, i: int, height: float, duration: float) -> None:
-        """Take off to absolute height ``height`` above the current xy (also a vertical go-to in HL)."""
-        if self._hl_accepts(i):
-            p = self._planner_pos(i)
-            self._start_hl(i, [p[0], p[1], height], duration, land=False)
-
-    def hl_land(self, i: int, height: float, duration: float) -> None:
-        """Descend to absolute ``height``; ending within 5 cm of the ground switches the motors off."""
-        if self._hl_accepts(i) and self.mode[i] != _LANDED:
-            p = self._planner_pos(i)
-            self._start_hl(i, [p[0], p[1], height], duration, land=height < self.ground_z + LANDED_Z)
-
-    def hl_goto(self, i: int, xyz, duration: float) -> None:
-        if self._hl_accepts(i) and self.mode[i] != _LANDED:
-            self._start_hl(i, xyz, duration, land=False)
-
-    def hl_stop(self, i: int) -> None:
-        """HL stop turns the motors off (it does not hover)."""
-        if self._hl_accepts(i) and self.mode[i] in (_HL, _STREAM, _LEVEL_OUT):
-            self._crtp[i] = False
-            self._motors_off(i)
+    def _can_fly(self, i: int) -> bool:
+        """supervisorCanFly(): not locked or falling, and armed (the planner is blocked otherwise)."""
+        return self._accepts(i) and bool(self._armed[i])
 
     # ------------------------------------------------------------------ low-level commander
     def position_setpoint(self, i: int, xyz, yaw_deg: float = 0.0) -> None:
         """Streamed set-point: takes CRTP priority (stops the HL planner); yaw is ignored."""
-        if not self._accepts(i):
+        if not self._can_fly(i):
             return
+        if self._any_hidden and self._hl_hidden[i]:
+            self._forget_hidden(i)
         self._ref[i] = xyz
         self.last_setpoint_t[i] = self.t
         if self.mode[i] != _STREAM or not self._crtp[i]:
@@ -299,10 +277,12 @@ class SimFleet(FleetPhysics):
         """``position_setpoint(i, xyz[k])`` for every ``i = idx[k]`` (distinct drones) in one call."""
         idx = np.asarray(idx, dtype=np.intp).reshape(-1)
         xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
-        acc = (self.mode[idx] != _LOCKED) & ~self._doomed[idx]
+        acc = (self.mode[idx] != _LOCKED) & ~self._doomed[idx] & self._armed[idx]
         j = idx[acc]
         if j.size == 0:
             return
+        if self._any_hidden:
+            self._forget_hidden(j[self._hl_hidden[j]])
         self._ref[j] = xyz[acc]
         self.last_setpoint_t[j] = self.t
         sw = j[(self.mode[j] != _STREAM) | ~self._crtp[j]]
@@ -312,27 +292,55 @@ class SimFleet(FleetPhysics):
             self._set_mode(sw, _STREAM)
 
     def notify_setpoint_stop(self, i: int) -> None:
-        """Relax priority: the next HL command takes over; without one within 20 ms the drone drops."""
+        """Relax priority (commanderRelaxPriority): a plan the priority held is flown now; otherwise the next
+        HL command takes over, and without one within 20 ms the stopped planner drops the drone."""
         if not self._accepts(i) or not self._crtp[i]:
             return
         self._crtp[i] = False
-        if self.mode[i] in (_STREAM, _LEVEL_OUT):
+        if self._hl_hidden[i]:
+            self._fly_plan(i)
+        elif self.mode[i] in (_STREAM, _LEVEL_OUT):
             self._relax_t[i] = self.t
             self._next_event = -math.inf
 
     def stop_setpoint(self, i: int) -> None:
-        """Stop set-point: motors off now (falls if airborne); not latched."""
+        """Stop set-point (also cflib close_link's zero thrust): motors off now (falls if airborne); it holds
+        the streaming priority, which lasts; not latched."""
         if not self._accepts(i):
             return
+        if self._hl_hidden[i]:
+            self._forget_hidden(i)
         self._crtp[i] = True
         self.last_setpoint_t[i] = self.t
         self._motors_off(i)
 
     # ------------------------------------------------------------------ supervisor
+    def arm(self, i: int, do_arm: bool) -> tuple[bool, bool]:
+        """supervisorRequestArming: (success, armed). Arming succeeds on the ground before the platform is
+        armed; disarming a drone whose motors run stops them. An auto-arming CF2.1 re-arms at once."""
+        armed = bool(self._armed[i]) and self._accepts(i)
+        if do_arm == armed:
+            return True, armed
+        if do_arm:
+            if not self._accepts(i) or self.mode[i] != _LANDED:
+                return False, armed
+            self._armed[i] = True
+            self._disarm_t[i] = self.t + PREFLIGHT_TIMEOUT_S
+            self._next_event = -math.inf
+            return True, True
+        if self.mode[i] in _MOTORS_ON:
+            self._motors_off(i)
+        self._armed[i] = not self.arming_required
+        return True, bool(self._armed[i])
+
     def emergency_stop(self, i: int) -> None:
-        """Latched: free fall, then LOCKED on the ground whatever follows, until reboot."""
+        """Latched: free fall (locked one supervisor tick later), LOCKED on the ground, until reboot."""
         if self.mode[i] != _LOCKED and not self._estop[i]:
             self._do_emergency_stop(i)
+
+    def power_off(self, i: int) -> None:
+        """The battery shut the drone down (pm_stm32f4.c): motors off at once, nothing accepted until reboot."""
+        self.emergency_stop(i)
 
     def estop_watchdog(self, i: int) -> None:
         """Keep-alive; the first one arms a 1 s dead-man switch that stays armed until reboot."""
@@ -348,10 +356,20 @@ class SimFleet(FleetPhysics):
         self.pos[i, 2] = self.ground_z
         self._estop[i] = False
         self._doomed[i] = False
+        self._lock_t[i] = math.inf
         self._crtp[i] = False
         self._relax_t[i] = math.inf
         self._wd_armed[i] = False
         self._wd_last[i] = -math.inf
         self.crashed[i] = False
         self.last_setpoint_t[i] = -math.inf
+        if self._hl_hidden[i]:
+            self._forget_hidden(i)
+        self._armed[i] = not self.arming_required
+        self._disarm_t[i] = math.inf
         self._set_mode(i, _LANDED)
+
+
+def _lock_time(t: float) -> float:
+    """The supervisor runs at 25 Hz: the free fall begins at its next tick, Locked follows one tick later."""
+    return (math.floor(t / SUP_TICK_S + 1e-9) + 2) * SUP_TICK_S

@@ -64,24 +64,29 @@ def integrate(k: int, k_end: int, dt: float, next_event: float, pos, vel, ref, k
     return k
 
 
-_TSIG = ("void(int64[::1], boolean[::1], float64[:, ::1], float64, boolean[::1], boolean[::1], float64[::1], "
-         "float64[::1], float64, float64, float64, float64[::1], int64[::1])")
+_TSIG = ("void(int64[::1], boolean[::1], float64[:, ::1], float64, boolean[::1], boolean[::1], boolean[::1], "
+         "boolean[::1], float64[::1], boolean[::1], float64, boolean, float64[::1], float64[::1], float64, float64, "
+         "float64, float64[::1], int64[::1])")
 
 
 @njit(_TSIG, cache=True, nogil=True)
-def telemetry(mode, on, pos, airborne_z, crashed, hl_running, charge, offset, v_empty, v_full, sag,
-              vbat_out, sup_out) -> None:  # pragma: no cover - compiled
+def telemetry(mode, on, pos, airborne_z, crashed, hl_running, hl_hidden, doomed, lock_t, armed, t, arming_required,
+              charge, offset, v_empty, v_full, sag, vbat_out, sup_out) -> None:  # pragma: no cover - compiled
     """Battery voltage and supervisor.info bits of every drone (see SimFleet.supervisor_info)."""
     for i in range(mode.shape[0]):
         q = min(max(charge[i], 0.0), 1.0)
         vbat_out[i] = v_empty + (v_full - v_empty) * q - sag * (1.0 if on[i] else 0.0) - offset[i]
         m = mode[i]
-        bits = (1 << 6) if m == 5 else ((1 << 0) | (1 << 1) | (1 << 3))  # LOCKED, else can arm/armed/can fly
+        bits = 0 if arming_required else (1 << 2)  # auto-armed platform
+        if m == 5 or (doomed[i] and t >= lock_t[i]):  # LOCKED, or locked one supervisor tick into a free fall
+            bits |= 1 << 6
+        elif not doomed[i]:
+            bits |= ((1 << 1) | (1 << 3)) if armed[i] else (1 << 0)  # armed + can fly, else can be armed
         if on[i] and pos[i, 2] > airborne_z:
             bits |= 1 << 4
         if crashed[i]:
             bits |= 1 << 7
-        if m == 1:  # HL
+        if m == 1 or hl_hidden[i]:  # HL flying, or a plan the streaming priority holds back
             bits |= 1 << 8
         if not hl_running[i]:
             bits |= 1 << 9
@@ -94,5 +99,5 @@ def warm() -> None:
     integrate(0, 0, 0.005, np.inf, z, z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), False,
               z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((0, 1, 3)), 0, np.zeros(1), np.zeros(1), 0.0)
     b = np.zeros(1, bool)
-    telemetry(np.zeros(1, np.int64), b, z, 0.0, b, b, np.zeros(1), np.zeros(1), 3.0, 4.2, 0.25, np.zeros(1),
-              np.zeros(1, np.int64))
+    telemetry(np.zeros(1, np.int64), b, z, 0.0, b, b, b, b, np.zeros(1), b, 0.0, False, np.zeros(1), np.zeros(1),
+              3.0, 4.2, 0.25, np.zeros(1), np.zeros(1, np.int64))

@@ -48,16 +48,6 @@ _LOCKED = int(DroneMode.LOCKED)
 _MOTORS_ON = (_HL, _STREAM, _LEVEL_OUT)
 
 
-# plain ints: comparing numpy scalars with IntEnum members costs microseconds
-_LANDED = int(DroneMode.LANDED)
-_HL = int(DroneMode.HL)
-_STREAM = int(DroneMode.STREAM)
-_LEVEL_OUT = int(DroneMode.LEVEL_OUT)
-_FALLING = int(DroneMode.FALLING)
-_LOCKED = int(DroneMode.LOCKED)
-_MOTORS_ON = (_HL, _STREAM, _LEVEL_OUT)
-
-
 @dataclass(frozen=True)
 class BatteryModel:
     """Linear open-circuit discharge plus a load sag while the motors run.
