@@ -52,8 +52,6 @@ def pump(radio: CflibRadio, seconds: float) -> None:
         time.sleep(0.01)
 
 
-@pytest.mark.xfail(strict=True, reason="the adapter sends the HL take-off without notify-setpoint-stop: the "
-                                       "streaming priority left by the previous session's close_link ignores it")
 def test_takeoff_after_a_session_closed_the_links_on_the_ground(session):
     radio, base = session["radio"], session["base"]
     radio.takeoff(0, 0.8, 1.0)

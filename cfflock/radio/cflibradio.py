@@ -234,8 +234,19 @@ class CflibRadio:
             self.send_position(int(i), xyz[k], 0.0)
 
     def takeoff(self, i: int, height: float, duration_s: float) -> None:
+        """Notify-setpoint-stop, then the HL take-off, back to back in one job.
+
+        The streaming priority lasts (commander.c, firmware >= 2023.06): after any streamed set-point -
+        cflib's close_link() sends one, so a previous session or a no-go preflight leaves it - the
+        firmware plans an HL take-off but ignores its set-points. Relaxing the priority first makes the
+        take-off fly; on a drone that holds no streaming priority the notify changes nothing."""
         h, d = float(height), float(duration_s)
-        self._cmd(i, lambda cf: cf.high_level_commander.takeoff(h, d, yaw=0.0))  # yaw in radians
+
+        def run(cf: Any) -> None:
+            cf.commander.send_notify_setpoint_stop()
+            cf.high_level_commander.takeoff(h, d, yaw=0.0)  # yaw in radians
+
+        self._cmd(i, run)
 
     def land(self, i: int, height: float, duration_s: float) -> None:
         h, d = float(height), float(duration_s)
