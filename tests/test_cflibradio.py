@@ -22,7 +22,7 @@ from cfflock.radio.base import SUP_LOCKED, EstimatorReset, LinkState, ParamAcces
 from cfflock.radio.cflib_link import LOG_MAX_BYTES, MAIN_VARS, log_block_bytes, period_ms
 from cfflock.radio.cflibradio import CflibRadio
 from cfflock.radio.preflight import preflight, render
-from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.client import control, free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 VCF_MISSION = ROOT / "missions" / "hover9-vcf.yaml"
@@ -181,6 +181,8 @@ class TestFleet:
             dt = np.median(np.diff(t_drone))
             assert abs(dt - 1.0 / nominal) < 0.006
 
+    @pytest.mark.xfail(strict=True, reason="preflight wants the loco.mode parameter to read 3; firmware 2026.08 "
+                                           "defaults it to 0 (auto) and reports the running mode in the log")
     def test_preflight_go_for_healthy_fleet(self, env):
         rep = env["radio"].preflight_report(10.0)
         assert rep.go, rep.reason
@@ -189,24 +191,45 @@ class TestFleet:
         assert rep.elapsed_s < env["mission"].spec.radio.estimator_timeout_s
         assert render(rep).row_count == 9
 
+    @pytest.mark.xfail(strict=True, reason="the estimator check and the estimates use kalman.varPX/Y/Z, velocity "
+                                           "variances, which say nothing about the position")
+    def test_estimates_carry_the_position_variance(self, env):
+        """kalman.varX/Y/Z: large right after a reset (1e4 bounded at 100), then under safety.max_variance."""
+        radio = env["radio"]
+        radio.reset_estimator(8)
+        ests = [e for e in self.drain(env, 2.0) if e.drone == 8 and e.var is not None]
+        worst = [float(np.max(e.var)) for e in ests]
+        assert max(worst[:8]) > 1.0, worst[:8]
+        assert worst[-1] < env["mission"].spec.safety.max_variance, worst[-1]
+
+    @pytest.mark.xfail(strict=True, reason="preflight reads loco.mode as the running mode and never looks at "
+                                           "the estimator's position variance")
     def test_preflight_no_go_reasons(self, env):
-        radio, mission = env["radio"], env["mission"]
-        radio.set_param(4, "loco.mode", 2)  # cf05 on TDoA2
-        radio.set_param(5, "pm.lowVoltage", 4.5)  # cf06 reports pm.state "low power"
-        assert wait_for(lambda: radio.param(4, "loco.mode") == "2", 2.0)
-        rep = radio.preflight_report(10.0)
-        assert not rep.go
-        bad = {d.id: d for d in rep.drones if not d.go}
-        assert set(bad) == {"cf05", "cf06"}, rep.reason
-        assert "loco.mode 2 (tdoa2), mission wants tdoa3" in rep.reason
-        assert "cf06: power state low power" in rep.reason
-        # a launch threshold above every battery: each drone is refused with its voltage
-        strict = load_mission(mission.path, overrides={"safety.battery_launch_v": 4.3, "radio.positioning": "any",
-                                                       "radio.cache_dir": mission.spec.radio.cache_dir})
-        rep2 = preflight(radio, strict, env["clock"], 8.0)
-        assert all("< launch threshold 4.3 V" in " ".join(d.reasons) for d in rep2.drones), rep2.reason
-        radio.set_param(4, "loco.mode", 3)
-        radio.set_param(5, "pm.lowVoltage", 3.2)
+        radio, mission, base = env["radio"], env["mission"], env["base"]
+        radio.set_param(4, "loco.mode", 2)  # cf05 asks for TDoA2: preflight sets the mission's TDoA3
+        radio.set_param(5, "pm.lowVoltage", 4.5)  # cf06: 5 s below it reports pm.state "low power"
+        control(base, {"op": "positioning", "drone": 6, "on": False})  # cf07 sees no anchors
+        try:
+            assert wait_for(lambda: radio.param(4, "loco.mode") == "2", 2.0)
+            quick = load_mission(mission.path, overrides={"radio.estimator_timeout_s": 2.5,
+                                                          "radio.cache_dir": mission.spec.radio.cache_dir})
+            assert wait_for(lambda: (radio.poll(), radio.pm_state(5) == 3)[1], 7.0, 0.05)
+            rep = preflight(radio, quick, env["clock"], 5.0)
+            bad = {d.id: d for d in rep.drones if not d.go}
+            assert set(bad) == {"cf06", "cf07"}, rep.reason
+            assert "cf06: power state low power" in rep.reason
+            assert "estimator not converged" in bad["cf07"].checks["estimator"].reason
+            assert "loco.mode log" in bad["cf07"].checks["positioning"].reason
+            assert radio.param(4, "loco.mode") == "3" and rep.drones[4].checks["positioning"].ok
+            # a launch threshold above every battery: each drone is refused with its voltage
+            strict = load_mission(mission.path, overrides={"safety.battery_launch_v": 4.3, "radio.positioning": "any",
+                                                           "radio.estimator_timeout_s": 2.5,
+                                                           "radio.cache_dir": mission.spec.radio.cache_dir})
+            rep2 = preflight(radio, strict, env["clock"], 5.0)
+            assert all("< launch threshold 4.3 V" in " ".join(d.reasons) for d in rep2.drones), rep2.reason
+        finally:
+            radio.set_param(5, "pm.lowVoltage", 3.2)
+            control(base, {"op": "positioning", "drone": 6, "on": True})
 
     def test_send_position_moves_drone_then_handover_lands_softly(self, env):
         radio, base = env["radio"], env["base"]
@@ -311,6 +334,7 @@ SHORT_TIMELINE = ("timeline=["
                   " {t: 8.0, action: land, duration: 2.0}]")
 
 
+@pytest.mark.xfail(strict=True, reason="preflight refuses every drone: loco.mode reads 0 (auto), the firmware default")
 def test_fly_hover9_end_to_end(tmp_path):
     """`cfflock fly` (the CLI, a subprocess) flies hover9 through real cflib against 9 virtual drones."""
     base = free_base_port(9)

@@ -29,7 +29,7 @@ from cfflock.sim.vcf import crtp
 from cfflock.sim.vcf.cli import parse_faults
 from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 from cfflock.sim.vcf.defaults import grid_starts
-from cfflock.sim.vcf.logblocks import VAR_BASE, variance
+from cfflock.sim.vcf.onboard import VAR_POS_CONVERGED, LocoDeck, Onboard, PowerManager
 from cfflock.sim.vcf.server import VirtualFleet
 from cfflock.vocab import FaultText
 
@@ -213,15 +213,68 @@ def test_link_fault_windows():
     assert lf.delay(0) == 0.0
 
 
-def test_kalman_reset_raises_then_decays_variance():
+def test_kalman_reset_sets_the_firmware_variances_then_they_converge_with_positioning():
+    """kalman_core.c: a reset sets P to 1e4, 1e4, 1 (position) and 1e-4 (velocity), bounded at 100 from the
+    filter's first step; with TDoA3 ranging the position variance converges, without it it grows."""
     vf, d = unstarted()
     now = time.monotonic()
+    d.boot(now - 10.0)
+    for k in range(100):  # the deck finds TDoA3 (auto: TDoA2 first), the filter converges
+        d.onboard.tick(now - 10.0 + 0.1 * k, 0, 4.0, 3.2, 3.0)
+    assert d.onboard.loco.running == 3 and not d.onboard.loco.searching
     pid = crtp.PARAM_INDEX["kalman.resetEstimation"]
     write = crtp.packet(crtp.PORT_PARAM, crtp.CHAN_PARAM_WRITE, struct.pack("<HB", pid, 1))
     (echo,) = vf.handle(d, write, now)
-    assert echo == write
-    assert variance(d, now + 0.05) > 0.5
-    assert variance(d, now + 1.6) < 1e-3 and variance(d, now + 10) == VAR_BASE
+    assert echo == write and d.params[pid] == 0  # the estimator clears the flag once it has reset
+    est = d.onboard.estimator
+    assert est.values(now) == (1e4, 1e4, 1.0, 1e-4, 1e-4, 1e-4)
+    vx, vy, vz, vpx, _, _ = est.values(now + 0.05)
+    assert 1.0 < vx <= 100.0 and vz < 1.0 and vpx < 1e-3  # the velocity variance says nothing of convergence
+    x2, _, z2, _, _, _ = est.values(now + 1.6)
+    assert abs(x2 - VAR_POS_CONVERGED[0]) < 1e-3 and abs(z2 - VAR_POS_CONVERGED[2]) < 1e-3
+    d.onboard.lps_on = False  # no anchors in view: the position variance grows again
+    d.onboard.tick(now + 2.0, 0, 4.0, 3.2, 3.0)
+    assert est.values(now + 12.0)[0] > 0.4
+
+
+def test_loco_mode_param_is_the_request_and_the_log_is_the_running_mode():
+    deck = LocoDeck()
+    deck.tick(0.0, 0, True)
+    assert deck.running == 2  # auto: TDoA2 first
+    deck.tick(1.05, 0, True)
+    assert deck.running == 3 and deck.searching
+    deck.tick(2.1, 0, True)
+    assert deck.running == 3 and not deck.searching  # locked to TDoA3
+    deck.tick(2.2, 2, True)
+    assert deck.running == 2  # a requested mode runs at once, even where the anchors do not answer it
+    blind = LocoDeck()
+    seen = set()
+    for k in range(60):
+        blind.tick(0.1 * k, 0, False)
+        seen.add(blind.running)
+    assert seen == {1, 2, 3} and blind.searching  # no anchors: the search cycles on
+    assert crtp.PARAM_TOC[crtp.PARAM_INDEX["loco.mode"]].default == 0
+
+
+def test_power_manager_low_power_after_5_s_and_shutdown_5_s_critically_low():
+    pm = PowerManager()
+    t = 0.0
+    while t < 4.9:
+        assert not pm.tick(t, 3.1, 3.2, 3.0) and pm.state == 0
+        t += 0.1
+    while pm.state != 3:
+        pm.tick(t, 3.1, 3.2, 3.0)
+        t += 0.1
+    assert 5.0 <= t <= 5.3
+    pm.tick(t, 3.25, 3.2, 3.0)
+    assert pm.state == 0  # above the low voltage again (motors off, no sag): back to battery
+    t0 = t
+    off = False
+    while not off and t < t0 + 20:
+        t += 0.1
+        off = pm.tick(t, 2.9, 3.2, 3.0)
+    assert off and pm.off and 5.0 <= t - t0 <= 5.5  # both timers ran from the drop below 3.0 V
+    assert Onboard.booted(1.0).estimator.values(1.0)[0] == 1e4
 
 
 def test_parse_fault_and_cli_usage_errors(capsys):
@@ -275,7 +328,7 @@ def test_connect_tocs_log_rate_params_and_stop(fleet9, cache):
         assert cf.platform.get_protocol_version() == 12
         assert cf.log.toc.get_element("stateEstimateZ", "z").ctype == "int16_t"
         assert cf.log.toc.get_element("supervisor", "info").ctype == "uint16_t"
-        assert cf.param.get_value("loco.mode") == "3" and cf.param.get_value("stabilizer.estimator") == "2"
+        assert cf.param.get_value("loco.mode") == "0" and cf.param.get_value("stabilizer.estimator") == "2"
         assert connect_s < 3.0
 
         lc = LogConfig("state", 20)  # 50 Hz

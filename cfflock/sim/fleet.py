@@ -80,6 +80,12 @@ class SimFleet(HLPlanner):
         self._disarm_t = np.full(n, math.inf)  # preflight / landing timeout of an arming-required platform
         self._set_mode(np.arange(n), _LANDED)
 
+    def require_arming(self) -> None:
+        """Make this a platform that needs an arming request (set up before the first command)."""
+        self.arming_required = True
+        self._armed[:] = False
+        self._next_event = -math.inf
+
     # ------------------------------------------------------------------ supervisor view
     @property
     def locked(self) -> np.ndarray:

@@ -16,6 +16,7 @@ import numpy as np
 
 from cfflock.errors import UsageError
 from cfflock.sim.llc import LLC_MODELS
+from cfflock.sim.vcf.crtp import PLATFORMS
 from cfflock.sim.vcf.defaults import DEFAULT_BASE_PORT, DEFAULT_COUNT, DEFAULT_HOST, default_fleet, is_loopback
 from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S
 from cfflock.sim.vcf.server import VirtualFleet
@@ -60,7 +61,7 @@ def cmd_vcf(args: argparse.Namespace) -> int:
     try:
         vf = VirtualFleet(count, args.base_port, args.host, fleet, names=names, allow_remote=args.allow_remote,
                           seed=seed, link_timeout_s=None if args.link_timeout <= 0 else args.link_timeout,
-                          verbose=not args.quiet)
+                          verbose=not args.quiet, platform=args.platform, truth_log=args.truth_log)
         for f in faults:
             if f.drone is not None:
                 vf.drone_index(f.drone)
@@ -109,5 +110,9 @@ def register(sub: Any) -> None:
     v.add_argument("--duration", type=float, help="exit after this many seconds (default: until SIGINT/SIGTERM)")
     v.add_argument("--link-timeout", type=float, default=LINK_TIMEOUT_S,
                    help="reset a drone's log blocks after this long without packets (firmware: 1 s; 0 = never)")
+    v.add_argument("--platform", choices=sorted(PLATFORMS), default="cf21",
+                   help="cf21 (brushed CF2.1, arms itself), cf21bl (CF2.1 Brushless) or bolt: these need an "
+                        "arming request before the motors may run")
+    v.add_argument("--truth-log", metavar="PATH", help="also write the ground truth (50 Hz JSON lines) here")
     v.add_argument("--quiet", action="store_true", help="do not print faults and mode changes on stderr")
     v.set_defaults(func=cmd_vcf)

@@ -23,11 +23,19 @@ CHAN_LINK_ECHO, CHAN_LINK_SOURCE, CHAN_LINK_NULL = 0, 1, 3  # ping echo, "Bitcra
 LINK_SOURCE_REQUEST = 0
 LINK_SOURCE = b"Bitcraze Crazyflie".ljust(30, b"\0")
 
-# platform port (13): cflib platformservice
+# platform port (13): cflib platformservice, firmware platformservice.c
 CHAN_PLATFORM_COMMAND, CHAN_PLATFORM_VERSION = 0, 1
 PLATFORM_REQUEST_ARMING, PLATFORM_REQUEST_CRASH_RECOVERY = 1, 2  # legacy (protocol < 12) supervisor requests
-VERSION_GET_PROTOCOL = 0
-PROTOCOL_VERSION = 12  # 12 enables the supervisor port in cflib
+VERSION_GET_PROTOCOL, VERSION_GET_FIRMWARE, VERSION_GET_DEVICE_TYPE = 0, 1, 2
+PROTOCOL_VERSION = 12  # CRTP_PROTOCOL_VERSION (crtp.h); 12 enables the supervisor port in cflib
+FMT_PROTOCOL_REPLY = "<Bi"  # versionCommandProcess: the command byte, then an int32 version (5 bytes)
+FIRMWARE_TAG = "2026.08"  # V_STAG of the modelled release
+#: platform -> (getDeviceTypeName, CONFIG_MOTORS_REQUIRE_ARMING) (platform_*.c, configs/*_defconfig)
+PLATFORMS: dict[str, tuple[str, bool]] = {
+    "cf21": ("Crazyflie 2.1", False),
+    "cf21bl": ("Crazyflie 2.1 Brushless", True),
+    "bolt": ("Crazyflie Bolt", True),
+}
 
 # log port (5): cflib log
 CHAN_LOG_TOC, CHAN_LOG_SETTINGS, CHAN_LOG_DATA = 0, 1, 2
@@ -36,12 +44,20 @@ LOG_PERIOD_UNIT_S = 0.01  # LOG_START's period byte counts 10 ms
 LOG_MAX_BLOCKS, LOG_MAX_OPS, LOG_MAX_LEN = 16, 128, 26
 TOC_ITEM_V2, TOC_INFO_V2 = 2, 3  # TOC commands on channel 0 of the log and param ports
 
-# param port (2): cflib param
-CHAN_PARAM_TOC, CHAN_PARAM_READ, CHAN_PARAM_WRITE = 0, 1, 2
+# param port (2): cflib param, firmware param_task.c / param_logic.c
+CHAN_PARAM_TOC, CHAN_PARAM_READ, CHAN_PARAM_WRITE, CHAN_PARAM_MISC = 0, 1, 2, 3
+(MISC_SETBYNAME, MISC_VALUE_UPDATED, MISC_GET_EXTENDED_TYPE, MISC_PERSISTENT_STORE, MISC_PERSISTENT_GET_STATE,
+ MISC_PERSISTENT_CLEAR, MISC_GET_DEFAULT_VALUE, MISC_GET_EXTENDED_TYPE_V2, MISC_GET_DEFAULT_VALUE_V2) = range(9)
+PARAM_EXTENDED_PERSISTENT = 1  # extended_type bit: PARAM_PERSISTENT >> 8
+PERSISTENT_NOT_STORED, PERSISTENT_STORED, PARAM_NOT_FOUND = 0, 1, 2
 
-# memory port (4): cflib mem
-CHAN_MEM_INFO = 0
-MEM_INFO_COUNT = 1  # CMD_INFO_NBR
+# memory port (4): cflib mem, firmware crtp_mem.c
+CHAN_MEM_INFO, CHAN_MEM_READ, CHAN_MEM_WRITE = 0, 1, 2
+MEM_INFO_COUNT, MEM_INFO_DETAILS = 1, 2  # MEM_CMD_GET_NBR, MEM_CMD_GET_INFO
+MEM_TYPE_TRAJ = 0x12  # the HL commander's trajectory memory (crtp_commander_high_level.c), the one memory served
+MEM_TRAJ_SIZE = 4096  # TRAJECTORY_MEMORY_SIZE
+MEM_SERIAL_LEN = 8  # "the old library expects at least 8 bytes of serial number"
+MEM_STATUS_OK, EIO = 0, 5
 
 # legacy commander port (3): one RPYT set-point, `<fffH` roll, pitch, yaw rate, thrust
 CHAN_COMMANDER_RPYT = 0
@@ -55,7 +71,10 @@ META_NOTIFY_SETPOINT_STOP = 0
 # high-level commander port (8), channel 0: cflib HighLevelCommander.COMMAND_*
 CHAN_HL_COMMAND = 0
 HL_SET_GROUP_MASK, HL_STOP, HL_GOTO, HL_TAKEOFF2, HL_LAND2, HL_GOTO2 = 0, 3, 4, 7, 8, 12
+HL_START_TRAJECTORY, HL_DEFINE_TRAJECTORY, HL_SPIRAL, HL_START_TRAJECTORY2 = 5, 6, 11, 13
 HL_ALL_GROUPS = 0
+HL_REPLY_LEN = 4  # crtpCommanderHighLevelTask: the request's first 3 bytes, then the result in byte 3
+NUM_TRAJECTORY_DEFINITIONS = 10
 
 # supervisor port (9): cflib supervisor
 CHAN_SUPERVISOR_INFO, CHAN_SUPERVISOR_COMMAND = 0, 1
@@ -84,8 +103,8 @@ PARAM_READ_OK = 0  # status byte of a param read reply
 # the virtual fleet's truth/control socket (base port - 1; not CRTP): this datagram asks for the truth as JSON
 TRUTH_REQUEST = b"TRUTH?"
 
-# errno values cflib maps (any other makes cflib raise KeyError)
-ENOENT, E2BIG, ENOEXEC, ENOMEM, EEXIST = 2, 7, 8, 12, 17
+# errno values cflib maps (any other makes cflib raise KeyError); EBUSY: the HL planner is blocked
+ENOENT, E2BIG, ENOEXEC, ENOMEM, EBUSY, EEXIST = 2, 7, 8, 12, 16, 17
 
 # log type id -> (struct code, size); cflib LogTocElement.types
 LOG_TYPES: dict[int, tuple[str, int]] = {
@@ -101,7 +120,8 @@ PARAM_TYPES: dict[int, str] = {
     0x05: "e", 0x06: "f", 0x07: "d",
 }
 PARAM_UINT8, PARAM_UINT16, PARAM_FLOAT = 0x08, 0x09, 0x06
-PARAM_RONLY = 0x40  # never 0x10 (extended): cflib would then query 2:3 and wait for answers
+PARAM_RONLY = 0x40
+PARAM_EXTENDED = 0x10  # cflib then asks 2:3 MISC_GET_EXTENDED_TYPE_V2 for each such parameter (persistent ones)
 
 
 @dataclass(frozen=True)
@@ -119,8 +139,13 @@ class LogVar:
 class ParamVar:
     group: str
     name: str
-    meta: int  # type nibble | PARAM_RONLY
+    meta: int  # type nibble | PARAM_RONLY | PARAM_EXTENDED
     default: float
+
+    @property
+    def persistent(self) -> bool:
+        """Every extended parameter of firmware 2026.08 is persistent (PARAM_PERSISTENT is the only extension)."""
+        return bool(self.meta & PARAM_EXTENDED)
 
     @property
     def full(self) -> str:
@@ -145,7 +170,7 @@ def _pv(full: str, meta: int, default: float) -> ParamVar:
     return ParamVar(g, n, meta, default)
 
 
-#: The log TOC, in index order. Values come from `firmware.Firmware.sample`.
+#: The log TOC, in index order. Values come from `logblocks.LogService.sample`.
 LOG_TOC: tuple[LogVar, ...] = (
     *(_lv(f"stateEstimate.{a}", LOG_FLOAT) for a in ("x", "y", "z", "yaw", "vx", "vy", "vz", "roll", "pitch")),
     *(_lv(f"stateEstimateZ.{a}", LOG_INT16) for a in ("x", "y", "z", "vx", "vy", "vz")),
@@ -153,23 +178,26 @@ LOG_TOC: tuple[LogVar, ...] = (
     _lv("pm.state", LOG_INT8),
     _lv("pm.batteryLevel", LOG_UINT8),
     _lv("supervisor.info", LOG_UINT16),
-    *(_lv(f"kalman.varP{a}", LOG_FLOAT) for a in ("X", "Y", "Z")),
+    *(_lv(f"kalman.var{a}", LOG_FLOAT) for a in ("X", "Y", "Z")),  # position variance P[X][X] (estimator_kalman.c)
+    *(_lv(f"kalman.varP{a}", LOG_FLOAT) for a in ("X", "Y", "Z")),  # velocity variance P[PX][PX]
+    _lv("loco.mode", LOG_UINT8),  # the running Loco mode (locodeck.c currentRangingMode)
     _lv("radio.rssi", LOG_UINT8),
     _lv("radio.isConnected", LOG_UINT8),
 )
 
-#: The param TOC, in index order.
+#: The param TOC, in index order (types as in the firmware's PARAM_ADD lines, docs/vcf.md).
 PARAM_TOC: tuple[ParamVar, ...] = (
     _pv("kalman.resetEstimation", PARAM_UINT8, 0),
     _pv("stabilizer.estimator", PARAM_UINT8, 2),  # 2 = kalman
     _pv("stabilizer.controller", PARAM_UINT8, 1),  # 1 = PID
-    _pv("stabilizer.stop", PARAM_UINT16, 0),  # nonzero: emergency stop
-    _pv("loco.mode", PARAM_UINT8, 3),  # 3 = TDoA3
-    _pv("commander.enHighLevel", PARAM_UINT8, 1),
+    _pv("stabilizer.stop", PARAM_UINT8, 0),  # nonzero: emergency stop (supervisor.c: PARAM_UINT8)
+    _pv("loco.mode", PARAM_UINT8, 0),  # the requested mode: 0 auto (locodeck.c userRequestedMode), not persistent
+    _pv("commander.enHighLevel", PARAM_UINT8, 0),  # a no-op since 2023 (commander.c)
     _pv("hlCommander.groupmask", PARAM_UINT8, 0),
-    _pv("supervisor.tmblChckEn", PARAM_UINT8, 1),
+    _pv("supervisor.tmblChckEn", PARAM_UINT8 | PARAM_EXTENDED, 1),  # PARAM_PERSISTENT
     _pv("deck.bcLoco", PARAM_UINT8 | PARAM_RONLY, 1),
-    _pv("pm.lowVoltage", PARAM_FLOAT, 3.2),
+    _pv("pm.lowVoltage", PARAM_FLOAT | PARAM_EXTENDED, 3.2),  # PARAM_PERSISTENT, DEFAULT_BAT_LOW_VOLTAGE
+    _pv("pm.criticalLowVoltage", PARAM_FLOAT | PARAM_EXTENDED, 3.0),  # PARAM_PERSISTENT
 )
 
 LOG_INDEX = {v.full: i for i, v in enumerate(LOG_TOC)}
@@ -229,6 +257,28 @@ def toc_info_v2(kind: str) -> bytes:
     if kind == "log":
         return struct.pack("<BHIBB", TOC_INFO_V2, len(LOG_TOC), LOG_CRC, LOG_MAX_BLOCKS, LOG_MAX_OPS)
     return struct.pack("<BHI", TOC_INFO_V2, len(PARAM_TOC), PARAM_CRC)
+
+
+def protocol_version_reply() -> bytes:
+    """13:1 payload: [getProtocolVersion, int32 CRTP_PROTOCOL_VERSION] (platformservice.c, 5 bytes)."""
+    return struct.pack(FMT_PROTOCOL_REPLY, VERSION_GET_PROTOCOL, PROTOCOL_VERSION)
+
+
+def version_string_reply(cmd: int, text: str) -> bytes:
+    """13:1 payload of getFirmwareVersion / getDeviceTypeName: the command byte, then the NUL-ended string."""
+    return bytes([cmd]) + text.encode()[:28] + b"\0"
+
+
+def hl_reply(request: bytes, result: int) -> bytes:
+    """8:0 payload of the HL commander's answer: the request's first three bytes, then the result code."""
+    head = (bytes(request[:3]) + bytes(3))[:3]
+    return head + bytes([result & 0xFF])
+
+
+def mem_info_details(mem_id: int) -> bytes:
+    """4:0 payload of MEM_CMD_GET_INFO for the trajectory memory: id, type, size u32, an 8-byte zero serial."""
+    return (bytes([MEM_INFO_DETAILS, mem_id, MEM_TYPE_TRAJ]) + struct.pack("<I", MEM_TRAJ_SIZE)
+            + bytes(MEM_SERIAL_LEN))
 
 
 def toc_item_v2(kind: str, index: int) -> bytes | None:

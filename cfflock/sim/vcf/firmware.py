@@ -19,9 +19,10 @@ import numpy as np
 
 from cfflock.sim.fleet import DroneMode, SimFleet
 from cfflock.sim.vcf import crtp
-from cfflock.sim.vcf.crtp import PARAM_INDEX, PARAM_TOC, Packet
+from cfflock.sim.vcf.crtp import PARAM_INDEX, Packet, ParamVar
 from cfflock.sim.vcf.drone import DroneFirmware
 from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S, LogService
+from cfflock.sim.vcf.params import ParamService
 
 T = TypeVar("T")
 Handler = Callable[["DroneFirmware", Packet, float], list[bytes]]
@@ -34,17 +35,22 @@ class Firmware:
     advances the fleet to the wall-clock time of its call before reading or commanding it.
     """
 
-    def __init__(self, fleet: SimFleet, link_timeout_s: float | None = LINK_TIMEOUT_S) -> None:
+    def __init__(self, fleet: SimFleet, link_timeout_s: float | None = LINK_TIMEOUT_S,
+                 platform: str = "cf21") -> None:
         self.fleet = fleet
         self.lock = threading.Lock()
         self.t0 = time.monotonic()  # boot time; re-based by boot() so handle() works before the server starts
         self.fleet_t0 = fleet.t
+        self.device_type, arming = crtp.PLATFORMS[platform]
+        if arming and not fleet.arming_required:
+            raise ValueError(f"platform {platform} needs a fleet built with arming_required=True")
         self.logs = LogService(self, link_timeout_s)
+        self.params = ParamService(self.toc, self._param_written)
         self._ports: dict[int, Handler] = {
             crtp.PORT_LINK: self._link,
             crtp.PORT_PLATFORM: self._platform,
             crtp.PORT_LOG: self.logs.handle,
-            crtp.PORT_PARAM: self._param,
+            crtp.PORT_PARAM: self.params.handle,
             crtp.PORT_MEM: self._mem,
             crtp.PORT_GENERIC_COMMANDER: self._generic_commander,
             crtp.PORT_COMMANDER: self._commander,
@@ -91,9 +97,26 @@ class Firmware:
             }
 
     def reboot(self, d: DroneFirmware, now: float) -> None:
-        """Power cycle: SimFleet.reboot (latches cleared), log blocks and params reset."""
+        """Power cycle: SimFleet.reboot (latches cleared), log blocks and params reset, stored params loaded."""
         self.command(lambda: self.fleet.reboot(d.index), now)
-        d.power_cycle()
+        d.power_cycle(now)
+
+    def tick(self, drones: list[DroneFirmware], now: float) -> list[DroneFirmware]:
+        """Run every drone's onboard state machines (Loco deck, filter, power manager); returns the drones the
+        power manager shut down just now (their motors stop; the server takes their radio off)."""
+        off: list[DroneFirmware] = []
+        if all(now < d.onboard.next_tick for d in drones):
+            return off
+        low, crit = PARAM_INDEX["pm.lowVoltage"], PARAM_INDEX["pm.criticalLowVoltage"]
+        mode = PARAM_INDEX["loco.mode"]
+        with self.lock:
+            self.advance(now)
+            vbat = self.fleet.vbats()
+            for d in drones:
+                if d.onboard.tick(now, int(d.params[mode]), float(vbat[d.index]), d.params[low], d.params[crit]):
+                    self.fleet.power_off(d.index)
+                    off.append(d)
+        return off
 
     # ------------------------------------------------------------------ protocol
     def handle(self, d: DroneFirmware, data: bytes, now: float) -> list[bytes]:
@@ -117,13 +140,27 @@ class Firmware:
     def _platform(self, d: DroneFirmware, pk: Packet, now: float) -> list[bytes]:
         chan, p = pk.channel, pk.payload
         cmd = p[0] if p else None
-        if chan == crtp.CHAN_PLATFORM_VERSION and cmd == crtp.VERSION_GET_PROTOCOL:
-            return [crtp.packet(crtp.PORT_PLATFORM, chan, bytes([cmd, crtp.PROTOCOL_VERSION]))]
-        if chan == crtp.CHAN_PLATFORM_COMMAND and cmd == crtp.PLATFORM_REQUEST_ARMING:  # legacy arming
-            return [crtp.packet(crtp.PORT_PLATFORM, chan, bytes([cmd, p[1] if len(p) > 1 else 0, 1]))]
+        if chan == crtp.CHAN_PLATFORM_VERSION:
+            if cmd == crtp.VERSION_GET_PROTOCOL:
+                return [crtp.packet(crtp.PORT_PLATFORM, chan, crtp.protocol_version_reply())]
+            if cmd in (crtp.VERSION_GET_FIRMWARE, crtp.VERSION_GET_DEVICE_TYPE):
+                text = crtp.FIRMWARE_TAG if cmd == crtp.VERSION_GET_FIRMWARE else self.device_type
+                return [crtp.packet(crtp.PORT_PLATFORM, chan, crtp.version_string_reply(cmd, text))]
+            return []
+        if chan == crtp.CHAN_PLATFORM_COMMAND and cmd == crtp.PLATFORM_REQUEST_ARMING:  # legacy: [cmd, ok, armed]
+            if len(p) < 2:
+                return [crtp.packet(crtp.PORT_PLATFORM, chan, bytes([cmd, 0, int(self.fleet.armed[d.index])]))]
+            ok, armed = self.command(lambda: self.fleet.arm(d.index, bool(p[1])), now)
+            return [crtp.packet(crtp.PORT_PLATFORM, chan, bytes([cmd, int(ok), int(armed)]))]
         if chan == crtp.CHAN_PLATFORM_COMMAND and cmd == crtp.PLATFORM_REQUEST_CRASH_RECOVERY:  # legacy recovery
-            return [crtp.packet(crtp.PORT_PLATFORM, chan, bytes([cmd, 1, int(not self.fleet.locked[d.index])]))]
+            return [crtp.packet(crtp.PORT_PLATFORM, chan, bytes([cmd, *self._recover(d)]))]
         return []
+
+    def _recover(self, d: DroneFirmware) -> tuple[int, int]:
+        """supervisorRequestCrashRecovery(true): the crashed flag clears, (success, not crashed); a crash that
+        locked the drone (a hard ground contact here) stays locked until a reboot."""
+        self.fleet.crashed[d.index] = False
+        return 1, 1
 
     @staticmethod
     def toc(kind: str, pk: Packet) -> list[bytes]:
@@ -136,37 +173,35 @@ class Firmware:
             return [crtp.packet(pk.port, pk.channel, item)] if item is not None else []
         return []
 
-    def _param(self, d: DroneFirmware, pk: Packet, now: float) -> list[bytes]:
-        chan, p = pk.channel, pk.payload
-        if chan == crtp.CHAN_PARAM_TOC:
-            return self.toc("param", pk)
-        if len(p) < 2:
-            return []
-        pid = struct.unpack_from(crtp.FMT_U16, p)[0]
-        if pid >= len(PARAM_TOC):
-            return []
-        var = PARAM_TOC[pid]
-        if chan == crtp.CHAN_PARAM_READ:  # [id, status, value]
-            return [crtp.packet(crtp.PORT_PARAM, chan,
-                                p[:2] + bytes([crtp.PARAM_READ_OK]) + crtp.pack_param(var, d.params[pid]))]
-        if chan == crtp.CHAN_PARAM_WRITE:  # apply, echo; a read-only parameter gets no reply
-            if var.readonly:
-                return []
-            value = crtp.unpack_param(var, p[2:])
-            d.params[pid] = value
-            if var.full == "kalman.resetEstimation" and value:
-                d.var_reset_t = now
-            elif var.full == "stabilizer.stop" and value:
-                self.command(lambda: self.fleet.emergency_stop(d.index), now)
-            echo = crtp.packet(crtp.PORT_PARAM, chan, p[:2] + crtp.pack_param(var, value))
-            if var.full == "kalman.resetEstimation" and value:
-                d.params[pid] = 0  # the estimator clears the flag once it has reset
-            return [echo]
-        return []
+    def _param_written(self, d: DroneFirmware, var: ParamVar, value: float, now: float) -> None:
+        """Parameter writes that act at once: the estimator reset (the flag reads back 0 once it is done, as
+        estimator_kalman.c clears it) and the emergency stop."""
+        if var.full == "kalman.resetEstimation" and value:
+            d.onboard.estimator.reset(now)
+            d.params[PARAM_INDEX[var.full]] = 0
+        elif var.full == "stabilizer.stop" and value:
+            self.command(lambda: self.fleet.emergency_stop(d.index), now)
 
     def _mem(self, d: DroneFirmware, pk: Packet, now: float) -> list[bytes]:
-        if pk.channel == crtp.CHAN_MEM_INFO and pk.payload[:1] == bytes([crtp.MEM_INFO_COUNT]):
-            return [crtp.packet(crtp.PORT_MEM, crtp.CHAN_MEM_INFO, bytes([crtp.MEM_INFO_COUNT, 0]))]  # no memories
+        """One memory: the HL commander's trajectory memory (crtp_mem.c replies)."""
+        chan, p = pk.channel, pk.payload
+        if chan == crtp.CHAN_MEM_INFO and p[:1] == bytes([crtp.MEM_INFO_COUNT]):
+            return [crtp.packet(crtp.PORT_MEM, chan, bytes([crtp.MEM_INFO_COUNT, 1]))]
+        if chan == crtp.CHAN_MEM_INFO and p[:1] == bytes([crtp.MEM_INFO_DETAILS]) and len(p) >= 2:
+            return [crtp.packet(crtp.PORT_MEM, chan, crtp.mem_info_details(p[1]))] if p[1] == 0 else []
+        if chan in (crtp.CHAN_MEM_READ, crtp.CHAN_MEM_WRITE) and len(p) >= 5:
+            mem_id, addr = p[0], struct.unpack_from("<I", p, 1)[0]
+            if chan == crtp.CHAN_MEM_READ and len(p) >= 6:  # [id, addr, status, data...]
+                n = p[5]
+                ok = mem_id == 0 and addr + n <= len(d.traj_mem)
+                data = bytes(d.traj_mem[addr:addr + n]) if ok else b""
+                return [crtp.packet(crtp.PORT_MEM, chan, p[:5] + bytes([crtp.MEM_STATUS_OK if ok else crtp.EIO])
+                                    + data)]
+            data = p[5:]  # write: [id, addr, status]
+            ok = mem_id == 0 and addr + len(data) <= len(d.traj_mem)
+            if ok:
+                d.traj_mem[addr:addr + len(data)] = data
+            return [crtp.packet(crtp.PORT_MEM, chan, p[:5] + bytes([crtp.MEM_STATUS_OK if ok else crtp.EIO]))]
         return []
 
     def _hold_target(self, i: int) -> np.ndarray:
@@ -218,18 +253,22 @@ class Firmware:
         return group == crtp.HL_ALL_GROUPS or bool(group & int(d.params[PARAM_INDEX["hlCommander.groupmask"]]))
 
     def _hl_commander(self, d: DroneFirmware, pk: Packet, now: float) -> list[bytes]:
+        """Every command is answered with the request's first three bytes and the planner's result code."""
         i, f, p = d.index, self.fleet, pk.payload
         if pk.channel != crtp.CHAN_HL_COMMAND or not p:
             return []
         cmd = p[0]
+        ret = 0
         if cmd in (crtp.HL_TAKEOFF2, crtp.HL_LAND2):
             _, grp, h, _yaw, _cur, dur = struct.unpack_from(crtp.FMT_HL_TAKEOFF_LAND, p)
             if self._in_group(d, grp):
                 fn = f.hl_takeoff if cmd == crtp.HL_TAKEOFF2 else f.hl_land
-                self.command(lambda: fn(i, h, dur), now)
+                ret = self.command(lambda: fn(i, h, dur), now)
+            elif not f.armed[i]:
+                ret = crtp.EBUSY  # isBlocked is checked before the group
         elif cmd == crtp.HL_STOP:
             if self._in_group(d, p[1] if len(p) > 1 else crtp.HL_ALL_GROUPS):
-                self.command(lambda: f.hl_stop(i), now)
+                ret = self.command(lambda: f.hl_stop(i), now)
         elif cmd in (crtp.HL_GOTO2, crtp.HL_GOTO):
             if cmd == crtp.HL_GOTO2:
                 _, grp, rel, _lin, x, y, z, _yaw, dur = struct.unpack_from(crtp.FMT_HL_GOTO2, p)
@@ -237,17 +276,21 @@ class Firmware:
                 _, grp, rel, x, y, z, _yaw, dur = struct.unpack_from(crtp.FMT_HL_GOTO, p)
             if self._in_group(d, grp):
 
-                def goto() -> None:
+                def goto() -> int:
                     goal = np.array([x, y, z])
                     if rel:
                         goal += f.reference()[i] if f.mode[i] == DroneMode.HL else f.pos[i]
-                    f.hl_goto(i, goal, dur)
+                    return f.hl_goto(i, goal, dur)
 
-                self.command(goto, now)
+                ret = self.command(goto, now)
         elif cmd == crtp.HL_SET_GROUP_MASK and len(p) >= 2:
             d.params[PARAM_INDEX["hlCommander.groupmask"]] = p[1]
-        # start_trajectory(2), define_trajectory, spiral: accepted and ignored (no trajectory memory)
-        return [crtp.packet(crtp.PORT_HL_COMMANDER, crtp.CHAN_HL_COMMAND, bytes([cmd, 0, 0, 0]))]
+        elif cmd == crtp.HL_DEFINE_TRAJECTORY:
+            ret = 0 if len(p) > 1 and p[1] < crtp.NUM_TRAJECTORY_DEFINITIONS else crtp.ENOEXEC
+        elif cmd not in (crtp.HL_START_TRAJECTORY, crtp.HL_START_TRAJECTORY2, crtp.HL_SPIRAL):
+            ret = crtp.ENOEXEC  # handleCommand's default
+        # start_trajectory(2), spiral: accepted and not flown (trajectories are not evaluated)
+        return [crtp.packet(crtp.PORT_HL_COMMANDER, crtp.CHAN_HL_COMMAND, crtp.hl_reply(p, ret))]
 
     def _supervisor(self, d: DroneFirmware, pk: Packet, now: float) -> list[bytes]:
         i, f, chan, p = d.index, self.fleet, pk.channel, pk.payload
@@ -264,12 +307,11 @@ class Firmware:
                 return [crtp.packet(crtp.PORT_SUPERVISOR, chan, bytes([crtp.SUP_RESPONSE | cmd, bit]))]
             return []
         if chan == crtp.CHAN_SUPERVISOR_COMMAND:
-            if cmd == crtp.SUP_ARM_SYSTEM:  # the CF2.1 auto-arms; report armed unless locked
-                ok = int(not bool(f.locked[i]))
-                return [crtp.packet(crtp.PORT_SUPERVISOR, chan, bytes([crtp.SUP_RESPONSE | cmd, ok, ok]))]
-            if cmd == crtp.SUP_RECOVER_SYSTEM:  # crash recovery: a lock needs a reboot
-                ok = int(not bool(f.locked[i]))
-                return [crtp.packet(crtp.PORT_SUPERVISOR, chan, bytes([crtp.SUP_RESPONSE | cmd, 1, ok]))]
+            if cmd == crtp.SUP_ARM_SYSTEM and len(p) >= 2:  # supervisorRequestArming: [ok, armed]
+                ok, armed = self.command(lambda: f.arm(i, bool(p[1])), now)
+                return [crtp.packet(crtp.PORT_SUPERVISOR, chan, bytes([crtp.SUP_RESPONSE | cmd, int(ok), int(armed)]))]
+            if cmd == crtp.SUP_RECOVER_SYSTEM:  # crash recovery: [ok, not crashed]; a lock needs a reboot
+                return [crtp.packet(crtp.PORT_SUPERVISOR, chan, bytes([crtp.SUP_RESPONSE | cmd, *self._recover(d)]))]
             if cmd == crtp.SUP_EMERGENCY_STOP:
                 self.command(lambda: f.emergency_stop(i), now)
             elif cmd == crtp.SUP_EMERGENCY_STOP_WATCHDOG:

@@ -2,8 +2,8 @@
 that samples every variable of `crtp.LOG_TOC` at each block's period.
 
 Why apart from `firmware`: it is the one subsystem with state that runs on its own clock (block periods, the
-link-loss reset, the estimator's variance decay), and the one cflib exercises hardest (TOC, v2 create/append,
-the error codes it maps).
+link-loss reset), and the one cflib exercises hardest (TOC, v2 create/append, the error codes it maps). The
+onboard values it samples (variances, Loco mode, power state) are `onboard`'s.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from cfflock.sim.vcf import crtp
-from cfflock.sim.vcf.crtp import LOG_TOC, PARAM_INDEX, Packet
+from cfflock.sim.vcf.crtp import LOG_TOC, Packet
 from cfflock.sim.vcf.drone import DroneFirmware, LogBlock
 
 if TYPE_CHECKING:
@@ -24,18 +24,9 @@ if TYPE_CHECKING:
     from cfflock.sim.fleet import SimFleet
 
 LINK_TIMEOUT_S = 1.0  # CONFIG_RADIO_ACTIVITY_TIMEOUT_MS: no packet for 1 s → the firmware resets its log blocks
-VAR_BASE = 1e-4  # converged kalman position variance (m²)
-VAR_RESET = 1.0  # variance right after kalman.resetEstimation=1
-VAR_TAU = 1.5 / math.log(VAR_RESET / 1e-3)  # below 0.001 after 1.5 s
 LOG_GRID_S = 0.01  # log periods are multiples of 10 ms; estimates are sampled on this grid
 RSSI = 35.0  # radio.rssi: a good link, always
-LOW_POWER = 3.0  # pm.state below pm.lowVoltage
-
-
-def variance(d: DroneFirmware, now: float) -> float:
-    """Kalman position variance: VAR_RESET right after a reset, decaying to VAR_BASE."""
-    return max(VAR_BASE, VAR_RESET * math.exp(-(now - d.var_reset_t) / VAR_TAU)) if d.var_reset_t > -math.inf \
-        else VAR_BASE
+_NAMES = [v.full for v in LOG_TOC]
 
 
 class Firmware(Protocol):
@@ -88,13 +79,20 @@ class LogService:
             sup = f.supervisor_info(i)
             charge = float(f.charge[i])
         x, y, z = est.tolist()
-        var = variance(d, now)
-        low = vbat < d.params[PARAM_INDEX["pm.lowVoltage"]]
-        connected = 1.0 if now - d.last_rx < LINK_TIMEOUT_S else 0.0
-        return [x, y, z, f.yaw_deg(i), *vel, 0.0, 0.0,
-                x * 1000, y * 1000, z * 1000, vel[0] * 1000, vel[1] * 1000, vel[2] * 1000,
-                vbat, LOW_POWER if low else 0.0, max(0.0, min(1.0, charge)) * 100.0, float(sup),
-                var, var, var, RSSI, connected]
+        ob = d.onboard
+        vx, vy, vz, vpx, vpy, vpz = ob.estimator.values(now)
+        v = {
+            "stateEstimate.x": x, "stateEstimate.y": y, "stateEstimate.z": z, "stateEstimate.yaw": f.yaw_deg(i),
+            "stateEstimate.vx": vel[0], "stateEstimate.vy": vel[1], "stateEstimate.vz": vel[2],
+            "stateEstimate.roll": 0.0, "stateEstimate.pitch": 0.0,
+            "stateEstimateZ.x": x * 1000, "stateEstimateZ.y": y * 1000, "stateEstimateZ.z": z * 1000,
+            "stateEstimateZ.vx": vel[0] * 1000, "stateEstimateZ.vy": vel[1] * 1000, "stateEstimateZ.vz": vel[2] * 1000,
+            "pm.vbat": vbat, "pm.state": float(ob.pm.state), "pm.batteryLevel": max(0.0, min(1.0, charge)) * 100.0,
+            "supervisor.info": float(sup), "kalman.varX": vx, "kalman.varY": vy, "kalman.varZ": vz,
+            "kalman.varPX": vpx, "kalman.varPY": vpy, "kalman.varPZ": vpz, "loco.mode": float(ob.loco.running),
+            "radio.rssi": RSSI, "radio.isConnected": 1.0 if now - d.last_rx < LINK_TIMEOUT_S else 0.0,
+        }
+        return [v[name] for name in _NAMES]
 
     def due(self, d: DroneFirmware, now: float) -> tuple[list[bytes], float]:
         """The log data packets of drone d due by `now`, and when the next one is due."""

@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from cfflock.sim.fleet import DroneMode, SimFleet
-from cfflock.sim.vcf.crtp import TRUTH_REQUEST
+from cfflock.sim.vcf.control import TruthRecord, answer, truth
+from cfflock.sim.vcf.crtp import PLATFORMS
 from cfflock.sim.vcf.defaults import DEFAULT_BASE_PORT, DEFAULT_HOST, default_fleet, is_loopback
 from cfflock.sim.vcf.drone import DroneFirmware
 from cfflock.sim.vcf.firmware import Firmware
@@ -74,15 +75,22 @@ class VirtualFleet:
         link_timeout_s: float | None = LINK_TIMEOUT_S,
         seed: int = 0,
         verbose: bool = False,
+        platform: str = "cf21",
+        truth_log: str | None = None,
     ) -> None:
         if count < 1:
             raise ValueError("count must be >= 1")
         if not allow_remote and not is_loopback(host):
             raise ValueError(f"host {host!r} is not a loopback address (pass allow_remote=True to serve it)")
+        if platform not in PLATFORMS:
+            raise ValueError(f"unknown platform {platform!r}; expected one of {', '.join(PLATFORMS)}")
         self.fleet = fleet if fleet is not None else default_fleet(count, seed=seed)
         if self.fleet.n != count:
             raise ValueError(f"fleet has {self.fleet.n} drones, count is {count}")
-        self.firmware = Firmware(self.fleet, link_timeout_s)
+        if PLATFORMS[platform][1]:
+            self.fleet.require_arming()
+        self.platform = platform
+        self.firmware = Firmware(self.fleet, link_timeout_s, platform)
         self.count, self.base_port, self.host = count, int(base_port), host
         self.truth_port = self.base_port - 1 if truth_port == "auto" else truth_port
         names = list(names) if names is not None else [f"cf{i + 1:02d}" for i in range(count)]
@@ -99,6 +107,7 @@ class VirtualFleet:
         self._pending: list[tuple[float, int, Callable[[], None]]] = []  # from other threads, moved in by io
         self._seq = itertools.count()
         self.events: deque[str] = deque(maxlen=1000)  # faults and mode changes, also printed on stderr
+        self.record = TruthRecord(truth_log)  # the closest airborne pair (and a truth log), every sim step
         self._modes = self.fleet.mode.copy()
 
     # ------------------------------------------------------------------ lifecycle
@@ -122,7 +131,10 @@ class VirtualFleet:
         except OSError:
             self._close_all()
             raise
-        self.firmware.boot(time.monotonic())
+        now = time.monotonic()
+        self.firmware.boot(now)
+        for d in self.drones:
+            d.boot(now)
         self._stop.clear()
         self._threads = [threading.Thread(target=self._sim_loop, name="vcf-sim", daemon=True),
                          threading.Thread(target=self._io_loop, name="vcf-io", daemon=True)]
@@ -136,6 +148,7 @@ class VirtualFleet:
             t.join(timeout=2.0)
         self._threads = []
         self._close_all()
+        self.record.close()
 
     def __enter__(self) -> VirtualFleet:
         return self.start()
@@ -159,6 +172,8 @@ class VirtualFleet:
         self._sel.register(d.sock, selectors.EVENT_READ, d)
 
     def _close(self, d: _Drone) -> None:
+        """Take the drone's radio off: its log blocks live on until the firmware's link-loss rule drops them
+        (a dropout shorter than LINK_TIMEOUT_S keeps them, as on a Crazyflie)."""
         if d.sock is not None:
             if self._sel is not None:
                 try:
@@ -167,12 +182,12 @@ class VirtualFleet:
                     pass
             d.sock.close()
             d.sock = None
-        d.blocks.clear()
         d.client = None
 
     def _close_all(self) -> None:
         for d in self.drones:
             self._close(d)
+            d.blocks.clear()
         if self._truth_sock is not None:
             self._truth_sock.close()
             self._truth_sock = None
@@ -189,6 +204,7 @@ class VirtualFleet:
             now = time.monotonic()
             with fw.lock:
                 fw.advance(now)
+                self.record.observe(self.fleet)
                 changed = np.flatnonzero(self.fleet.mode != self._modes)
                 if changed.size:
                     moves = [(int(i), DroneMode(int(self._modes[i])).name, DroneMode(int(self.fleet.mode[i])).name)
@@ -197,6 +213,8 @@ class VirtualFleet:
             if changed.size:
                 for i, a, b in moves:
                     self._note(f"{self.drones[i].name} {a} -> {b}")
+            for d in fw.tick(self.drones, now):  # type: ignore[arg-type]
+                self._schedule(now, lambda d=d: self._power_off(d))
             nxt += period
             if nxt < now - 0.1:  # fell far behind (suspended): do not spin to catch up
                 nxt = now + period
@@ -229,9 +247,26 @@ class VirtualFleet:
 
         def do() -> None:
             self.firmware.reboot(d, time.monotonic())
+            if d.sock is None and not self.faults.active(d.index, LINK_DROP):
+                self._open(d)
             self._note(f"{d.name} rebooted")
 
         self._schedule(time.monotonic(), do)
+
+    def _power_off(self, d: _Drone) -> None:
+        """The power manager shut the drone down (pm_stm32f4.c): no radio until a reboot."""
+        self._close(d)
+        d.blocks.clear()
+        self._note(f"{d.name} battery critically low: shut down")
+
+    def set_positioning(self, drone: int | str, on: bool) -> None:
+        """Give or take away the drone's view of the anchors (its Loco deck's ranging, its filter's updates)."""
+        self.drones[self.drone_index(drone)].onboard.lps_on = bool(on)
+
+    def set_battery_offset(self, drone: int | str, volts: float) -> None:
+        """Extra sag on the drone's battery (V), e.g. to walk it into low power."""
+        with self.firmware.lock:
+            self.fleet.battery_offset[self.drone_index(drone)] = float(volts)
 
     def drone_index(self, drone: int | str) -> int:
         """The index of a drone given by name (`cf03`) or index (int or digits); ValueError if none."""
@@ -268,7 +303,7 @@ class VirtualFleet:
 
     def _end(self, d: _Drone, w: FaultWindow) -> None:
         self.faults.end(d.index, w)
-        if w.kind == LINK_DROP and d.sock is None and not self.faults.active(d.index, LINK_DROP):
+        if w.kind == LINK_DROP and d.sock is None and d.powered and not self.faults.active(d.index, LINK_DROP):
             try:
                 self._open(d)
             except OSError as exc:
@@ -276,37 +311,11 @@ class VirtualFleet:
         self._note(f"{d.name} fault {w.kind} ends")
 
     def truth(self) -> dict[str, Any]:
-        """Ground truth for tests: time, positions, modes, latches, crash counts, link states."""
-        now = time.monotonic()
-        out = self.firmware.snapshot(now)
-        out["link"] = [("closed" if d.sock is None else "silent" if self.faults.silent(d.index) else "open")
-                       for d in self.drones]
-        out["client"] = [d.client is not None and now - d.last_rx < LINK_TIMEOUT_S for d in self.drones]
-        out["blocks"] = [sorted(b for b, blk in list(d.blocks.items()) if blk.running) for d in self.drones]
-        out["names"] = [d.name for d in self.drones]
-        return out
+        """Ground truth for tests: time, positions, modes, latches, crash counts, link states (`control.truth`)."""
+        return truth(self)
 
     def _on_control(self, data: bytes, addr: tuple[str, int]) -> None:
-        try:
-            if data.strip() == TRUTH_REQUEST:
-                reply: dict[str, Any] = self.truth()
-            else:
-                req = json.loads(data)
-                op = req.get("op")
-                if op == "truth":
-                    reply = self.truth()
-                elif op == "inject":
-                    self.inject(req.get("drone"), req["kind"], duration=req.get("duration"),
-                                magnitude=float(req.get("magnitude", 0.0)), rate=float(req.get("rate", 0.0)),
-                                at=float(req.get("at", 0.0)))
-                    reply = {"ok": True}
-                elif op == "reboot":
-                    self.reboot(req["drone"])
-                    reply = {"ok": True}
-                else:
-                    reply = {"ok": False, "error": f"unknown op {op!r}"}
-        except (ValueError, KeyError, TypeError) as exc:
-            reply = {"ok": False, "error": str(exc)}
+        reply = answer(self, data)
         if self._truth_sock is not None:
             try:
                 self._truth_sock.sendto(json.dumps(reply).encode(), addr)
