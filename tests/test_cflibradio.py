@@ -67,6 +67,20 @@ def test_log_block_fits_one_packet():
     assert period_ms(20) == 50 and period_ms(50) == 20 and period_ms(100) == 10 and period_ms(30) == 30
 
 
+def test_positioning_check_wants_the_running_mode():
+    """loco.mode: the parameter is the request (0 auto or the wanted mode), the log the running mode."""
+    from cfflock.radio.preflight import _positioning
+
+    assert _positioning("0", 3, "tdoa3", None) == _positioning("3", 3, "tdoa3", None)
+    assert _positioning("0", 3, "tdoa3", None).ok
+    assert _positioning("3", 3, "tdoa3", "tdoa2").value == "tdoa3 (set, was tdoa2)"
+    bad = _positioning("0", 2, "tdoa3", None)
+    assert bad.ok is False and "loco.mode log 2 (tdoa2)" in bad.reason
+    assert _positioning("0", None, "tdoa3", None).ok is False
+    assert _positioning("2", 3, "tdoa3", None).ok is False  # a request preflight could not rewrite
+    assert _positioning("0", "n/a", "tdoa3", None).ok and _positioning("1", 1, "any", None).ok is None
+
+
 def test_sender_keeps_order_coalesces_setpoints_and_estop_jumps_the_queue():
     """The per-drone sender (no cflib): while a send stalls, newer set-points replace unsent ones, commands
     keep their order, and the emergency stop discards what is pending."""
@@ -181,8 +195,6 @@ class TestFleet:
             dt = np.median(np.diff(t_drone))
             assert abs(dt - 1.0 / nominal) < 0.006
 
-    @pytest.mark.xfail(strict=True, reason="preflight wants the loco.mode parameter to read 3; firmware 2026.08 "
-                                           "defaults it to 0 (auto) and reports the running mode in the log")
     def test_preflight_go_for_healthy_fleet(self, env):
         rep = env["radio"].preflight_report(10.0)
         assert rep.go, rep.reason
@@ -191,8 +203,6 @@ class TestFleet:
         assert rep.elapsed_s < env["mission"].spec.radio.estimator_timeout_s
         assert render(rep).row_count == 9
 
-    @pytest.mark.xfail(strict=True, reason="the estimator check and the estimates use kalman.varPX/Y/Z, velocity "
-                                           "variances, which say nothing about the position")
     def test_estimates_carry_the_position_variance(self, env):
         """kalman.varX/Y/Z: large right after a reset (1e4 bounded at 100), then under safety.max_variance."""
         radio = env["radio"]
@@ -202,8 +212,6 @@ class TestFleet:
         assert max(worst[:8]) > 1.0, worst[:8]
         assert worst[-1] < env["mission"].spec.safety.max_variance, worst[-1]
 
-    @pytest.mark.xfail(strict=True, reason="preflight reads loco.mode as the running mode and never looks at "
-                                           "the estimator's position variance")
     def test_preflight_no_go_reasons(self, env):
         radio, mission, base = env["radio"], env["mission"], env["base"]
         radio.set_param(4, "loco.mode", 2)  # cf05 asks for TDoA2: preflight sets the mission's TDoA3
@@ -218,8 +226,8 @@ class TestFleet:
             bad = {d.id: d for d in rep.drones if not d.go}
             assert set(bad) == {"cf06", "cf07"}, rep.reason
             assert "cf06: power state low power" in rep.reason
-            assert "estimator not converged" in bad["cf07"].checks["estimator"].reason
-            assert "loco.mode log" in bad["cf07"].checks["positioning"].reason
+            assert "estimator not converged" in bad["cf07"].checks["estimator"].reason  # var 1e2: no anchors
+            assert bad["cf07"].checks["positioning"].ok  # the deck stays locked to TDoA3 when the anchors vanish
             assert radio.param(4, "loco.mode") == "3" and rep.drones[4].checks["positioning"].ok
             # a launch threshold above every battery: each drone is refused with its voltage
             strict = load_mission(mission.path, overrides={"safety.battery_launch_v": 4.3, "radio.positioning": "any",
@@ -334,7 +342,6 @@ SHORT_TIMELINE = ("timeline=["
                   " {t: 8.0, action: land, duration: 2.0}]")
 
 
-@pytest.mark.xfail(strict=True, reason="preflight refuses every drone: loco.mode reads 0 (auto), the firmware default")
 def test_fly_hover9_end_to_end(tmp_path):
     """`cfflock fly` (the CLI, a subprocess) flies hover9 through real cflib against 9 virtual drones."""
     base = free_base_port(9)

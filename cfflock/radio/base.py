@@ -185,6 +185,14 @@ class ParamAccess(Protocol):
 
 
 @runtime_checkable
+class PositioningMode(Protocol):
+    """The positioning system's running mode as the drone logs it (`loco.mode` log variable: 1 TWR, 2 TDoA2,
+    3 TDoA3; 0 before the deck started). The `loco.mode` parameter is only the request (0 = auto)."""
+
+    def loco_mode(self, i: int) -> int | None: ...
+
+
+@runtime_checkable
 class PowerState(Protocol):
     """The power-management state `pm.state` (0 battery, 1 charging, 2 charged, 3 low power, 4 shutdown)."""
 

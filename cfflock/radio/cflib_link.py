@@ -32,7 +32,11 @@ LOG_MAX_BYTES = 26
 MAIN_VARS = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw",
              "pm.vbat", "supervisor.info", "pm.state")
 REQUIRED_VARS = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z")
-VAR_VARS = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
+#: The Kalman filter's position variances P[X][X], P[Y][Y], P[Z][Z] (estimator_kalman.c). Not varPX/Y/Z: those
+#: are velocity variances, 1e-4 right after a reset, and say nothing about where the drone believes it is.
+VAR_VARS = ("kalman.varX", "kalman.varY", "kalman.varZ")
+#: Logged beside the variances when the TOC has it: the Loco deck's running mode (the parameter is the request).
+LOCO_LOG = "loco.mode"
 _TYPE_SIZE = {"uint8_t": 1, "int8_t": 1, "uint16_t": 2, "int16_t": 2, "uint32_t": 4, "int32_t": 4,
               "float": 4, "FP16": 2}
 
@@ -123,6 +127,7 @@ class Link:
     var_arr: np.ndarray | None = None
     var_arr_src: tuple[float, float, float] | None = None
     t_var: float = -np.inf
+    loco_mode: int | None = None  # the running Loco mode as last logged
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     # ------------------------------------------------------------------ cflib callbacks (cflib threads)
@@ -158,6 +163,8 @@ class Link:
         self.state, self.detail, self.closing = LinkState.CONNECTING, "", False
         self.connected = self.fully = self.log_started = self.silent = False
         self.log_error, self.blocks, self.has_var = "", [], False
+        self.var = self.var_arr = self.var_arr_src = None
+        self.loco_mode = None
 
     def fail(self, why: str) -> None:
         """FAILED with a reason, and closed off the caller's thread."""
@@ -189,7 +196,8 @@ def setup_logs(lk: Link, log_period_ms: int, var_period_ms: int,
     """Create the log blocks once per connection; missing required variables fail the link.
 
     The main block carries MAIN_VARS that the TOC has (shedding extras past LOG_MAX_BYTES); the variance
-    block (VAR_VARS) only if the TOC has all three. Errors land in `lk.log_error`, which `open()` reports.
+    block (VAR_VARS, and the running `loco.mode` where the TOC has it) only if the TOC has all three.
+    Errors land in `lk.log_error`, which `open()` reports.
     """
     from cflib.crazyflie.log import LogConfig
 
@@ -226,6 +234,8 @@ def setup_logs(lk: Link, log_period_ms: int, var_period_ms: int,
         var = LogConfig(name="cfflock-var", period_in_ms=var_period_ms)
         for v in VAR_VARS:
             var.add_variable(v)
+        if ctype(LOCO_LOG) is not None:
+            var.add_variable(LOCO_LOG)
         var.data_received_cb.add_callback(lambda ts, data, lc: on_var(i, data))
         try:
             cf.log.add_config(var)

@@ -9,8 +9,8 @@ Why it looks the way it does (cflib-notes §3, §4, §7, §10):
   per-drone sender thread (`cfflock.radio.sender`). Order per drone is kept (notify-setpoint-stop then land
   stay back to back); an unsent position set-point is replaced by a newer one instead of queueing behind it.
 * One log block per drone (position, yaw, battery, supervisor bits, power state: 23 of 26 bytes) at the
-  mission's rate, plus a slower block with the Kalman position variance; both created once per connection
-  (`cfflock.radio.cflib_link`, with the link's state machine).
+  mission's rate, plus a slower block with the Kalman position variance (kalman.varX/Y/Z) and the running
+  loco.mode; both created once per connection (`cfflock.radio.cflib_link`, with the link's state machine).
 * `close()` ends in cflib's `close_link()`, which sends a zero-thrust set-point: it cuts the motors. The loop
   only calls it with every drone on the ground.
 """
@@ -105,7 +105,10 @@ class CflibRadio:
 
     def _on_var(self, i: int, data: dict[str, float]) -> None:
         lk = self._links[i]
-        lk.var = (data["kalman.varPX"], data["kalman.varPY"], data["kalman.varPZ"])
+        lk.var = (data["kalman.varX"], data["kalman.varY"], data["kalman.varZ"])  # position variance (m²)
+        mode = data.get("loco.mode")
+        if mode is not None:
+            lk.loco_mode = int(mode)
         lk.t_var = self.clock.now()
 
     # ------------------------------------------------------------------ Radio interface
@@ -305,6 +308,10 @@ class CflibRadio:
 
     def has_variance(self, i: int) -> bool:
         return self._links[i].has_var
+
+    def loco_mode(self, i: int) -> int | None:
+        """The Loco deck's running mode as last logged (None before the first sample or without the variable)."""
+        return self._links[i].loco_mode
 
     def pm_state(self, i: int) -> int | None:
         return self._links[i].pm_state

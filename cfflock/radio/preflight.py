@@ -2,14 +2,21 @@
 
 Per drone: the link is up; the battery (median over the listening time, so one bad sample does not decide)
 is at or above `safety.battery_launch_v` and the drone is not on the charger; the estimator converged after
-a reset (`kalman.resetEstimation` 1 -> 0, then the Kalman position variance must settle: every axis spans
-less than `VAR_SPAN` over a `VAR_WINDOW_S` window and stays below `safety.max_variance`, within
-`radio.estimator_timeout_s` - cflib's own `reset_estimators` waits forever); the supervisor says can-fly and
-is not locked, crashed or tumbled; `loco.mode` matches `radio.positioning` (TDoA3 for a fleet).
+a reset (`kalman.resetEstimation` 1 -> 0, then the Kalman position variance kalman.varX/Y/Z must settle:
+every axis spans less than `VAR_SPAN` over a `VAR_WINDOW_S` window and stays below `safety.max_variance`,
+within `radio.estimator_timeout_s` - cflib's own `reset_estimators` waits forever, and watches the velocity
+variances); the supervisor says can-fly and is not locked, crashed or tumbled; the Loco deck runs the mode
+`radio.positioning` asks for (TDoA3 for a fleet).
 
-Works with any `Radio`. The estimator reset, parameter reads and the power state are optional capabilities,
-each its own Protocol in `cfflock.radio.base` (`EstimatorReset`, `ParamAccess`, `PowerState`: `CflibRadio`
-has them all); a check a radio cannot make is shown as n/a and does not block.
+`loco.mode` is two things in firmware 2026.08 (locodeck.c): the parameter is the *requested* mode (0 auto,
+the default, not persistent) and the log variable the *running* one. The parameter may be 0 or the wanted
+mode; any other request is rewritten to the wanted mode before the estimator reset. The logged mode must
+be the wanted one (auto finds TDoA3 within about two seconds of power-on).
+
+Works with any `Radio`. The estimator reset, parameter reads, the logged positioning mode and the power
+state are optional capabilities, each its own Protocol in `cfflock.radio.base` (`EstimatorReset`,
+`ParamAccess`, `PositioningMode`, `PowerState`: `CflibRadio` has them all); a check a radio cannot make is
+shown as n/a and does not block.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from cfflock.radio.base import (
     EstimatorReset,
     LinkState,
     ParamAccess,
+    PositioningMode,
     PowerState,
 )
 
@@ -115,8 +123,17 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
     resets = radio if isinstance(radio, EstimatorReset) else None
     params = radio if isinstance(radio, ParamAccess) else None
     power = radio if isinstance(radio, PowerState) else None
+    modes = radio if isinstance(radio, PositioningMode) else None
+    want = LOCO_MODES.get(rcfg.positioning)  # None: positioning "any"
 
     up = [radio.link(i).state is LinkState.UP for i in range(n)]
+    was: list[str | None] = [None] * n  # a requested mode preflight rewrote
+    if want is not None and params is not None:
+        for i in range(n):
+            req = _mode_number(params.param(i, "loco.mode")) if up[i] else None
+            if req is not None and req not in (0, want):
+                params.set_param(i, "loco.mode", want)  # queued before the reset: the filter starts over with it
+                was[i] = LOCO_NAMES.get(req, str(req))
     t_reset = np.full(n, np.nan)
     for i in range(n):
         if up[i] and resets is not None and resets.has_variance(i):
@@ -142,6 +159,8 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
             if up[i] and not np.isnan(t_reset[i]) and not conv[i]:
                 conv[i] = _converged(var_samples[i], safety.max_variance)[0]
         waiting_est = any(up[i] and not np.isnan(t_reset[i]) and not conv[i] for i in range(n)) and now < t_est_end
+        if want is not None and modes is not None and now < t_est_end:
+            waiting_est = waiting_est or any(up[i] and modes.loco_mode(i) != want for i in range(n))
         heard = all(sup[i] is not None for i in range(n) if up[i])
         if now >= t_end or (not waiting_est and heard and now - t0 >= MIN_LISTEN_S):
             break
@@ -164,7 +183,8 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
                                              safety.max_variance, rcfg.estimator_timeout_s)
         rep.checks["supervisor"] = _supervisor(sup[i])
         rep.checks["positioning"] = _positioning(params.param(i, "loco.mode") if params is not None else "n/a",
-                                                 rcfg.positioning)
+                                                 modes.loco_mode(i) if modes is not None else "n/a",
+                                                 rcfg.positioning, was[i])
         drones.append(rep)
     return PreflightReport(drones, clock.now() - t0)
 
@@ -216,21 +236,38 @@ def _supervisor(bits: int | None) -> Check:
     return Check(True, f"can fly {value}")
 
 
-def _positioning(raw: str | None, wanted: str) -> Check:
+def _mode_number(raw: str | None) -> int | None:
+    try:
+        return None if raw is None else int(float(raw))
+    except ValueError:
+        return None
+
+
+def _positioning(raw: str | None, running: int | str | None, wanted: str, was: str | None) -> Check:
+    """The requested mode (parameter) may be auto or the wanted one; the running mode (log) must be it."""
     if wanted == "any":
         return Check(None, "any")
     if raw == "n/a":
         return Check(None, "n/a")
     if raw is None:
         return Check(False, "no loco.mode", "loco.mode not in the param TOC (no Loco deck?)")
-    try:
-        mode = int(float(raw))
-    except ValueError:
+    req = _mode_number(raw)
+    if req is None:
         return Check(False, raw, f"loco.mode {raw!r} unreadable")
-    name = LOCO_NAMES.get(mode, str(mode))
-    if mode != LOCO_MODES[wanted]:
-        return Check(False, name, f"loco.mode {mode} ({name}), mission wants {wanted} ({LOCO_MODES[wanted]})")
-    return Check(True, name)
+    want = LOCO_MODES[wanted]
+    set_note = f" (set, was {was})" if was is not None else ""
+    if req not in (0, want):
+        return Check(False, LOCO_NAMES.get(req, str(req)),
+                     f"loco.mode parameter {req} ({LOCO_NAMES.get(req, req)}) could not be set to {want}")
+    if running == "n/a":  # this radio does not report the running mode: the request is all there is
+        return Check(True, LOCO_NAMES.get(req, str(req)) + set_note)
+    if running is None:
+        return Check(False, "no loco.mode log", f"no loco.mode log received (requested {LOCO_NAMES.get(req, req)})")
+    name = LOCO_NAMES.get(int(running), str(running))
+    if running != want:
+        return Check(False, f"running {name}", f"loco.mode log {running} ({name}): the deck does not run {wanted} "
+                     f"({want}) - anchors not in {wanted}, or not in view?")
+    return Check(True, name + set_note)
 
 
 def render(report: PreflightReport) -> Table:
