@@ -61,3 +61,37 @@ def test_takeoff_after_a_session_closed_the_links_on_the_ground(session):
     radio.land(0, 0.0, 1.0)
     assert wait_for(lambda: query_truth(base)["mode"][0] == "LANDED", 3.0, 0.1)
     assert not np.any(query_truth(base)["crashes"])
+
+
+@pytest.fixture(scope="module")
+def brushless(tmp_path_factory):
+    """One CF2.1 Brushless (CONFIG_MOTORS_REQUIRE_ARMING): its motors run only after an arming request."""
+    tmp = tmp_path_factory.mktemp("bl")
+    base = free_base_port(1)
+    mpath = mission_file(tmp, base, keep=1)
+    proc, _ = spawn_fleet(1, base, ["--mission", str(mpath), "--noise", "none", "--platform", "cf21bl"],
+                          env=cli_env())
+    mission = load_mission(mpath, overrides={"radio.cache_dir": str(tmp / "toc"), "radio.estimator_timeout_s": 4.0})
+    radio = CflibRadio(mission, WallClock())
+    links = radio.open(5.0)
+    assert links[0].state is LinkState.UP, links
+    yield {"radio": radio, "base": base}
+    radio.close()
+    stop_fleet(proc)
+
+
+@pytest.mark.xfail(strict=True, reason="the adapter never sends an arming request: a CF2.1 Brushless reports "
+                                       "supervisor.info 0x201 (can be armed, cannot fly) and preflight refuses it")
+def test_preflight_arms_a_platform_that_needs_it_and_it_takes_off(brushless):
+    radio, base = brushless["radio"], brushless["base"]
+    assert query_truth(base)["supervisor"][0] == 0x201
+    rep = radio.preflight_report(6.0)
+    assert rep.go, rep.reason
+    assert rep.drones[0].checks["arming"].value == "armed"
+    assert query_truth(base)["supervisor"][0] == 0x20A  # armed, can fly; not auto-armed
+    radio.takeoff(0, 0.8, 1.0)
+    pump(radio, 2.0)
+    t = query_truth(base)
+    assert t["mode"][0] == "HL" and abs(t["pos"][0][2] - 0.8) < 0.05, t["mode"][0]
+    radio.land(0, 0.0, 1.0)
+    assert wait_for(lambda: query_truth(base)["mode"][0] == "LANDED", 3.0, 0.1)

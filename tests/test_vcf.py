@@ -27,7 +27,14 @@ from cfflock.sim.fleet import SimFleet
 from cfflock.sim.llc import LLC_MODELS
 from cfflock.sim.vcf import crtp
 from cfflock.sim.vcf.cli import parse_faults
-from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.client import (
+    free_base_port,
+    inject_remote,
+    query_truth,
+    reboot_remote,
+    spawn_fleet,
+    stop_fleet,
+)
 from cfflock.sim.vcf.defaults import grid_starts
 from cfflock.sim.vcf.onboard import VAR_POS_CONVERGED, LocoDeck, Onboard, PowerManager
 from cfflock.sim.vcf.server import VirtualFleet
@@ -189,6 +196,13 @@ def test_supervisor_and_hl_replies():
     (r,) = vf.handle(d, crtp.hl_takeoff(1.0, 2.0), now)
     assert r == crtp.packet(crtp.PORT_HL_COMMANDER, crtp.CHAN_HL_COMMAND, bytes([crtp.HL_TAKEOFF2, 0, 0, 0]))
     assert vf.fleet.mode[0] == 1  # HL
+    (r,) = vf.handle(d, crtp.hl_takeoff(1.5, 2.0, group=0), now)  # flying: the planner is not idle
+    assert r[1:] == crtp.hl_takeoff(1.5, 2.0)[1:4] + bytes([1])  # the request's 3 bytes, then the result
+    version = crtp.packet(crtp.PORT_PLATFORM, crtp.CHAN_PLATFORM_VERSION, bytes([crtp.VERSION_GET_PROTOCOL]))
+    assert vf.handle(d, version, now) == [crtp.packet(crtp.PORT_PLATFORM, crtp.CHAN_PLATFORM_VERSION,
+                                                      bytes([0, 12, 0, 0, 0]))]  # [cmd, int32 12]
+    name = crtp.packet(crtp.PORT_PLATFORM, crtp.CHAN_PLATFORM_VERSION, bytes([crtp.VERSION_GET_DEVICE_TYPE]))
+    assert vf.handle(d, name, now)[0][2:] == b"Crazyflie 2.1\0"
     assert vf.handle(d, crtp.null_packet(), now) == [crtp.null_packet()]
     assert vf.handle(d, crtp.ping(2.0), now) == [crtp.ping(2.0)]
     assert vf.handle(d, crtp.packet(crtp.PORT_CONSOLE, 0, b"hi"), now) == []  # not emulated: ignored
@@ -478,6 +492,63 @@ def test_streaming_priority_lasts_after_close_link(fleet9, cache):
         assert wait_until(lambda: truth(fleet9)["mode"][i] == "LANDED", 3.0)
     finally:
         scf.close_link()
+
+
+@pytest.mark.slow
+def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet9, cache):
+    """The smaller firmware-2026.08 behaviours, seen through cflib: idle bits 0x20E, stabilizer.stop UINT8, the
+    persistent (extended) parameters and the trajectory memory cflib discovers while connecting, the HL
+    commander's result bytes (take-off only from an idle planner), the e-stop locked within a supervisor tick
+    while still falling, pm.state low power after 5 s and the shutdown 5 s critically low."""
+    from cflib.crazyflie.mem import MemoryElement
+
+    i = 6
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
+    t_low = time.monotonic()
+    cf.param.set_value("pm.lowVoltage", 4.5)  # the battery is "below" it from now: low power in 5 s
+    try:
+        assert cf.platform.get_protocol_version() == 12
+        assert cf.param.toc.get_element_by_complete_name("stabilizer.stop").ctype == "uint8_t"
+        assert cf.param.toc.get_element_by_complete_name("supervisor.tmblChckEn").is_persistent()
+        assert not cf.param.toc.get_element_by_complete_name("loco.mode").is_persistent()
+        states: list = []
+        cf.param.persistent_get_state("pm.lowVoltage", lambda name, st: states.append(st))
+        stored: list = []
+        cf.param.persistent_store("supervisor.tmblChckEn", lambda name, ok: stored.append(ok))
+        assert wait_until(lambda: states and stored, 2.0)
+        assert states[0].default_value == pytest.approx(3.2) and not states[0].is_stored and stored == [True]
+        cf.param.set_value("pm.criticalLowVoltage", 4.4)  # critically low too, from ~0.5 s later: shutdown then
+        (traj,) = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
+        assert traj.size == crtp.MEM_TRAJ_SIZE
+
+        replies: list[bytes] = []
+        cf.add_port_callback(crtp.PORT_HL_COMMANDER, lambda pk: replies.append(bytes(pk.data)))
+        lc = LogConfig("sup", 10)
+        for v in ("stateEstimate.z", "supervisor.info", "pm.state"):
+            lc.add_variable(v)
+        got: list[tuple[float, dict]] = []
+        lc.data_received_cb.add_callback(lambda ts, data, _: got.append((time.monotonic(), data)))
+        cf.log.add_config(lc)
+        lc.start()
+        assert wait_until(lambda: got, 2.0) and got[-1][1]["supervisor.info"] == 0x20E
+        cf.high_level_commander.takeoff(1.0, 1.0)
+        assert wait_until(lambda: abs(truth(fleet9)["pos"][i][2] - 1.0) < 0.05, 3.0)
+        cf.high_level_commander.takeoff(1.5, 1.0)  # the planner is not idle: refused
+        assert wait_until(lambda: len(replies) >= 2, 1.0)
+        assert replies[0][0] == crtp.HL_TAKEOFF2 and replies[0][3] == 0 and replies[1][3] == 1, replies
+        t_stop = time.monotonic()
+        cf.supervisor.send_emergency_stop()
+        assert wait_until(lambda: any(d["supervisor.info"] & (1 << 6) for t, d in got if t > t_stop), 1.0)
+        t_lock, d_lock = next((t, d) for t, d in got if t > t_stop and d["supervisor.info"] & (1 << 6))
+        assert t_lock - t_stop < 0.3 and d_lock["stateEstimate.z"] > 0.3  # locked while still falling
+        assert wait_until(lambda: any(d["pm.state"] == 3 for _, d in got), 6.0)
+        t_pm = next(t for t, d in got if d["pm.state"] == 3)
+        assert 4.9 < t_pm - t_low < 6.0
+        assert wait_until(lambda: truth(fleet9)["link"][i] == "off", 2.0)  # 5 s critically low in low power
+    finally:
+        scf.close_link()
+        reboot_remote(fleet9.base_port, i)
 
 
 @pytest.mark.slow
