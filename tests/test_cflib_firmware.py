@@ -80,8 +80,6 @@ def brushless(tmp_path_factory):
     stop_fleet(proc)
 
 
-@pytest.mark.xfail(strict=True, reason="the adapter never sends an arming request: a CF2.1 Brushless reports "
-                                       "supervisor.info 0x201 (can be armed, cannot fly) and preflight refuses it")
 def test_preflight_arms_a_platform_that_needs_it_and_it_takes_off(brushless):
     radio, base = brushless["radio"], brushless["base"]
     assert query_truth(base)["supervisor"][0] == 0x201

@@ -81,6 +81,42 @@ def test_positioning_check_wants_the_running_mode():
     assert _positioning("0", "n/a", "tdoa3", None).ok and _positioning("1", 1, "any", None).ok is None
 
 
+class _NeverArms:
+    """A radio (not cflib) whose drones report a CF2.1 Brushless's bits and never confirm the arming request."""
+
+    def __init__(self, n: int, bits: int) -> None:
+        self.n, self.bits, self.requests = n, bits, []
+        self.clock = WallClock()
+
+    def link(self, i):
+        from cfflock.radio.base import LinkInfo
+
+        return LinkInfo(LinkState.UP)
+
+    def poll(self):
+        from cfflock.radio.base import Estimate
+
+        return [Estimate(i, self.clock.now(), 0.0, np.zeros(3), 0.0, 4.1, self.bits) for i in range(self.n)]
+
+    def arm(self, i: int) -> None:
+        self.requests.append(i)
+
+
+def test_preflight_names_an_arming_that_is_not_confirmed():
+    from cfflock.radio.preflight import ARM_TIMEOUT_S
+
+    mission = load_mission(VCF_MISSION, overrides={"radio.positioning": "any"})
+    radio = _NeverArms(mission.n, 0x201)  # can be armed, not armed, not auto-armed
+    rep = preflight(radio, mission, radio.clock, 2.0)
+    assert not rep.go and radio.requests == list(range(mission.n))
+    assert all(d.checks["supervisor"].ok for d in rep.drones)  # "to arm": not a no-go by itself
+    why = rep.drones[0].checks["arming"].reason
+    assert f"arming not confirmed within {ARM_TIMEOUT_S:g} s (supervisor.info 0x201)" in why, why
+    locked = _NeverArms(mission.n, 0x040)
+    rep = preflight(locked, mission, locked.clock, 1.0)
+    assert not rep.go and not locked.requests and "locked" in rep.reason  # no arming without a go
+
+
 def test_sender_keeps_order_coalesces_setpoints_and_estop_jumps_the_queue():
     """The per-drone sender (no cflib): while a send stalls, newer set-points replace unsent ones, commands
     keep their order, and the emergency stop discards what is pending."""

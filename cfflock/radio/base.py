@@ -185,6 +185,17 @@ class ParamAccess(Protocol):
 
 
 @runtime_checkable
+class Arming(Protocol):
+    """The supervisor's arming request (CF2.1 Brushless and Bolt: CONFIG_MOTORS_REQUIRE_ARMING). A platform
+    needs it when its supervisor.info shows neither armed (bit 1) nor auto-armed (bit 2); it is armed once
+    bits 1 and 3 (can fly) are set."""
+
+    def arm(self, i: int) -> None:
+        """Queue the arming request; returns at once."""
+        ...
+
+
+@runtime_checkable
 class PositioningMode(Protocol):
     """The positioning system's running mode as the drone logs it (`loco.mode` log variable: 1 TWR, 2 TDoA2,
     3 TDoA3; 0 before the deck started). The `loco.mode` parameter is only the request (0 = auto)."""

@@ -274,6 +274,10 @@ class CflibRadio:
         else:  # firmware before 2026.04 only has the legacy localization channel
             lk.sender.urgent(Job("cmd", lambda: cf.loc.send_emergency_stop()))
 
+    def arm(self, i: int) -> None:
+        """supervisor.send_arming_request(True) (cflib falls back to the platform port below protocol 12)."""
+        self._cmd(i, lambda cf: cf.supervisor.send_arming_request(True))
+
     def keepalive(self, i: int) -> None:
         lk = self._links[i]
         if lk.protocol >= 12:

@@ -15,8 +15,13 @@ be the wanted one (auto finds TDoA3 within about two seconds of power-on).
 
 Works with any `Radio`. The estimator reset, parameter reads, the logged positioning mode and the power
 state are optional capabilities, each its own Protocol in `cfflock.radio.base` (`EstimatorReset`,
-`ParamAccess`, `PositioningMode`, `PowerState`: `CflibRadio` has them all); a check a radio cannot make is
-shown as n/a and does not block.
+`ParamAccess`, `PositioningMode`, `PowerState`, `Arming`: `CflibRadio` has them all); a check a radio cannot
+make is shown as n/a and does not block.
+
+Arming comes last and only when every other check is go (an armed CF2.1 Brushless spins its propellers at
+idle): a platform whose supervisor.info shows neither armed nor auto-armed gets the arming request, and must
+report armed and can-fly within `ARM_TIMEOUT_S`. The supervisor disarms it again if it does not take off
+within 30 s (PREFLIGHT_TIMEOUT_MS) and 3 s after it lands (LANDING_TIMEOUT_MS).
 """
 
 from __future__ import annotations
@@ -27,10 +32,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cfflock.radio.base import (
+    SUP_ARMED,
+    SUP_AUTO_ARMED,
+    SUP_CAN_BE_ARMED,
     SUP_CAN_FLY,
     SUP_CRASHED,
     SUP_LOCKED,
     SUP_TUMBLED,
+    Arming,
     EstimatorReset,
     LinkState,
     ParamAccess,
@@ -57,7 +66,9 @@ RESET_SETTLE_S = 0.3
 #: Listen at least this long for battery and supervisor bits.
 MIN_LISTEN_S = 0.5
 PM_STATES = {0: "battery", 1: "charging", 2: "charged", 3: "low power", 4: "shutdown"}
-CHECKS = ("link", "battery", "estimator", "supervisor", "positioning")
+#: The supervisor moves PreFlChecksPassed -> Arming -> ReadyToFly on its 25 Hz ticks: a few ticks, plus the link.
+ARM_TIMEOUT_S = 1.5
+CHECKS = ("link", "battery", "estimator", "supervisor", "positioning", "arming")
 
 
 @dataclass(frozen=True)
@@ -185,8 +196,50 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
         rep.checks["positioning"] = _positioning(params.param(i, "loco.mode") if params is not None else "n/a",
                                                  modes.loco_mode(i) if modes is not None else "n/a",
                                                  rcfg.positioning, was[i])
+        rep.checks["arming"] = Check(None, "—")
         drones.append(rep)
-    return PreflightReport(drones, clock.now() - t0)
+    report = PreflightReport(drones, clock.now() - t0)
+    if report.go:
+        _arm(radio, report, sup, clock)
+        report.elapsed_s = clock.now() - t0
+    return report
+
+
+def _needs_arming(bits: int | None) -> bool:
+    return bits is not None and not bits & (SUP_ARMED | SUP_AUTO_ARMED)
+
+
+def _arm(radio: Radio, report: PreflightReport, sup: list[int | None], clock: Clock) -> None:
+    """Arm every drone whose platform needs it (all other checks are go) and wait for the supervisor's word."""
+    arming = radio if isinstance(radio, Arming) else None
+    need = [i for i in range(len(report.drones)) if _needs_arming(sup[i])]
+    for i, d in enumerate(report.drones):
+        if i not in need:
+            auto = sup[i] is not None and sup[i] & SUP_AUTO_ARMED
+            d.checks["arming"] = Check(True, "auto" if auto else "armed")
+        elif arming is None:
+            d.checks["arming"] = Check(False, "cannot arm", "the platform needs arming and this radio cannot arm")
+        else:
+            arming.arm(i)
+    if arming is None or not need:
+        return
+    t_end = clock.now() + ARM_TIMEOUT_S
+    done: set[int] = set()
+    while True:
+        for e in radio.poll():
+            sup[e.drone] = e.supervisor
+            if e.drone in need and e.supervisor & SUP_ARMED and e.supervisor & SUP_CAN_FLY:
+                done.add(e.drone)
+        if len(done) == len(need) or clock.now() >= t_end:
+            break
+        clock.sleep_until(clock.now() + 0.01)
+    for i in need:
+        bits = sup[i] if sup[i] is not None else 0
+        refused = "" if bits & SUP_CAN_BE_ARMED else ", the supervisor cannot arm it"
+        report.drones[i].checks["arming"] = (
+            Check(True, "armed") if i in done else
+            Check(False, f"not armed 0x{bits:03x}", f"arming not confirmed within {ARM_TIMEOUT_S:g} s "
+                  f"(supervisor.info 0x{bits:03x}{refused})"))
 
 
 def _battery(samples: list[float], pm_state: int | None, launch_v: float) -> Check:
@@ -232,6 +285,8 @@ def _supervisor(bits: int | None) -> Check:
     if bits & SUP_TUMBLED:
         return Check(False, f"tumbled {value}", "supervisor reports tumbled (upside down?)")
     if not bits & SUP_CAN_FLY:
+        if bits & SUP_CAN_BE_ARMED and not bits & SUP_AUTO_ARMED:
+            return Check(True, f"to arm {value}")  # CF2.1 Brushless / Bolt before its arming request
         return Check(False, f"cannot fly {value}", f"supervisor says it cannot fly (supervisor.info {value})")
     return Check(True, f"can fly {value}")
 
