@@ -18,10 +18,11 @@ from cfflock.clock import WallClock
 from cfflock.mission import load_mission
 from cfflock.radio.base import LinkState
 from cfflock.radio.cflibradio import CflibRadio
-from cfflock.sim.vcf.client import free_base_port, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 
 pytestmark = pytest.mark.slow
-N = 6
+N = 8
+DROPOUTS = (0.3, 1.0, 2.5)  # s; drones 1-3 without the keep-alive, 4-6 with it
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +62,93 @@ def test_takeoff_after_a_session_closed_the_links_on_the_ground(session):
     radio.land(0, 0.0, 1.0)
     assert wait_for(lambda: query_truth(base)["mode"][0] == "LANDED", 3.0, 0.1)
     assert not np.any(query_truth(base)["crashes"])
+
+
+def stream_until(radio: CflibRadio, targets: dict[int, np.ndarray], keepalive: set[int], t_end: float,
+                 watch=None) -> None:
+    """The flight loop's part: poll, stream each target at 20 Hz, keep-alives at 10 Hz; `watch()` every tick."""
+    k = 0
+    while time.monotonic() < t_end:
+        radio.poll()
+        for i, xyz in targets.items():
+            radio.send_position(i, xyz, 0.0)
+            if i in keepalive and k % 2 == 0:
+                radio.keepalive(i)
+        if watch is not None:
+            watch()
+        k += 1
+        time.sleep(0.05)
+
+
+@pytest.mark.xfail(strict=True, reason="a LOST link stays LOST: the adapter never reopens it")
+def test_dropouts_with_and_without_the_keepalive(session):
+    """A link_drop (cflib: connection_lost, as after 100 unanswered radio packets) of 0.3, 1 and 2.5 s on six
+    streaming drones at once. The link must come back, data flow again and the others stay UP; what the
+    drone does follows the firmware (docs/hardware.md): the commander watchdog levels out after 0.5 s and
+    cuts the motors after 2 s; with the keep-alive armed the e-stop watchdog cuts them 1 s after the last one."""
+    radio, base, mission = session["radio"], session["base"], session["mission"]
+    drones = list(range(1, 7))
+    hover = {i: np.array([*mission.drones[i].spawn[:2], 0.8]) for i in drones}
+    keepalive = {4, 5, 6}
+    stream_until(radio, hover, keepalive, time.monotonic() + 2.5)
+    assert all(abs(query_truth(base)["pos"][i][2] - 0.8) < 0.1 for i in drones)
+    t_drop = time.monotonic()
+    for k, i in enumerate(drones):
+        inject_remote(base, i, "link_drop", duration=DROPOUTS[k % 3])
+    lost_at: dict[int, float] = {}
+    up_at: dict[int, float] = {}
+    others_up = []
+
+    def watch() -> None:
+        now = time.monotonic()
+        for i in drones:
+            st = radio.link(i).state
+            if st is LinkState.LOST and i not in lost_at:
+                lost_at[i] = now
+            if st is LinkState.UP and i in lost_at and i not in up_at:
+                up_at[i] = now
+        others_up.append(radio.link(0).state is LinkState.UP and radio.link(7).state is LinkState.UP)
+
+    stream_until(radio, hover, keepalive, t_drop + max(DROPOUTS) + 2.0, watch)
+    t = query_truth(base)
+    session["dropouts"] = {i: {"dropout_s": DROPOUTS[k % 3], "keepalive": i in keepalive,
+                               "reconnect_s": up_at.get(i, np.inf) - t_drop - DROPOUTS[k % 3],
+                               "mode": t["mode"][i], "locked": t["locked"][i]} for k, i in enumerate(drones)}
+    assert set(lost_at) == set(drones), lost_at
+    assert set(up_at) == set(drones), (up_at, session["dropouts"])
+    assert all(r["reconnect_s"] < 1.5 for r in session["dropouts"].values()), session["dropouts"]
+    assert all(others_up)
+    fresh = {e.drone for e in pump_estimates(radio, 0.3)}
+    assert set(drones) <= fresh  # data flows again on every reopened link
+    outcome = {i: (t["mode"][i] in ("STREAM", "LEVEL_OUT") and not t["locked"][i]) for i in drones}
+    assert outcome == {1: True, 2: True, 3: False, 4: True, 5: False, 6: False}, session["dropouts"]
+    for i in (1, 2, 4):
+        radio.notify_setpoint_stop(i)
+        radio.land(i, 0.0, 1.0)
+
+
+def pump_estimates(radio: CflibRadio, seconds: float) -> list:
+    out, t_end = [], time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        out += radio.poll()
+        time.sleep(0.01)
+    return out
+
+
+@pytest.mark.xfail(strict=True, reason="a silent link the firmware dropped its log blocks for is never reopened")
+def test_silent_link_past_the_firmwares_link_timeout_is_reopened(session):
+    radio, base = session["radio"], session["base"]
+    i = 7
+    inject_remote(base, i, "silent_link", duration=0.3)  # shorter than the firmware's 1 s: nothing is lost
+    assert not [e for e in pump_estimates(radio, 0.25) if e.drone == i]
+    assert any(e.drone == i for e in pump_estimates(radio, 0.5)) and radio.link(i).state is LinkState.UP
+    t0 = time.monotonic()
+    inject_remote(base, i, "silent_link", duration=2.5)  # the firmware drops the blocks after 1 s
+    assert wait_for(lambda: (radio.poll(), radio.link(i).state is LinkState.LOST)[1], 2.0, 0.02)
+    assert wait_for(lambda: (radio.poll(), radio.link(i).state is LinkState.UP)[1], 4.0, 0.02)
+    assert time.monotonic() - t0 < 2.5 + 1.5
+    assert any(e.drone == i for e in pump_estimates(radio, 0.5))
+    assert query_truth(base)["blocks"][i]  # created again
 
 
 @pytest.fixture(scope="module")

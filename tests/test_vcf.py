@@ -552,6 +552,41 @@ def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet
 
 
 @pytest.mark.slow
+def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet9, cache):
+    """log.c: the log blocks go 1 s after the last packet (not at once); cflib never reopens a lost link, so
+    data only flows again through a new connection that creates its blocks again."""
+    i = 7
+    scf = connect(fleet9.uris[i], cache)
+    lost = threading.Event()
+    scf.cf.connection_lost.add_callback(lambda uri, msg: lost.set())
+    lc = LogConfig("z", 20)
+    lc.add_variable("stateEstimate.z")
+    got: list[float] = []
+    lc.data_received_cb.add_callback(lambda ts, d, _: got.append(time.monotonic()))
+    scf.cf.log.add_config(lc)
+    lc.start()
+    try:
+        assert wait_until(lambda: got, 2.0)
+        t0 = time.monotonic()
+        inject_remote(fleet9.base_port, i, "link_drop", duration=0.4)
+        assert lost.wait(1.0)
+        time.sleep(max(0.0, t0 + 0.6 - time.monotonic()))
+        t = truth(fleet9)
+        assert t["link"][i] == "open" and t["blocks"][i], t["blocks"][i]  # back, blocks not yet dropped
+        assert wait_until(lambda: not truth(fleet9)["blocks"][i], 1.5)  # 1 s without a packet: gone
+        n = len(got)
+        time.sleep(0.3)
+        assert len(got) == n and not scf.cf.is_connected()  # cflib did not reopen it
+    finally:
+        scf.close_link()
+    scf = connect(fleet9.uris[i], cache)  # the ground station reopens it: blocks must be created again
+    try:
+        assert not truth(fleet9)["blocks"][i]
+    finally:
+        scf.close_link()
+
+
+@pytest.mark.slow
 def test_swarm_of_nine_opens_in_parallel(cache):
     proc, uris = spawn_fleet(9, env=cli_env())
     try:
