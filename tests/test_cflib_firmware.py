@@ -80,7 +80,6 @@ def stream_until(radio: CflibRadio, targets: dict[int, np.ndarray], keepalive: s
         time.sleep(0.05)
 
 
-@pytest.mark.xfail(strict=True, reason="a LOST link stays LOST: the adapter never reopens it")
 def test_dropouts_with_and_without_the_keepalive(session):
     """A link_drop (cflib: connection_lost, as after 100 unanswered radio packets) of 0.3, 1 and 2.5 s on six
     streaming drones at once. The link must come back, data flow again and the others stay UP; what the
@@ -112,10 +111,13 @@ def test_dropouts_with_and_without_the_keepalive(session):
     stream_until(radio, hover, keepalive, t_drop + max(DROPOUTS) + 2.0, watch)
     t = query_truth(base)
     session["dropouts"] = {i: {"dropout_s": DROPOUTS[k % 3], "keepalive": i in keepalive,
+                               "lost_after_s": lost_at.get(i, np.inf) - t_drop,
                                "reconnect_s": up_at.get(i, np.inf) - t_drop - DROPOUTS[k % 3],
                                "mode": t["mode"][i], "locked": t["locked"][i]} for k, i in enumerate(drones)}
+    print("dropouts:", {i: {k: (round(v, 2) if isinstance(v, float) else v) for k, v in r.items()}
+                        for i, r in session["dropouts"].items()})
     assert set(lost_at) == set(drones), lost_at
-    assert set(up_at) == set(drones), (up_at, session["dropouts"])
+    assert set(up_at) == set(drones), (session["dropouts"], [(radio.link(i).detail, radio.stats()[mission.drones[i].id]) for i in drones])
     assert all(r["reconnect_s"] < 1.5 for r in session["dropouts"].values()), session["dropouts"]
     assert all(others_up)
     fresh = {e.drone for e in pump_estimates(radio, 0.3)}
@@ -135,7 +137,6 @@ def pump_estimates(radio: CflibRadio, seconds: float) -> list:
     return out
 
 
-@pytest.mark.xfail(strict=True, reason="a silent link the firmware dropped its log blocks for is never reopened")
 def test_silent_link_past_the_firmwares_link_timeout_is_reopened(session):
     radio, base = session["radio"], session["base"]
     i = 7

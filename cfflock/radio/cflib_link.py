@@ -92,6 +92,10 @@ def explain_failure(uri: str, msg: str) -> str:
     if "Cannot find a Crazyradio Dongle" in text:
         m = re.match(r"radio://([^/]+)/", uri)
         return f"Crazyradio {m.group(1) if m else '?'} not found (is the dongle plugged in?)"
+    m = re.search(r"Cannot find radio with serial (\S+)", text)
+    if m:
+        return (f"Crazyradio with serial {m.group(1)} not found (plugged in? radio://<serial>/... names one dongle "
+                "wherever it is plugged; radio://N counts dongles in USB enumeration order)")
     if "refused" in text.lower():
         return "connection refused (nothing listening at that address?)"
     return first_line(text)
@@ -128,6 +132,17 @@ class Link:
     var_arr_src: tuple[float, float, float] | None = None
     t_var: float = -np.inf
     loco_mode: int | None = None  # the running Loco mode as last logged
+    # reopening a LOST link (cfflock.radio.reconnect)
+    reconnecting: bool = False  # an attempt is under way
+    attempts: int = 0
+    attempt_t0: float = -np.inf
+    attempt_error: str = ""
+    next_try: float = -np.inf
+    reconnects: int = 0  # attempts that brought the link back UP
+    lost_detail: str = ""  # why the link was lost, while reconnect attempts fail
+    t_up: float = -np.inf  # clock time the link last came UP
+    t_open: float = -np.inf  # monotonic time open_link was called (the cold-cache order)
+    t_connected: float = -np.inf  # monotonic time cflib's `connected` fired
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     # ------------------------------------------------------------------ cflib callbacks (cflib threads)
@@ -138,6 +153,8 @@ class Link:
         with self.lock:
             if self.state in (LinkState.CONNECTING, LinkState.UP):
                 self.state, self.detail = LinkState.FAILED, f"{self.id} {self.uri}: {explain_failure(self.uri, msg)}"
+            elif self.state is LinkState.LOST and self.reconnecting:
+                self.attempt_error = explain_failure(self.uri, msg)
 
     def on_lost(self, msg: str) -> None:
         with self.lock:
@@ -146,6 +163,8 @@ class Link:
             if self.state is LinkState.CONNECTING:
                 self.state = LinkState.FAILED
                 self.detail = f"{self.id} {self.uri}: lost while connecting: {first_line(msg)}"
+            elif self.state is LinkState.LOST and self.reconnecting:
+                self.attempt_error = first_line(msg)
             elif self.state in (LinkState.UP, LinkState.LOST):
                 self.state, self.silent = LinkState.LOST, False
                 self.detail = f"{self.id} {self.uri}: connection lost: {first_line(msg)}"
@@ -156,6 +175,13 @@ class Link:
                 self.state, self.detail = LinkState.CLOSED, ""
             elif self.state is LinkState.UP:  # connection_lost follows with the reason
                 self.state, self.silent, self.detail = LinkState.LOST, False, f"{self.id} {self.uri}: disconnected"
+
+    def begin_reconnect(self) -> None:
+        """Forget the lost connection's progress; the state stays LOST until the new one is up."""
+        with self.lock:
+            self.reconnecting, self.attempt_error = True, ""
+            self.connected = self.fully = self.log_started = False
+            self.log_error, self.blocks, self.has_var = "", [], False
 
     # ------------------------------------------------------------------ the caller's side
     def reset(self) -> None:
@@ -221,7 +247,8 @@ def setup_logs(lk: Link, log_period_ms: int, var_period_ms: int,
     main = LogConfig(name="cfflock", period_in_ms=log_period_ms)
     for v in names:
         main.add_variable(v)
-    main.data_received_cb.add_callback(lambda ts, data, lc: on_log(i, ts, data))
+    # an abandoned connection (cfflock.radio.reconnect) may still deliver a packet: only the current one counts
+    main.data_received_cb.add_callback(lambda ts, data, lc: lk.cf is cf and on_log(i, ts, data))
     main.error_cb.add_callback(lambda lc, msg: setattr(lk, "log_error", f"log block error: {msg}"))
     try:
         cf.log.add_config(main)
@@ -236,7 +263,7 @@ def setup_logs(lk: Link, log_period_ms: int, var_period_ms: int,
             var.add_variable(v)
         if ctype(LOCO_LOG) is not None:
             var.add_variable(LOCO_LOG)
-        var.data_received_cb.add_callback(lambda ts, data, lc: on_var(i, data))
+        var.data_received_cb.add_callback(lambda ts, data, lc: lk.cf is cf and on_var(i, data))
         try:
             cf.log.add_config(var)
             var.start()

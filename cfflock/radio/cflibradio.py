@@ -11,6 +11,10 @@ Why it looks the way it does (cflib-notes §3, §4, §7, §10):
 * One log block per drone (position, yaw, battery, supervisor bits, power state: 23 of 26 bytes) at the
   mission's rate, plus a slower block with the Kalman position variance (kalman.varX/Y/Z) and the running
   loco.mode; both created once per connection (`cfflock.radio.cflib_link`, with the link's state machine).
+* A LOST link is reopened from `poll()` (`cfflock.radio.reconnect`): cflib never does, and the firmware drops
+  its log blocks 1 s after the last packet, so the new connection creates them again.
+* With a cold TOC cache one link connects first and writes the cache; the others follow in parallel and read
+  it, instead of nine links downloading the same TOCs and writing the same file at once.
 * `close()` ends in cflib's `close_link()`, which sends a zero-thrust set-point: it cuts the motors. The loop
   only calls it with every drone on the ground.
 """
@@ -29,6 +33,7 @@ import numpy as np
 
 from cfflock.radio.base import VAR_RATE_HZ, Estimate, EstimateBatch, LinkInfo, LinkState, RadioUnavailable
 from cfflock.radio.cflib_link import Link, default_cache_dir, init_drivers, period_ms, setup_logs
+from cfflock.radio.reconnect import Reconnector, abandon
 from cfflock.radio.sender import Job, Sender
 
 if TYPE_CHECKING:
@@ -39,6 +44,10 @@ if TYPE_CHECKING:
 #: A link that delivered no log packet for this long is reported LOST (the loop's own stale-estimate rule
 #: fires earlier, at safety.link_timeout_s).
 SILENT_AFTER_S = 1.0
+#: A send blocked this long is a lost link: cflib's radio driver gives up after 2 s on its full out-queue; a
+#: UDP send never blocks, except when cflib deadlocks on a send error (cfflock.radio.reconnect).
+SEND_STALL_S = 2.0
+UDP_SEND_STALL_S = 0.25
 #: The variance block runs at most VAR_RATE_HZ (cfflock.radio.base): it is for the preflight convergence check
 #: and outlier rejection, not for control, and every block costs one radio packet per period.
 
@@ -59,6 +68,7 @@ class CflibRadio:
         self._links = [Link(i, d.id, d.uri) for i, d in enumerate(mission.drones)]
         self._rx: deque[tuple[int, float, int, dict[str, float]]] = deque()
         self._closed = False
+        self._reconnect = Reconnector(self._reopen)
         init_drivers()
         self._check_radio_present()
 
@@ -81,19 +91,21 @@ class CflibRadio:
 
     # ------------------------------------------------------------------ cflib callbacks (cflib threads)
     def _wire(self, lk: Link) -> None:
+        """A new Crazyflie for the link; its callbacks act only while it is the link's current one."""
         from cflib.crazyflie import Crazyflie
 
         cf = Crazyflie(rw_cache=str(self.cache_dir))
         lk.cf = cf
-        cf.connected.add_callback(lambda uri: self._on_connected(lk))
-        cf.fully_connected.add_callback(lambda uri: lk.on_fully())
-        cf.connection_failed.add_callback(lambda uri, msg: lk.on_failed(msg))
-        cf.connection_lost.add_callback(lambda uri, msg: lk.on_lost(msg))
-        cf.disconnected.add_callback(lambda uri: lk.on_disconnected())
+        cf.connected.add_callback(lambda uri: lk.cf is cf and self._on_connected(lk, cf))
+        cf.fully_connected.add_callback(lambda uri: lk.cf is cf and lk.on_fully())
+        cf.connection_failed.add_callback(lambda uri, msg: lk.cf is cf and lk.on_failed(msg))
+        cf.connection_lost.add_callback(lambda uri, msg: lk.cf is cf and lk.on_lost(msg))
+        cf.disconnected.add_callback(lambda uri: lk.cf is cf and lk.on_disconnected())
 
-    def _on_connected(self, lk: Link) -> None:
+    def _on_connected(self, lk: Link, cf: Any) -> None:
+        lk.t_connected = time.monotonic()
         lk.connected = True
-        lk.protocol = int(lk.cf.platform.get_protocol_version())
+        lk.protocol = int(cf.platform.get_protocol_version())
         if lk.sender is not None:  # the log blocks are created off cflib's thread
             lk.sender.put(Job("cmd", lambda: setup_logs(lk, self.log_period_ms, self.var_period_ms, self._on_log,
                                                         self._on_var)))
@@ -113,19 +125,21 @@ class CflibRadio:
 
     # ------------------------------------------------------------------ Radio interface
     def open(self, deadline_s: float) -> dict[int, LinkInfo]:
-        """Open every link in parallel; whatever is not UP after `deadline_s` is FAILED and closed."""
+        """Open every link in parallel; whatever is not UP after `deadline_s` is FAILED and closed.
+
+        With a cold TOC cache (no cache file yet) the first link opens alone until its TOCs are in (at most
+        half the deadline), so the others read the cache it wrote instead of all writing it at once."""
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         t_end = self.clock.now() + deadline_s
-        openers = []
-        for lk in self._links:
-            if lk.state in (LinkState.UP, LinkState.CONNECTING):
-                continue
-            lk.reset()
-            self._wire(lk)
-            lk.sender = Sender(lk.id, self.clock, self.trace)
-            th = threading.Thread(target=self._open_one, args=(lk,), name=f"cfflock-open-{lk.id}", daemon=True)
-            th.start()
-            openers.append(th)
+        todo = [lk for lk in self._links if lk.state not in (LinkState.UP, LinkState.CONNECTING)]
+        if todo and not any(self.cache_dir.glob("*.json")):
+            first = todo.pop(0)
+            self._start(first)
+            t_first = self.clock.now() + deadline_s / 2
+            while not first.connected and first.state is LinkState.CONNECTING and self.clock.now() < t_first:
+                time.sleep(0.005)
+        for lk in todo:
+            self._start(lk)
         while True:
             now = self.clock.now()
             pending = False
@@ -155,11 +169,32 @@ class CflibRadio:
             raise RadioUnavailable(f"no usable Crazyradio: {no_dongle[0].detail}")
         return {i: self.link(i) for i in range(self.n)}
 
-    def _open_one(self, lk: Link) -> None:
+    def _start(self, lk: Link) -> None:
+        lk.reset()
+        self._wire(lk)
+        lk.sender = Sender(lk.id, self.clock, self.trace)
+        threading.Thread(target=self._open_one, args=(lk, lk.cf), name=f"cfflock-open-{lk.id}", daemon=True).start()
+
+    def _open_one(self, lk: Link, cf: Any) -> None:
+        lk.t_open = time.monotonic()
         try:
-            lk.cf.open_link(lk.uri)  # non-blocking in cflib, but a radio send can stall: keep it off the caller
+            cf.open_link(lk.uri)  # non-blocking in cflib, but a radio send can stall: keep it off the caller
         except Exception as exc:  # noqa: BLE001
-            lk.on_failed(f"{type(exc).__name__}: {exc}")
+            if lk.cf is cf:
+                lk.on_failed(f"{type(exc).__name__}: {exc}")
+
+    def _reopen(self, lk: Link) -> None:
+        """One reconnect attempt (called from poll): abandon the lost Crazyflie and its sender thread (which
+        cflib may have deadlocked, cfflock.radio.reconnect), open a new one with a new sender."""
+        old, old_sender = lk.cf, lk.sender
+        lk.begin_reconnect()
+        self._wire(lk)
+        lk.sender = Sender(lk.id, self.clock, self.trace)
+        if old_sender is not None:
+            old_sender.stop(0.0)
+        threading.Thread(target=abandon, args=(old,), name=f"cfflock-abandon-{lk.id}", daemon=True).start()
+        threading.Thread(target=self._open_one, args=(lk, lk.cf), name=f"cfflock-reopen-{lk.id}",
+                         daemon=True).start()
 
     def poll(self) -> list[Estimate]:
         """Drain what the log callbacks delivered, in arrival order; also runs the freshness watchdog."""
@@ -191,15 +226,26 @@ class CflibRadio:
 
     def _watchdog(self) -> None:
         now = self.clock.now()
+        mono = time.monotonic()
         for lk in self._links:
-            if lk.state is LinkState.UP and now - lk.last_rx > SILENT_AFTER_S:
+            busy = lk.sender.busy_since if lk.sender is not None else None
+            stall = UDP_SEND_STALL_S if lk.uri.startswith("udp://") else SEND_STALL_S
+            if lk.state is LinkState.UP and busy is not None and mono - busy > stall:
+                with lk.lock:
+                    if lk.state is LinkState.UP:
+                        lk.state, lk.silent = LinkState.LOST, False
+                        lk.detail = f"{lk.id} {lk.uri}: a send blocked for {mono - busy:.1f} s: link lost"
+            elif lk.state is LinkState.UP and now - lk.last_rx > SILENT_AFTER_S:
                 with lk.lock:
                     if lk.state is LinkState.UP:
                         lk.state, lk.silent = LinkState.LOST, True
-            elif lk.state is LinkState.LOST and lk.silent and now - lk.last_rx <= SILENT_AFTER_S:
+            elif (lk.state is LinkState.LOST and lk.silent and not lk.reconnecting
+                  and now - lk.last_rx <= SILENT_AFTER_S):
                 with lk.lock:  # data flows again: the link was only quiet
                     if lk.state is LinkState.LOST and lk.silent:
                         lk.state, lk.silent = LinkState.UP, False
+        if not self._closed:
+            self._reconnect.tick(self._links, now)
 
     def link(self, i: int) -> LinkInfo:
         lk = self._links[i]
@@ -336,6 +382,8 @@ class CflibRadio:
             s = lk.sender
             out[lk.id] = {} if s is None else {**s.sent, "coalesced": s.coalesced, "dropped": s.dropped,
                                                "pending": s.pending(), "errors": list(s.errors)}
+            out[lk.id].update(reconnects=lk.reconnects, attempts=lk.attempts, t_open=lk.t_open,
+                              t_connected=lk.t_connected)
         return out
 
     def close(self) -> None:
