@@ -117,7 +117,7 @@ def test_dropouts_with_and_without_the_keepalive(session):
     print("dropouts:", {i: {k: (round(v, 2) if isinstance(v, float) else v) for k, v in r.items()}
                         for i, r in session["dropouts"].items()})
     assert set(lost_at) == set(drones), lost_at
-    assert set(up_at) == set(drones), (session["dropouts"], [(radio.link(i).detail, radio.stats()[mission.drones[i].id]) for i in drones])
+    assert set(up_at) == set(drones), (session["dropouts"], [radio.link(i).detail for i in drones])
     assert all(r["reconnect_s"] < 1.5 for r in session["dropouts"].values()), session["dropouts"]
     assert all(others_up)
     fresh = {e.drone for e in pump_estimates(radio, 0.3)}

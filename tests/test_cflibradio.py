@@ -117,6 +117,23 @@ def test_preflight_names_an_arming_that_is_not_confirmed():
     assert not rep.go and not locked.requests and "locked" in rep.reason  # no arming without a go
 
 
+def test_crazyradio_serial_uris_are_accepted_and_explained(tmp_path):
+    """radio://<serial>/... names one dongle wherever it is plugged (cflib radiodriver.parse_uri looks the serial
+    up in crazyradio.get_serials()); radio://N follows USB enumeration order."""
+    from cfflock.radio.cflib_link import explain_failure
+
+    def serial_uri(m: re.Match) -> str:
+        return f"radio://E7E7E7E7E7/80/2M/E7E7E7E7{int(m[1]) - 19849:02X}"
+
+    text = re.sub(r"udp://127\.0\.0\.1:(\d+)", serial_uri, VCF_MISSION.read_text())
+    path = tmp_path / "serial.yaml"
+    path.write_text(text)
+    mission = load_mission(path)
+    assert mission.drones[0].uri == "radio://E7E7E7E7E7/80/2M/E7E7E7E701"
+    why = explain_failure(mission.drones[0].uri, "Cannot find radio with serial E7E7E7E7E7")
+    assert why.startswith("Crazyradio with serial E7E7E7E7E7 not found") and "enumeration order" in why
+
+
 def test_sender_keeps_order_coalesces_setpoints_and_estop_jumps_the_queue():
     """The per-drone sender (no cflib): while a send stalls, newer set-points replace unsent ones, commands
     keep their order, and the emergency stop discards what is pending."""
@@ -211,6 +228,10 @@ class TestFleet:
         assert all(info.state is LinkState.UP for info in env["links"].values()), env["links"]
         assert env["t_open"] < 3.0  # cold TOC cache, 9 links in parallel; the deadline was 5 s
         assert sorted(Path(env["tmp"] / "toc").glob("*.json"))  # the shared TOC cache was written
+        # cold cache: one link fetched the TOCs (and wrote the cache) before the others were opened
+        stats = radio.stats()
+        first = min(stats.values(), key=lambda st: st["t_open"])
+        assert all(st["t_open"] >= first["t_connected"] for st in stats.values() if st is not first), stats
         assert env["radio"].truth() is None
 
     def test_estimates_at_configured_rate(self, env):
