@@ -400,13 +400,22 @@ SHORT_TIMELINE = ("timeline=["
 
 
 def test_fly_hover9_end_to_end(tmp_path):
-    """`cfflock fly` (the CLI, a subprocess) flies hover9 through real cflib against 9 virtual drones."""
+    """`cfflock fly` (the CLI, a subprocess) flies hover9 through real cflib against 9 virtual drones, after a
+    first `fly` whose preflight said no-go and closed every link on the ground (close_link's zero-thrust
+    set-point holds the streaming priority: the second take-off must still fly). The vcf's truth record judges
+    what the LPS-noisy estimates cannot: the true closest pair of airborne drones, and that every drone landed."""
     base = free_base_port(9)
     mpath = mission_file(tmp_path, base)
     proc, _ = spawn_fleet(9, base, ["--mission", str(mpath)], env=cli_env())
+    cache = f"radio.cache_dir={tempfile.mkdtemp(dir=tmp_path)}"
     try:
-        res = run_cli("fly", str(mpath), "--no-dashboard", "--log-dir", str(tmp_path / "logs"), "--set",
-                      f"radio.cache_dir={tempfile.mkdtemp(dir=tmp_path)}", "--set", SHORT_TIMELINE, timeout=150)
+        nogo = run_cli("fly", str(mpath), "--no-dashboard", "--no-log", "--set", cache, "--set",
+                       "safety.battery_launch_v=4.3", "--set", "radio.estimator_timeout_s=3", timeout=60)
+        assert "launch threshold 4.3 V" in nogo.stdout + nogo.stderr, nogo.stdout[-2000:] + nogo.stderr[-2000:]
+        assert all(m == "LANDED" for m in query_truth(base)["mode"])
+        control(base, {"op": "closest", "reset": True})
+        res = run_cli("fly", str(mpath), "--no-dashboard", "--log-dir", str(tmp_path / "logs"), "--set", cache,
+                      "--set", SHORT_TIMELINE, timeout=150)
         assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
         assert "outcome: completed" in res.stdout, res.stdout[-2000:]
         tr = query_truth(base)
@@ -414,6 +423,12 @@ def test_fly_hover9_end_to_end(tmp_path):
         # emergency-stop watchdog locks the landed drones (as supervisor.c does): LOCKED on the ground is expected
         assert set(tr["mode"]) <= {"LANDED", "LOCKED"}, tr["mode"]
         assert not any(tr["crashes"]) and max(p[2] for p in tr["pos"]) < 0.05, tr
+        closest = control(base, {"op": "closest"})
+        assert closest["max_airborne"] == 9 and closest["min_dist"] >= 0.14, closest  # the true separation
+        events = control(base, {"op": "events"})["events"]
+        for name in tr["names"]:  # each took off through the HL commander, not by the flock's first set-point
+            first = next(e for e in events if f" {name} " in f" {e} " and "->" in e)
+            assert first.endswith(f"{name} LANDED -> HL"), first
         from cfflock.log.reader import summarize
 
         (log,) = list((tmp_path / "logs").rglob("*.mcap"))
@@ -422,5 +437,6 @@ def test_fly_hover9_end_to_end(tmp_path):
         assert [p["phase"] for p in summ["phases"]][:3] == ["takeoff", "flock", "land"], summ["phases"]
         assert summ["metrics"]["dist_min"]["samples"] > 0 and not summ["metrics"]["dist_min"]["violations"]
         assert all(st["estimate_rate_hz"] > 18 for st in summ["drone_stats"].values()), summ["drone_stats"]
+        print(f"true closest airborne pair {closest['min_dist']:.3f} m, drones {closest['pair']}")
     finally:
         stop_fleet(proc)
