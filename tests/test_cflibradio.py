@@ -369,6 +369,41 @@ class TestFleet:
         assert radio.stats()["cf08"]["errors"] == []
 
 
+def test_radio_links_through_virtual_crazyradios(tmp_path):
+    """cflib's own radio driver (shared radio, safelink, continuous polling) over a virtual dongle: the link
+    comes up, data flows, and the dongle is busy all the time, mostly with null polls."""
+    import cflib.crtp.radiodriver as radiodriver
+
+    from cfflock.sim.vcf.dongle import VirtualDongles
+    from cfflock.sim.vcf.server import VirtualFleet
+
+    base = free_base_port(1)
+    text = (ROOT / "missions" / "hover9.yaml").read_text()
+    lines = [ln for ln in text.splitlines() if "{id: cf0" not in ln or "cf01" in ln]
+    path = tmp_path / "one.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    mission = load_mission(path, overrides={"radio.cache_dir": str(tmp_path / "toc")})
+    vd = VirtualDongles({(0, 80, bytes.fromhex("E7E7E7E701")): base}, transaction_s=0.002)
+    with VirtualFleet(1, base, names=["cf01"]):
+        old = vd.install()
+        try:
+            radio = CflibRadio(mission, WallClock())
+            assert radio.open(5.0)[0].state is LinkState.UP
+            vd.reset_counts()
+            ests = []
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end:
+                ests += radio.poll()
+                time.sleep(0.01)
+            radio.close()
+        finally:
+            radiodriver.Crazyradio = old
+    assert len(ests) >= 15  # 20 Hz
+    (count,) = vd.counts.values()
+    (link,) = count.links.values()
+    assert count.transactions > 300 and link.down_data < 0.3 * link.transactions  # polled all the time
+
+
 def test_failed_at_open_within_deadline(tmp_path):
     """Nothing listening → FAILED fast (ICMP refused); a mute peer → FAILED at the deadline, not a hang."""
     mute = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
