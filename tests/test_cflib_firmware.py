@@ -16,7 +16,7 @@ from test_cflibradio import mission_file, wait_for
 
 from cfflock.clock import WallClock
 from cfflock.mission import load_mission
-from cfflock.radio.base import LinkState
+from cfflock.radio.base import HL_CMD_TAKEOFF2, HL_OK, LinkState, takeoff_status
 from cfflock.radio.cflibradio import CflibRadio
 from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
 
@@ -45,6 +45,14 @@ def session(tmp_path_factory):
     stop_fleet(proc)
 
 
+def pump_estimates(radio: CflibRadio, seconds: float) -> list:
+    out, t_end = [], time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        out += radio.poll()
+        time.sleep(0.01)
+    return out
+
+
 def pump(radio: CflibRadio, seconds: float) -> None:
     """Poll as the flight loop does (the freshness watchdog and reconnects run in poll)."""
     t_end = time.monotonic() + seconds
@@ -56,9 +64,12 @@ def pump(radio: CflibRadio, seconds: float) -> None:
 def test_takeoff_after_a_session_closed_the_links_on_the_ground(session):
     radio, base = session["radio"], session["base"]
     radio.takeoff(0, 0.8, 1.0)
-    pump(radio, 2.0)
+    ests = pump_estimates(radio, 2.0)
     t = query_truth(base)
     assert t["mode"][0] == "HL" and abs(t["pos"][0][2] - 0.8) < 0.05, (t["mode"][0], t["pos"][0])
+    last = [e for e in ests if e.drone == 0][-1]  # what the flight loop confirms a take-off with
+    assert takeoff_status(float(last.pos[2]), last.supervisor, 0.8, radio.hl_reply(0)[1]) == (True, "")
+    assert radio.hl_reply(0)[:2] == (HL_CMD_TAKEOFF2, HL_OK)
     radio.land(0, 0.0, 1.0)
     assert wait_for(lambda: query_truth(base)["mode"][0] == "LANDED", 3.0, 0.1)
     assert not np.any(query_truth(base)["crashes"])
@@ -127,14 +138,6 @@ def test_dropouts_with_and_without_the_keepalive(session):
     for i in (1, 2, 4):
         radio.notify_setpoint_stop(i)
         radio.land(i, 0.0, 1.0)
-
-
-def pump_estimates(radio: CflibRadio, seconds: float) -> list:
-    out, t_end = [], time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        out += radio.poll()
-        time.sleep(0.01)
-    return out
 
 
 def test_silent_link_past_the_firmwares_link_timeout_is_reopened(session):

@@ -117,6 +117,18 @@ def test_preflight_names_an_arming_that_is_not_confirmed():
     assert not rep.go and not locked.requests and "locked" in rep.reason  # no arming without a go
 
 
+def test_takeoff_status_says_why_a_takeoff_is_not_confirmed():
+    from cfflock.radio.base import HL_EBUSY, HL_REFUSED, takeoff_status
+
+    assert takeoff_status(1.18, 0x21E, 1.2) == (True, "")  # flying, at height
+    assert takeoff_status(0.6, 0x21E, 1.2)[1] == "at 0.60 m, commanded 1.20 m"
+    ok, why = takeoff_status(0.0, 0x10E, 1.2)  # HL "active" but not flying: held back by a streaming priority
+    assert not ok and "planned but not flown" in why
+    assert "EBUSY" in takeoff_status(0.0, 0x201, 1.2, HL_EBUSY)[1]
+    assert "not idle" in takeoff_status(0.0, 0x30E, 1.2, HL_REFUSED)[1]
+    assert "locked" in takeoff_status(0.0, 0x244, 1.2)[1]
+
+
 def test_crazyradio_serial_uris_are_accepted_and_explained(tmp_path):
     """radio://<serial>/... names one dongle wherever it is plugged (cflib radiodriver.parse_uri looks the serial
     up in crazyradio.get_serials()); radio://N follows USB enumeration order."""

@@ -38,6 +38,37 @@ SUP_CRASHED = 1 << 7
 SUP_HL_ACTIVE = 1 << 8
 SUP_HL_TRAJ_FINISHED = 1 << 9
 
+#: HL commander result codes (crtp_commander_high_level.c, planner.c): the answer's byte 3
+HL_OK, HL_REFUSED, HL_EBUSY = 0, 1, 16
+HL_CMD_TAKEOFF2 = 7
+#: A take-off is confirmed when the estimate is this close to the commanded height and the supervisor flies.
+TAKEOFF_HEIGHT_TOL_M = 0.15
+
+
+def takeoff_status(z: float, supervisor: int, height: float, hl_result: int | None = None,
+                   tol: float = TAKEOFF_HEIGHT_TOL_M) -> tuple[bool, str]:
+    """Whether a drone's take-off is confirmed, from what its estimates carry, and if not, why.
+
+    Confirmed: the estimated height is within `tol` of the commanded one and supervisor.info says flying
+    (bit 4). The reason names the firmware's answer when there is one (`HlReplies`): refused by the planner
+    (it was not idle), or EBUSY (the supervisor blocks it: locked, not armed)."""
+    flying = bool(supervisor & SUP_FLYING)
+    if flying and abs(z - height) <= tol:
+        return True, ""
+    if hl_result == HL_EBUSY:
+        why = f"take-off refused: the supervisor blocks the planner (EBUSY, supervisor.info 0x{supervisor:03x})"
+    elif hl_result == HL_REFUSED:
+        why = "take-off refused: the planner was not idle"
+    elif supervisor & SUP_LOCKED:
+        why = f"supervisor locked (0x{supervisor:03x})"
+    elif not flying:
+        why = (f"not flying (supervisor.info 0x{supervisor:03x}), estimate at {z:.2f} m"
+               + ("; planned but not flown - a streaming priority left by an earlier set-point?"
+                  if supervisor & SUP_HL_ACTIVE else ""))
+    else:
+        why = f"at {z:.2f} m, commanded {height:.2f} m"
+    return False, why
+
 
 @dataclass(slots=True)
 class Estimate:
@@ -182,6 +213,13 @@ class ParamAccess(Protocol):
     def set_param(self, i: int, name: str, value: float | int) -> None:
         """Queue a write; returns at once."""
         ...
+
+
+@runtime_checkable
+class HlReplies(Protocol):
+    """The HL commander's answers (cflib ignores them): (command, result code, receive time) of the last one."""
+
+    def hl_reply(self, i: int) -> tuple[int, int, float] | None: ...
 
 
 @runtime_checkable

@@ -65,6 +65,32 @@ def init_drivers() -> None:
         _drivers_ready = True
 
 
+def check_radio_present(links: list[Link]) -> None:
+    """radio:// URIs need a Crazyradio: fail before anything is opened, with one line for the CLI."""
+    radio_links = [lk for lk in links if lk.uri.startswith("radio://")]
+    if not radio_links:
+        return
+    import cflib.crtp
+
+    try:
+        status = str(cflib.crtp.get_interfaces_status().get("radio", ""))
+    except Exception as exc:  # noqa: BLE001 - a broken USB stack is "no radio" to the user
+        status = f"Crazyradio not usable ({exc})"
+    if "not found" in status.lower() or "not usable" in status.lower():
+        first = radio_links[0]
+        raise RadioUnavailable(f"no Crazyradio found ({status}); {len(radio_links)} drones need one, "
+                               f"e.g. {first.id} at {first.uri}")
+
+
+def link_stats(lk: Link) -> dict[str, Any]:
+    """One link's sender counters, reconnects and connection times."""
+    s = lk.sender
+    out: dict[str, Any] = {} if s is None else {**s.sent, "coalesced": s.coalesced, "dropped": s.dropped,
+                                                 "pending": s.pending(), "errors": list(s.errors)}
+    out.update(reconnects=lk.reconnects, attempts=lk.attempts, t_open=lk.t_open, t_connected=lk.t_connected)
+    return out
+
+
 def default_cache_dir() -> Path:
     """Per-user TOC cache (keyed by TOC CRC, shared by every drone with the same firmware)."""
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
@@ -132,6 +158,7 @@ class Link:
     var_arr_src: tuple[float, float, float] | None = None
     t_var: float = -np.inf
     loco_mode: int | None = None  # the running Loco mode as last logged
+    hl_reply: tuple[int, int, float] | None = None  # the HL commander's last answer (command, result, time)
     # reopening a LOST link (cfflock.radio.reconnect)
     reconnecting: bool = False  # an attempt is under way
     attempts: int = 0

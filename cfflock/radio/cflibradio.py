@@ -32,8 +32,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cfflock.radio.base import VAR_RATE_HZ, Estimate, EstimateBatch, LinkInfo, LinkState, RadioUnavailable
-from cfflock.radio.cflib_link import Link, default_cache_dir, init_drivers, period_ms, setup_logs
-from cfflock.radio.reconnect import Reconnector, abandon
+from cfflock.radio.cflib_link import (
+    Link,
+    check_radio_present,
+    default_cache_dir,
+    init_drivers,
+    link_stats,
+    period_ms,
+    setup_logs,
+)
+from cfflock.radio.reconnect import SILENT_AFTER_S, Reconnector, abandon, watch
 from cfflock.radio.sender import Job, Sender
 
 if TYPE_CHECKING:
@@ -41,13 +49,6 @@ if TYPE_CHECKING:
     from cfflock.mission import Mission
     from cfflock.radio.preflight import PreflightReport
 
-#: A link that delivered no log packet for this long is reported LOST (the loop's own stale-estimate rule
-#: fires earlier, at safety.link_timeout_s).
-SILENT_AFTER_S = 1.0
-#: A send blocked this long is a lost link: cflib's radio driver gives up after 2 s on its full out-queue; a
-#: UDP send never blocks, except when cflib deadlocks on a send error (cfflock.radio.reconnect).
-SEND_STALL_S = 2.0
-UDP_SEND_STALL_S = 0.25
 #: The variance block runs at most VAR_RATE_HZ (cfflock.radio.base): it is for the preflight convergence check
 #: and outlier rejection, not for control, and every block costs one radio packet per period.
 
@@ -70,24 +71,7 @@ class CflibRadio:
         self._closed = False
         self._reconnect = Reconnector(self._reopen)
         init_drivers()
-        self._check_radio_present()
-
-    # ------------------------------------------------------------------ availability
-    def _check_radio_present(self) -> None:
-        """radio:// URIs need a Crazyradio: fail before anything is opened, with one line for the CLI."""
-        radio_links = [lk for lk in self._links if lk.uri.startswith("radio://")]
-        if not radio_links:
-            return
-        import cflib.crtp
-
-        try:
-            status = str(cflib.crtp.get_interfaces_status().get("radio", ""))
-        except Exception as exc:  # noqa: BLE001 - a broken USB stack is "no radio" to the user
-            status = f"Crazyradio not usable ({exc})"
-        if "not found" in status.lower() or "not usable" in status.lower():
-            first = radio_links[0]
-            raise RadioUnavailable(f"no Crazyradio found ({status}); {len(radio_links)} drones need one, "
-                                   f"e.g. {first.id} at {first.uri}")
+        check_radio_present(self._links)
 
     # ------------------------------------------------------------------ cflib callbacks (cflib threads)
     def _wire(self, lk: Link) -> None:
@@ -103,12 +87,20 @@ class CflibRadio:
         cf.disconnected.add_callback(lambda uri: lk.cf is cf and lk.on_disconnected())
 
     def _on_connected(self, lk: Link, cf: Any) -> None:
+        from cflib.crtp.crtpstack import CRTPPort
+
         lk.t_connected = time.monotonic()
+        cf.add_port_callback(CRTPPort.SETPOINT_HL, lambda pk: lk.cf is cf and self._on_hl_reply(lk, pk))
         lk.connected = True
         lk.protocol = int(cf.platform.get_protocol_version())
         if lk.sender is not None:  # the log blocks are created off cflib's thread
             lk.sender.put(Job("cmd", lambda: setup_logs(lk, self.log_period_ms, self.var_period_ms, self._on_log,
                                                         self._on_var)))
+
+    def _on_hl_reply(self, lk: Link, pk: Any) -> None:
+        data = bytes(pk.data)
+        if len(data) >= 4:
+            lk.hl_reply = (data[0], data[3], self.clock.now())
 
     def _on_log(self, i: int, ts: int, data: dict[str, float]) -> None:
         t = self.clock.now()
@@ -226,24 +218,7 @@ class CflibRadio:
 
     def _watchdog(self) -> None:
         now = self.clock.now()
-        mono = time.monotonic()
-        for lk in self._links:
-            busy = lk.sender.busy_since if lk.sender is not None else None
-            stall = UDP_SEND_STALL_S if lk.uri.startswith("udp://") else SEND_STALL_S
-            if lk.state is LinkState.UP and busy is not None and mono - busy > stall:
-                with lk.lock:
-                    if lk.state is LinkState.UP:
-                        lk.state, lk.silent = LinkState.LOST, False
-                        lk.detail = f"{lk.id} {lk.uri}: a send blocked for {mono - busy:.1f} s: link lost"
-            elif lk.state is LinkState.UP and now - lk.last_rx > SILENT_AFTER_S:
-                with lk.lock:
-                    if lk.state is LinkState.UP:
-                        lk.state, lk.silent = LinkState.LOST, True
-            elif (lk.state is LinkState.LOST and lk.silent and not lk.reconnecting
-                  and now - lk.last_rx <= SILENT_AFTER_S):
-                with lk.lock:  # data flows again: the link was only quiet
-                    if lk.state is LinkState.LOST and lk.silent:
-                        lk.state, lk.silent = LinkState.UP, False
+        watch(self._links, now, time.monotonic())
         if not self._closed:
             self._reconnect.tick(self._links, now)
 
@@ -359,6 +334,10 @@ class CflibRadio:
     def has_variance(self, i: int) -> bool:
         return self._links[i].has_var
 
+    def hl_reply(self, i: int) -> tuple[int, int, float] | None:
+        """(command, result, clock time) of the last HL commander answer: 0 ok, 1 refused, 16 EBUSY."""
+        return self._links[i].hl_reply
+
     def loco_mode(self, i: int) -> int | None:
         """The Loco deck's running mode as last logged (None before the first sample or without the variable)."""
         return self._links[i].loco_mode
@@ -376,15 +355,8 @@ class CflibRadio:
 
     # ------------------------------------------------------------------ diagnostics, close, truth
     def stats(self) -> dict[str, Any]:
-        """Per-drone send counters (benchmarks, post-flight diagnostics)."""
-        out = {}
-        for lk in self._links:
-            s = lk.sender
-            out[lk.id] = {} if s is None else {**s.sent, "coalesced": s.coalesced, "dropped": s.dropped,
-                                               "pending": s.pending(), "errors": list(s.errors)}
-            out[lk.id].update(reconnects=lk.reconnects, attempts=lk.attempts, t_open=lk.t_open,
-                              t_connected=lk.t_connected)
-        return out
+        """Per-drone send counters and connection times (benchmarks, post-flight diagnostics)."""
+        return {lk.id: link_stats(lk) for lk in self._links}
 
     def close(self) -> None:
         """Flush each drone's queued commands, then close its link. Motors stop: call only on the ground."""

@@ -1,8 +1,14 @@
-"""Reopening LOST links: cflib never does, and the firmware deletes its log blocks 1 s after the last packet.
+"""Noticing lost links and reopening them: cflib notices a closed peer or 100 unanswered radio packets, but
+never a silent peer, and never reopens; the firmware deletes its log blocks 1 s after the last packet.
 
-Why a room of its own: this is a policy with timers (how soon to retry, how long one attempt may take)
-over the link's state machine in `cfflock.radio.cflib_link`; the adapter drives it from `poll()`, so it needs
-no thread of its own and nothing here blocks.
+Why a room of its own: this is a policy with timers (when a link counts as lost, how soon to retry, how long
+one attempt may take) over the link's state machine in `cfflock.radio.cflib_link`; the adapter drives it from
+`poll()`, so it needs no thread of its own and nothing here blocks.
+
+* `watch`: a link that delivered no log packet for `SILENT_AFTER_S` is LOST ("silent"; the loop's own
+  stale-estimate rule fires earlier, at safety.link_timeout_s); a send blocked longer than the driver ever
+  blocks is a lost link: cflib's radio driver gives up after 2 s on its full out-queue (a 2 s send stall is
+  a link loss), a UDP send never blocks except when cflib deadlocks on a send error (below).
 
 * A link cflib reported lost (connection_lost: closed peer, or 100 unanswered radio packets) is retried at
   once and then every `RETRY_S`; while the peer is gone each attempt fails within ~0.1 s.
@@ -27,6 +33,31 @@ from cfflock.radio.cflib_link import Link
 
 RETRY_S = 0.1
 ATTEMPT_S = 1.5
+SILENT_AFTER_S = 1.0
+SEND_STALL_S = 2.0
+UDP_SEND_STALL_S = 0.25
+
+
+def watch(links: list[Link], now: float, mono: float) -> None:
+    """The freshness and send-stall watchdog (see the module docstring); `now` on the adapter's clock, `mono`
+    on time.monotonic (the sender's busy stamp)."""
+    for lk in links:
+        busy = lk.sender.busy_since if lk.sender is not None else None
+        stall = UDP_SEND_STALL_S if lk.uri.startswith("udp://") else SEND_STALL_S
+        if lk.state is LinkState.UP and busy is not None and mono - busy > stall:
+            with lk.lock:
+                if lk.state is LinkState.UP:
+                    lk.state, lk.silent = LinkState.LOST, False
+                    lk.detail = f"{lk.id} {lk.uri}: a send blocked for {mono - busy:.1f} s: link lost"
+        elif lk.state is LinkState.UP and now - lk.last_rx > SILENT_AFTER_S:
+            with lk.lock:
+                if lk.state is LinkState.UP:
+                    lk.state, lk.silent = LinkState.LOST, True
+        elif (lk.state is LinkState.LOST and lk.silent and not lk.reconnecting
+              and now - lk.last_rx <= SILENT_AFTER_S):
+            with lk.lock:  # data flows again: the link was only quiet
+                if lk.state is LinkState.LOST and lk.silent:
+                    lk.state, lk.silent = LinkState.UP, False
 
 
 def abandon(cf: Any) -> None:
