@@ -18,7 +18,10 @@ from cfflock.clock import WallClock
 from cfflock.mission import load_mission
 from cfflock.radio.base import HL_CMD_TAKEOFF2, HL_OK, LinkState, takeoff_status
 from cfflock.radio.cflibradio import CflibRadio
+from cfflock.sim.fleet import SimFleet
+from cfflock.sim.llc import LLC_MODELS
 from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.server import VirtualFleet
 
 pytestmark = pytest.mark.slow
 N = 8
@@ -100,7 +103,7 @@ def test_dropouts_with_and_without_the_keepalive(session):
     drones = list(range(1, 7))
     hover = {i: np.array([*mission.drones[i].spawn[:2], 0.8]) for i in drones}
     keepalive = {4, 5, 6}
-    stream_until(radio, hover, keepalive, time.monotonic() + 2.5)
+    stream_until(radio, hover, keepalive, time.monotonic() + 1.7)
     assert all(abs(query_truth(base)["pos"][i][2] - 0.8) < 0.1 for i in drones)
     t_drop = time.monotonic()
     for k, i in enumerate(drones):
@@ -119,7 +122,7 @@ def test_dropouts_with_and_without_the_keepalive(session):
                 up_at[i] = now
         others_up.append(radio.link(0).state is LinkState.UP and radio.link(7).state is LinkState.UP)
 
-    stream_until(radio, hover, keepalive, t_drop + max(DROPOUTS) + 2.0, watch)
+    stream_until(radio, hover, keepalive, t_drop + max(DROPOUTS) + 1.6, watch)
     t = query_truth(base)
     session["dropouts"] = {i: {"dropout_s": DROPOUTS[k % 3], "keepalive": i in keepalive,
                                "lost_after_s": lost_at.get(i, np.inf) - t_drop,
@@ -144,32 +147,34 @@ def test_silent_link_past_the_firmwares_link_timeout_is_reopened(session):
     radio, base = session["radio"], session["base"]
     i = 7
     inject_remote(base, i, "silent_link", duration=0.3)  # shorter than the firmware's 1 s: nothing is lost
-    assert not [e for e in pump_estimates(radio, 0.25) if e.drone == i]
-    assert any(e.drone == i for e in pump_estimates(radio, 0.5)) and radio.link(i).state is LinkState.UP
+    assert wait_for(lambda: query_truth(base)["link"][i] == "silent", 0.3, 0.02)
+    pump_estimates(radio, 0.4)
+    assert any(e.drone == i for e in pump_estimates(radio, 0.3)) and radio.link(i).state is LinkState.UP
+    assert radio.stats()[session["mission"].drones[i].id]["reconnects"] == 0
     t0 = time.monotonic()
-    inject_remote(base, i, "silent_link", duration=2.5)  # the firmware drops the blocks after 1 s
+    inject_remote(base, i, "silent_link", duration=1.6)  # the firmware drops the blocks after 1 s
     assert wait_for(lambda: (radio.poll(), radio.link(i).state is LinkState.LOST)[1], 2.0, 0.02)
     assert wait_for(lambda: (radio.poll(), radio.link(i).state is LinkState.UP)[1], 4.0, 0.02)
-    assert time.monotonic() - t0 < 2.5 + 1.5
+    assert time.monotonic() - t0 < 1.6 + 1.5
     assert any(e.drone == i for e in pump_estimates(radio, 0.5))
     assert query_truth(base)["blocks"][i]  # created again
 
 
 @pytest.fixture(scope="module")
 def brushless(tmp_path_factory):
-    """One CF2.1 Brushless (CONFIG_MOTORS_REQUIRE_ARMING): its motors run only after an arming request."""
+    """One CF2.1 Brushless (CONFIG_MOTORS_REQUIRE_ARMING): its motors run only after an arming request. In this
+    process (no rate is measured), so no second fleet process starts."""
     tmp = tmp_path_factory.mktemp("bl")
     base = free_base_port(1)
     mpath = mission_file(tmp, base, keep=1)
-    proc, _ = spawn_fleet(1, base, ["--mission", str(mpath), "--noise", "none", "--platform", "cf21bl"],
-                          env=cli_env())
     mission = load_mission(mpath, overrides={"radio.cache_dir": str(tmp / "toc"), "radio.estimator_timeout_s": 4.0})
-    radio = CflibRadio(mission, WallClock())
-    links = radio.open(5.0)
-    assert links[0].state is LinkState.UP, links
-    yield {"radio": radio, "base": base}
-    radio.close()
-    stop_fleet(proc)
+    fleet = SimFleet(np.array([mission.drones[0].spawn]), LLC_MODELS["A"].without_noise(), np.random.default_rng(0))
+    with VirtualFleet(1, base, fleet=fleet, names=["cf01"], platform="cf21bl"):
+        radio = CflibRadio(mission, WallClock())
+        links = radio.open(5.0)
+        assert links[0].state is LinkState.UP, links
+        yield {"radio": radio, "base": base}
+        radio.close()
 
 
 def test_preflight_arms_a_platform_that_needs_it_and_it_takes_off(brushless):
@@ -179,9 +184,8 @@ def test_preflight_arms_a_platform_that_needs_it_and_it_takes_off(brushless):
     assert rep.go, rep.reason
     assert rep.drones[0].checks["arming"].value == "armed"
     assert query_truth(base)["supervisor"][0] == 0x20A  # armed, can fly; not auto-armed
-    radio.takeoff(0, 0.8, 1.0)
-    pump(radio, 2.0)
-    t = query_truth(base)
-    assert t["mode"][0] == "HL" and abs(t["pos"][0][2] - 0.8) < 0.05, t["mode"][0]
-    radio.land(0, 0.0, 1.0)
+    radio.takeoff(0, 0.8, 0.8)
+    assert wait_for(lambda: (radio.poll(), abs(query_truth(base)["pos"][0][2] - 0.8) < 0.05)[1], 3.0, 0.05)
+    assert query_truth(base)["mode"][0] == "HL"
+    radio.land(0, 0.0, 0.8)
     assert wait_for(lambda: query_truth(base)["mode"][0] == "LANDED", 3.0, 0.1)

@@ -271,6 +271,8 @@ class TestFleet:
         assert all(d.checks["estimator"].ok and d.checks["positioning"].value == "tdoa3" for d in rep.drones)
         assert rep.elapsed_s < env["mission"].spec.radio.estimator_timeout_s
         assert render(rep).row_count == 9
+        env["radio"].set_param(5, "pm.lowVoltage", 4.5)  # cf06: low power 5 s from now (test_preflight_no_go)
+        env["t_low"] = time.monotonic()
 
     def test_estimates_carry_the_position_variance(self, env):
         """kalman.varX/Y/Z: large right after a reset (1e4 bounded at 100), then under safety.max_variance."""
@@ -281,42 +283,15 @@ class TestFleet:
         assert max(worst[:8]) > 1.0, worst[:8]
         assert worst[-1] < env["mission"].spec.safety.max_variance, worst[-1]
 
-    def test_preflight_no_go_reasons(self, env):
-        radio, mission, base = env["radio"], env["mission"], env["base"]
-        radio.set_param(4, "loco.mode", 2)  # cf05 asks for TDoA2: preflight sets the mission's TDoA3
-        radio.set_param(5, "pm.lowVoltage", 4.5)  # cf06: 5 s below it reports pm.state "low power"
-        control(base, {"op": "positioning", "drone": 6, "on": False})  # cf07 sees no anchors
-        try:
-            assert wait_for(lambda: radio.param(4, "loco.mode") == "2", 2.0)
-            quick = load_mission(mission.path, overrides={"radio.estimator_timeout_s": 2.5,
-                                                          "radio.cache_dir": mission.spec.radio.cache_dir})
-            assert wait_for(lambda: (radio.poll(), radio.pm_state(5) == 3)[1], 7.0, 0.05)
-            rep = preflight(radio, quick, env["clock"], 5.0)
-            bad = {d.id: d for d in rep.drones if not d.go}
-            assert set(bad) == {"cf06", "cf07"}, rep.reason
-            assert "cf06: power state low power" in rep.reason
-            assert "estimator not converged" in bad["cf07"].checks["estimator"].reason  # var 1e2: no anchors
-            assert bad["cf07"].checks["positioning"].ok  # the deck stays locked to TDoA3 when the anchors vanish
-            assert radio.param(4, "loco.mode") == "3" and rep.drones[4].checks["positioning"].ok
-            # a launch threshold above every battery: each drone is refused with its voltage
-            strict = load_mission(mission.path, overrides={"safety.battery_launch_v": 4.3, "radio.positioning": "any",
-                                                           "radio.estimator_timeout_s": 2.5,
-                                                           "radio.cache_dir": mission.spec.radio.cache_dir})
-            rep2 = preflight(radio, strict, env["clock"], 5.0)
-            assert all("< launch threshold 4.3 V" in " ".join(d.reasons) for d in rep2.drones), rep2.reason
-        finally:
-            radio.set_param(5, "pm.lowVoltage", 3.2)
-            control(base, {"op": "positioning", "drone": 6, "on": True})
-
     def test_send_position_moves_drone_then_handover_lands_softly(self, env):
         radio, base = env["radio"], env["base"]
         spawn = env["mission"].drones[0].spawn
         target = [spawn[0] + 0.2, spawn[1], 0.7]
-        self.stream(env, 0, target, 3.0)
+        self.stream(env, 0, target, 2.3)
         tr = query_truth(base)
         assert tr["mode"][0] == "STREAM" and np.allclose(tr["pos"][0], target, atol=0.12), tr["pos"][0]
         radio.notify_setpoint_stop(0)  # back to back, in order, through the sender thread
-        radio.land(0, 0.0, 2.0)
+        radio.land(0, 0.0, 1.2)
         wait_for(lambda: query_truth(base)["mode"][0] == "LANDED", 4.0, 0.2)
         tr = query_truth(base)
         assert tr["mode"][0] == "LANDED" and not tr["locked"][0] and tr["crashes"][0] == 0, tr
@@ -325,17 +300,43 @@ class TestFleet:
     def test_takeoff_goto_land_through_hl(self, env):
         radio, base = env["radio"], env["base"]
         spawn = env["mission"].drones[1].spawn
-        radio.takeoff(1, 0.8, 1.5)
-        self.stream(env, 1, None, 2.0)
+        radio.takeoff(1, 0.8, 1.0)
+        self.stream(env, 1, None, 1.6)
         tr = query_truth(base)
         assert tr["mode"][1] == "HL" and abs(tr["pos"][1][2] - 0.8) < 0.1
-        radio.go_to(1, np.array([spawn[0] + 0.4, spawn[1], 1.0]), 1.5)
-        self.stream(env, 1, None, 2.0)
+        radio.go_to(1, np.array([spawn[0] + 0.4, spawn[1], 1.0]), 1.0)
+        self.stream(env, 1, None, 1.6)
         assert np.allclose(query_truth(base)["pos"][1], [spawn[0] + 0.4, spawn[1], 1.0], atol=0.1)
-        radio.land(1, 0.0, 1.5)
+        radio.land(1, 0.0, 1.0)
         wait_for(lambda: query_truth(base)["mode"][1] == "LANDED", 4.0, 0.2)
         tr = query_truth(base)
         assert tr["mode"][1] == "LANDED" and not tr["locked"][1] and tr["crashes"][1] == 0
+
+    def test_preflight_no_go_reasons(self, env):
+        radio, mission, base = env["radio"], env["mission"], env["base"]
+        radio.set_param(4, "loco.mode", 2)  # cf05 asks for TDoA2: preflight sets the mission's TDoA3
+        control(base, {"op": "positioning", "drone": 6, "on": False})  # cf07 sees no anchors
+        try:
+            assert wait_for(lambda: radio.param(4, "loco.mode") == "2", 2.0)
+            assert wait_for(lambda: (radio.poll(), radio.pm_state(5) == 3)[1], 7.0, 0.05)  # pm.lowVoltage 4.5
+            assert time.monotonic() - env["t_low"] > 4.9
+            # a launch threshold above every battery as well: each drone is refused with its voltage
+            quick = load_mission(mission.path, overrides={"radio.estimator_timeout_s": 2.5,
+                                                          "safety.battery_launch_v": 4.3,
+                                                          "radio.cache_dir": mission.spec.radio.cache_dir})
+            rep = preflight(radio, quick, env["clock"], 5.0)
+            assert all("< launch threshold 4.3 V" in " ".join(d.reasons) for d in rep.drones), rep.reason
+            bad = {d.id: {k for k, c in d.checks.items() if c.ok is False} for d in rep.drones}
+            assert bad["cf06"] == {"battery"} and "cf06: power state low power" in rep.reason, rep.reason
+            assert bad["cf07"] == {"battery", "estimator"}, rep.reason  # var 1e2: no anchors in view
+            assert "estimator not converged" in rep.drones[6].checks["estimator"].reason
+            assert rep.drones[6].checks["positioning"].ok  # the deck stays locked to TDoA3 when anchors vanish
+            assert all(b == {"battery"} for d, b in bad.items() if d not in ("cf07",)), bad
+            assert radio.param(4, "loco.mode") == "3" and rep.drones[4].checks["positioning"].value.startswith(
+                "tdoa3 (set, was tdoa2)")
+        finally:
+            radio.set_param(5, "pm.lowVoltage", 3.2)
+            control(base, {"op": "positioning", "drone": 6, "on": True})
 
     def test_emergency_stop_locks(self, env):
         radio, base = env["radio"], env["base"]
@@ -437,13 +438,13 @@ def test_failed_at_open_within_deadline(tmp_path):
         mute.close()
 
 
-#: hover9's shape (take-off, the flock's controller with a target move, the column-by-column landing) in 10 s
+#: hover9's shape (take-off, the flock's controller with a target move, the column-by-column landing) in 8 s
 #: instead of 65: the minute of hovering between target moves checked nothing the short flight does not.
 SHORT_TIMELINE = ("timeline=["
-                  "{t: 0.0, action: takeoff, height: 1.2, duration: 2.0}, {t: 2.5, action: enable_controller},"
-                  " {t: 2.5, action: set_target, target: [0.0, 0.0, 1.4]}, {t: 4.0, action: metrics_start},"
-                  " {t: 5.0, action: set_target, target: [0.0, 0.5, 1.4]}, {t: 8.0, action: metrics_stop},"
-                  " {t: 8.0, action: land, duration: 2.0}]")
+                  "{t: 0.0, action: takeoff, height: 1.2, duration: 1.6}, {t: 2.0, action: enable_controller},"
+                  " {t: 2.0, action: set_target, target: [0.0, 0.0, 1.4]}, {t: 3.0, action: metrics_start},"
+                  " {t: 4.0, action: set_target, target: [0.0, 0.5, 1.4]}, {t: 6.5, action: metrics_stop},"
+                  " {t: 6.5, action: land, duration: 1.5}]")
 
 
 def test_fly_hover9_end_to_end(tmp_path):
@@ -457,7 +458,7 @@ def test_fly_hover9_end_to_end(tmp_path):
     cache = f"radio.cache_dir={tempfile.mkdtemp(dir=tmp_path)}"
     try:
         nogo = run_cli("fly", str(mpath), "--no-dashboard", "--no-log", "--set", cache, "--set",
-                       "safety.battery_launch_v=4.3", "--set", "radio.estimator_timeout_s=3", timeout=60)
+                       "safety.battery_launch_v=4.3", "--set", "radio.estimator_timeout_s=0.5", timeout=60)
         assert "launch threshold 4.3 V" in nogo.stdout + nogo.stderr, nogo.stdout[-2000:] + nogo.stderr[-2000:]
         assert all(m == "LANDED" for m in query_truth(base)["mode"])
         control(base, {"op": "closest", "reset": True})

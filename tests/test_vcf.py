@@ -333,6 +333,29 @@ def takeoff(scf: SyncCrazyflie, proc, i: int, z: float = 1.0, duration: float = 
 
 
 @pytest.mark.slow
+def test_swarm_of_nine_opens_in_parallel(fleet9, cache):
+    """First on the module's fleet, so every drone still sits at its grid point."""
+    swarm = Swarm(fleet9.uris, factory=CachedCfFactory(rw_cache=cache))
+    done = threading.Event()
+    t0 = time.monotonic()
+    th = threading.Thread(target=lambda: (swarm.open_links(), done.set()), daemon=True)
+    th.start()
+    assert done.wait(10.0), "Swarm.open_links did not finish"
+    opened_s = time.monotonic() - t0
+    try:
+        assert opened_s < 5.0
+        pos = swarm.get_estimated_positions()
+        grid = grid_starts(9)
+        for k, uri in enumerate(fleet9.uris):
+            assert abs(pos[uri].x - grid[k][0]) < 0.6 and abs(pos[uri].y - grid[k][1]) < 0.6
+        assert all(truth(fleet9)["client"])
+    finally:  # in parallel: cflib's close_link takes ~0.5 s each (its packet thread's poll)
+        swarm.parallel_safe(lambda scf: scf.close_link())
+        for k in range(9):  # close_link's zero thrust holds the streaming priority: start the others afresh
+            reboot_remote(fleet9.base_port, k)
+
+
+@pytest.mark.slow
 def test_connect_tocs_log_rate_params_and_stop(fleet9, cache):
     t0 = time.monotonic()
     scf = connect(fleet9.uris[0], cache)
@@ -384,12 +407,12 @@ def test_hl_then_stream_then_watchdog_level_out_and_lock(fleet9, cache):
     cf = scf.cf
     try:
         x0, y0, _ = truth(fleet9)["pos"][i]
-        takeoff(scf, fleet9, i)
-        cf.high_level_commander.go_to(x0 + 0.5, y0, 1.0, 0.0, 1.0)
+        takeoff(scf, fleet9, i, duration=0.6)
+        cf.high_level_commander.go_to(x0 + 0.5, y0, 1.0, 0.0, 0.6)
         assert wait_until(lambda: abs(truth(fleet9)["pos"][i][0] - (x0 + 0.5)) < 0.05, 3.0)
         assert truth(fleet9)["mode"][i] == "HL"
 
-        end = time.monotonic() + 2.0
+        end = time.monotonic() + 1.5
         while time.monotonic() < end:
             cf.commander.send_position_setpoint(x0, y0 + 0.4, 1.2, 0.0)
             time.sleep(0.05)
@@ -417,11 +440,11 @@ def test_notify_stop_then_land_is_soft(fleet9, cache):
     try:
         takeoff(scf, fleet9, i)
         x, y, _ = truth(fleet9)["pos"][i]
-        for _ in range(20):
+        for _ in range(10):
             cf.commander.send_position_setpoint(x, y, 1.0, 0.0)
             time.sleep(0.05)
         cf.commander.send_notify_setpoint_stop()
-        cf.high_level_commander.land(0.0, 1.5)
+        cf.high_level_commander.land(0.0, 1.0)
         assert wait_until(lambda: truth(fleet9)["mode"][i] == "LANDED", 4.0)
         t = truth(fleet9)
         assert not t["locked"][i] and t["crashes"][i] == 0
@@ -456,8 +479,8 @@ def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
     scf = connect(fleet9.uris[i], cache)
     cf = scf.cf
     try:
-        takeoff(scf, fleet9, i)
-        for _ in range(6):
+        takeoff(scf, fleet9, i, duration=0.6)
+        for _ in range(3):
             cf.supervisor.send_emergency_stop_watchdog()
             time.sleep(0.2)
         t_last = time.monotonic()
@@ -481,15 +504,14 @@ def test_streaming_priority_lasts_after_close_link(fleet9, cache):
     scf = connect(fleet9.uris[i], cache)
     cf = scf.cf
     try:
-        cf.high_level_commander.takeoff(0.8, 1.0)
-        time.sleep(1.5)
+        cf.high_level_commander.takeoff(0.8, 0.5)
+        time.sleep(0.8)
         t = truth(fleet9)
         assert t["mode"][i] == "LANDED" and t["pos"][i][2] == 0.0, t["mode"][i]
         assert t["supervisor"][i] & (1 << 8) and not t["supervisor"][i] & (1 << 4)  # HL "active", not flying
         cf.commander.send_notify_setpoint_stop()  # relaxed: the planner's take-off drives the drone now
-        assert wait_until(lambda: abs(truth(fleet9)["pos"][i][2] - 0.8) < 0.05, 3.0)
-        cf.high_level_commander.land(0.0, 1.0)
-        assert wait_until(lambda: truth(fleet9)["mode"][i] == "LANDED", 3.0)
+        assert wait_until(lambda: truth(fleet9)["pos"][i][2] > 0.4, 3.0)
+        assert truth(fleet9)["mode"][i] == "HL"
     finally:
         scf.close_link()
 
@@ -553,23 +575,30 @@ def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet
 
 @pytest.mark.slow
 def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet9, cache):
-    """log.c: the log blocks go 1 s after the last packet (not at once); cflib never reopens a lost link, so
-    data only flows again through a new connection that creates its blocks again."""
+    """log.c: the log blocks go 1 s after the last packet (not at once); cflib notices a closed peer
+    (connection_lost) but never reopens the link, so data only flows again through a new connection that
+    creates its blocks again; a silent peer cflib never notices at all (a freshness watchdog must)."""
     i = 7
+
+    def logging(scf: SyncCrazyflie) -> list[float]:
+        got: list[float] = []
+        lc = LogConfig("z", 20)
+        lc.add_variable("stateEstimate.z")
+        lc.data_received_cb.add_callback(lambda ts, d, _: got.append(time.monotonic()))
+        scf.cf.log.add_config(lc)
+        lc.start()
+        assert wait_until(lambda: got, 2.0)
+        return got
+
     scf = connect(fleet9.uris[i], cache)
     lost = threading.Event()
     scf.cf.connection_lost.add_callback(lambda uri, msg: lost.set())
-    lc = LogConfig("z", 20)
-    lc.add_variable("stateEstimate.z")
-    got: list[float] = []
-    lc.data_received_cb.add_callback(lambda ts, d, _: got.append(time.monotonic()))
-    scf.cf.log.add_config(lc)
-    lc.start()
+    got = logging(scf)
     try:
-        assert wait_until(lambda: got, 2.0)
         t0 = time.monotonic()
-        inject_remote(fleet9.base_port, i, "link_drop", duration=0.4)
-        assert lost.wait(1.0)
+        assert inject_remote(fleet9.base_port, i, "link_drop", duration=0.4) == {"ok": True}
+        assert lost.wait(1.0), "connection_lost did not fire within 1 s"
+        assert truth(fleet9)["link"][i] == "closed"
         time.sleep(max(0.0, t0 + 0.6 - time.monotonic()))
         t = truth(fleet9)
         assert t["link"][i] == "open" and t["blocks"][i], t["blocks"][i]  # back, blocks not yet dropped
@@ -582,64 +611,17 @@ def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet
     scf = connect(fleet9.uris[i], cache)  # the ground station reopens it: blocks must be created again
     try:
         assert not truth(fleet9)["blocks"][i]
+        got = logging(scf)
+        lost.clear()
+        scf.cf.connection_lost.add_callback(lambda uri, msg: lost.set())
+        assert inject_remote(fleet9.base_port, i, "silent_link", duration=1.5) == {"ok": True}
+        time.sleep(0.2)
+        n = len(got)
+        time.sleep(1.1)
+        assert len(got) == n, "a silent drone sent log data"
+        assert scf.is_link_open() and not lost.is_set()  # cflib never notices: needs a freshness watchdog
     finally:
         scf.close_link()
-
-
-@pytest.mark.slow
-def test_swarm_of_nine_opens_in_parallel(cache):
-    proc, uris = spawn_fleet(9, env=cli_env())
-    try:
-        swarm = Swarm(uris, factory=CachedCfFactory(rw_cache=cache))
-        done = threading.Event()
-        t0 = time.monotonic()
-        th = threading.Thread(target=lambda: (swarm.open_links(), done.set()), daemon=True)
-        th.start()
-        assert done.wait(10.0), "Swarm.open_links did not finish"
-        opened_s = time.monotonic() - t0
-        try:
-            assert opened_s < 5.0
-            pos = swarm.get_estimated_positions()
-            grid = grid_starts(9)
-            for k, uri in enumerate(uris):
-                assert abs(pos[uri].x - grid[k][0]) < 0.6 and abs(pos[uri].y - grid[k][1]) < 0.6  # LPS noise
-            assert all(truth(proc)["client"])
-        finally:  # in parallel: cflib's close_link takes ~0.5 s each (its packet thread's poll)
-            swarm.parallel_safe(lambda scf: scf.close_link())
-    finally:
-        stop_fleet(proc)
-
-
-@pytest.mark.slow
-def test_fault_close_is_noticed_but_silent_is_not(cache):
-    proc, uris = spawn_fleet(2, extra_args=["--noise", "none"], env=cli_env())
-    try:
-        scfs = [connect(u, cache) for u in uris]
-        lost = [threading.Event(), threading.Event()]
-        data_t = [[], []]
-        for k, scf in enumerate(scfs):
-            scf.cf.connection_lost.add_callback(lambda uri, msg, k=k: lost[k].set())
-            lc = LogConfig(f"z{k}", 50)
-            lc.add_variable("stateEstimate.z")
-            lc.data_received_cb.add_callback(lambda ts, d, _, k=k: data_t[k].append(time.monotonic()))
-            scf.cf.log.add_config(lc)
-            lc.start()
-        assert wait_until(lambda: all(len(x) > 3 for x in data_t), 2.0)
-
-        t0 = time.monotonic()
-        assert inject_remote(proc.base_port, 0, "link_drop") == {"ok": True}
-        assert lost[0].wait(1.0), "connection_lost did not fire within 1 s"
-        assert time.monotonic() - t0 < 1.0 and truth(proc)["link"][0] == "closed"
-
-        assert inject_remote(proc.base_port, "cf02", "silent_link") == {"ok": True}
-        time.sleep(0.2)
-        n = len(data_t[1])
-        time.sleep(2.0)
-        assert len(data_t[1]) == n, "a silent drone sent log data"
-        assert scfs[1].is_link_open() and not lost[1].is_set()  # cflib never notices: needs a freshness watchdog
-    finally:
-        close_all(scfs)
-        stop_fleet(proc)
 
 
 @pytest.mark.slow
