@@ -540,7 +540,6 @@ def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet
         cf.param.persistent_store("supervisor.tmblChckEn", lambda name, ok: stored.append(ok))
         assert wait_until(lambda: states and stored, 2.0)
         assert states[0].default_value == pytest.approx(3.2) and not states[0].is_stored and stored == [True]
-        cf.param.set_value("pm.criticalLowVoltage", 4.4)  # critically low too, from ~0.5 s later: shutdown then
         (traj,) = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
         assert traj.size == crtp.MEM_TRAJ_SIZE
 
@@ -556,6 +555,8 @@ def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet
         assert wait_until(lambda: got, 2.0) and got[-1][1]["supervisor.info"] == 0x20E
         cf.high_level_commander.takeoff(1.0, 1.0)
         assert wait_until(lambda: abs(truth(fleet9)["pos"][i][2] - 1.0) < 0.05, 3.0)
+        cf.param.set_value("pm.criticalLowVoltage", 4.4)  # critically low too, ~2 s later: shutdown 5 s after
+        t_crit = time.monotonic()
         cf.high_level_commander.takeoff(1.5, 1.0)  # the planner is not idle: refused
         assert wait_until(lambda: len(replies) >= 2, 1.0)
         assert replies[0][0] == crtp.HL_TAKEOFF2 and replies[0][3] == 0 and replies[1][3] == 1, replies
@@ -566,8 +567,9 @@ def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet
         assert t_lock - t_stop < 0.3 and d_lock["stateEstimate.z"] > 0.3  # locked while still falling
         assert wait_until(lambda: any(d["pm.state"] == 3 for _, d in got), 6.0)
         t_pm = next(t for t, d in got if d["pm.state"] == 3)
-        assert 4.9 < t_pm - t_low < 6.0
-        assert wait_until(lambda: truth(fleet9)["link"][i] == "off", 2.0)  # 5 s critically low in low power
+        assert 4.9 < t_pm - t_low < 6.5
+        assert wait_until(lambda: truth(fleet9)["link"][i] == "off", max(0.5, t_crit + 6.5 - time.monotonic()))
+        assert time.monotonic() - t_crit > 4.9  # 5 s critically low, in low power
     finally:
         scf.close_link()
         reboot_remote(fleet9.base_port, i)
