@@ -27,9 +27,16 @@ from cfflock.sim.fleet import SimFleet
 from cfflock.sim.llc import LLC_MODELS
 from cfflock.sim.vcf import crtp
 from cfflock.sim.vcf.cli import parse_faults
-from cfflock.sim.vcf.client import free_base_port, inject_remote, query_truth, spawn_fleet, stop_fleet
+from cfflock.sim.vcf.client import (
+    free_base_port,
+    inject_remote,
+    query_truth,
+    reboot_remote,
+    spawn_fleet,
+    stop_fleet,
+)
 from cfflock.sim.vcf.defaults import grid_starts
-from cfflock.sim.vcf.logblocks import VAR_BASE, variance
+from cfflock.sim.vcf.onboard import VAR_POS_CONVERGED, LocoDeck, Onboard, PowerManager
 from cfflock.sim.vcf.server import VirtualFleet
 from cfflock.vocab import FaultText
 
@@ -189,6 +196,13 @@ def test_supervisor_and_hl_replies():
     (r,) = vf.handle(d, crtp.hl_takeoff(1.0, 2.0), now)
     assert r == crtp.packet(crtp.PORT_HL_COMMANDER, crtp.CHAN_HL_COMMAND, bytes([crtp.HL_TAKEOFF2, 0, 0, 0]))
     assert vf.fleet.mode[0] == 1  # HL
+    (r,) = vf.handle(d, crtp.hl_takeoff(1.5, 2.0, group=0), now)  # flying: the planner is not idle
+    assert r[1:] == crtp.hl_takeoff(1.5, 2.0)[1:4] + bytes([1])  # the request's 3 bytes, then the result
+    version = crtp.packet(crtp.PORT_PLATFORM, crtp.CHAN_PLATFORM_VERSION, bytes([crtp.VERSION_GET_PROTOCOL]))
+    assert vf.handle(d, version, now) == [crtp.packet(crtp.PORT_PLATFORM, crtp.CHAN_PLATFORM_VERSION,
+                                                      bytes([0, 12, 0, 0, 0]))]  # [cmd, int32 12]
+    name = crtp.packet(crtp.PORT_PLATFORM, crtp.CHAN_PLATFORM_VERSION, bytes([crtp.VERSION_GET_DEVICE_TYPE]))
+    assert vf.handle(d, name, now)[0][2:] == b"Crazyflie 2.1\0"
     assert vf.handle(d, crtp.null_packet(), now) == [crtp.null_packet()]
     assert vf.handle(d, crtp.ping(2.0), now) == [crtp.ping(2.0)]
     assert vf.handle(d, crtp.packet(crtp.PORT_CONSOLE, 0, b"hi"), now) == []  # not emulated: ignored
@@ -213,15 +227,68 @@ def test_link_fault_windows():
     assert lf.delay(0) == 0.0
 
 
-def test_kalman_reset_raises_then_decays_variance():
+def test_kalman_reset_sets_the_firmware_variances_then_they_converge_with_positioning():
+    """kalman_core.c: a reset sets P to 1e4, 1e4, 1 (position) and 1e-4 (velocity), bounded at 100 from the
+    filter's first step; with TDoA3 ranging the position variance converges, without it it grows."""
     vf, d = unstarted()
     now = time.monotonic()
+    d.boot(now - 10.0)
+    for k in range(100):  # the deck finds TDoA3 (auto: TDoA2 first), the filter converges
+        d.onboard.tick(now - 10.0 + 0.1 * k, 0, 4.0, 3.2, 3.0)
+    assert d.onboard.loco.running == 3 and not d.onboard.loco.searching
     pid = crtp.PARAM_INDEX["kalman.resetEstimation"]
     write = crtp.packet(crtp.PORT_PARAM, crtp.CHAN_PARAM_WRITE, struct.pack("<HB", pid, 1))
     (echo,) = vf.handle(d, write, now)
-    assert echo == write
-    assert variance(d, now + 0.05) > 0.5
-    assert variance(d, now + 1.6) < 1e-3 and variance(d, now + 10) == VAR_BASE
+    assert echo == write and d.params[pid] == 0  # the estimator clears the flag once it has reset
+    est = d.onboard.estimator
+    assert est.values(now) == (1e4, 1e4, 1.0, 1e-4, 1e-4, 1e-4)
+    vx, vy, vz, vpx, _, _ = est.values(now + 0.05)
+    assert 1.0 < vx <= 100.0 and vz < 1.0 and vpx < 1e-3  # the velocity variance says nothing of convergence
+    x2, _, z2, _, _, _ = est.values(now + 1.6)
+    assert abs(x2 - VAR_POS_CONVERGED[0]) < 1e-3 and abs(z2 - VAR_POS_CONVERGED[2]) < 1e-3
+    d.onboard.lps_on = False  # no anchors in view: the position variance grows again
+    d.onboard.tick(now + 2.0, 0, 4.0, 3.2, 3.0)
+    assert est.values(now + 12.0)[0] > 0.4
+
+
+def test_loco_mode_param_is_the_request_and_the_log_is_the_running_mode():
+    deck = LocoDeck()
+    deck.tick(0.0, 0, True)
+    assert deck.running == 2  # auto: TDoA2 first
+    deck.tick(1.05, 0, True)
+    assert deck.running == 3 and deck.searching
+    deck.tick(2.1, 0, True)
+    assert deck.running == 3 and not deck.searching  # locked to TDoA3
+    deck.tick(2.2, 2, True)
+    assert deck.running == 2  # a requested mode runs at once, even where the anchors do not answer it
+    blind = LocoDeck()
+    seen = set()
+    for k in range(60):
+        blind.tick(0.1 * k, 0, False)
+        seen.add(blind.running)
+    assert seen == {1, 2, 3} and blind.searching  # no anchors: the search cycles on
+    assert crtp.PARAM_TOC[crtp.PARAM_INDEX["loco.mode"]].default == 0
+
+
+def test_power_manager_low_power_after_5_s_and_shutdown_5_s_critically_low():
+    pm = PowerManager()
+    t = 0.0
+    while t < 4.9:
+        assert not pm.tick(t, 3.1, 3.2, 3.0) and pm.state == 0
+        t += 0.1
+    while pm.state != 3:
+        pm.tick(t, 3.1, 3.2, 3.0)
+        t += 0.1
+    assert 5.0 <= t <= 5.3
+    pm.tick(t, 3.25, 3.2, 3.0)
+    assert pm.state == 0  # above the low voltage again (motors off, no sag): back to battery
+    t0 = t
+    off = False
+    while not off and t < t0 + 20:
+        t += 0.1
+        off = pm.tick(t, 2.9, 3.2, 3.0)
+    assert off and pm.off and 5.0 <= t - t0 <= 5.5  # both timers ran from the drop below 3.0 V
+    assert Onboard.booted(1.0).estimator.values(1.0)[0] == 1e4
 
 
 def test_parse_fault_and_cli_usage_errors(capsys):
@@ -266,6 +333,29 @@ def takeoff(scf: SyncCrazyflie, proc, i: int, z: float = 1.0, duration: float = 
 
 
 @pytest.mark.slow
+def test_swarm_of_nine_opens_in_parallel(fleet9, cache):
+    """First on the module's fleet, so every drone still sits at its grid point."""
+    swarm = Swarm(fleet9.uris, factory=CachedCfFactory(rw_cache=cache))
+    done = threading.Event()
+    t0 = time.monotonic()
+    th = threading.Thread(target=lambda: (swarm.open_links(), done.set()), daemon=True)
+    th.start()
+    assert done.wait(10.0), "Swarm.open_links did not finish"
+    opened_s = time.monotonic() - t0
+    try:
+        assert opened_s < 5.0
+        pos = swarm.get_estimated_positions()
+        grid = grid_starts(9)
+        for k, uri in enumerate(fleet9.uris):
+            assert abs(pos[uri].x - grid[k][0]) < 0.6 and abs(pos[uri].y - grid[k][1]) < 0.6
+        assert all(truth(fleet9)["client"])
+    finally:  # in parallel: cflib's close_link takes ~0.5 s each (its packet thread's poll)
+        swarm.parallel_safe(lambda scf: scf.close_link())
+        for k in range(9):  # close_link's zero thrust holds the streaming priority: start the others afresh
+            reboot_remote(fleet9.base_port, k)
+
+
+@pytest.mark.slow
 def test_connect_tocs_log_rate_params_and_stop(fleet9, cache):
     t0 = time.monotonic()
     scf = connect(fleet9.uris[0], cache)
@@ -275,7 +365,7 @@ def test_connect_tocs_log_rate_params_and_stop(fleet9, cache):
         assert cf.platform.get_protocol_version() == 12
         assert cf.log.toc.get_element("stateEstimateZ", "z").ctype == "int16_t"
         assert cf.log.toc.get_element("supervisor", "info").ctype == "uint16_t"
-        assert cf.param.get_value("loco.mode") == "3" and cf.param.get_value("stabilizer.estimator") == "2"
+        assert cf.param.get_value("loco.mode") == "0" and cf.param.get_value("stabilizer.estimator") == "2"
         assert connect_s < 3.0
 
         lc = LogConfig("state", 20)  # 50 Hz
@@ -317,12 +407,12 @@ def test_hl_then_stream_then_watchdog_level_out_and_lock(fleet9, cache):
     cf = scf.cf
     try:
         x0, y0, _ = truth(fleet9)["pos"][i]
-        takeoff(scf, fleet9, i)
-        cf.high_level_commander.go_to(x0 + 0.5, y0, 1.0, 0.0, 1.0)
+        takeoff(scf, fleet9, i, duration=0.6)
+        cf.high_level_commander.go_to(x0 + 0.5, y0, 1.0, 0.0, 0.6)
         assert wait_until(lambda: abs(truth(fleet9)["pos"][i][0] - (x0 + 0.5)) < 0.05, 3.0)
         assert truth(fleet9)["mode"][i] == "HL"
 
-        end = time.monotonic() + 2.0
+        end = time.monotonic() + 1.5
         while time.monotonic() < end:
             cf.commander.send_position_setpoint(x0, y0 + 0.4, 1.2, 0.0)
             time.sleep(0.05)
@@ -350,11 +440,11 @@ def test_notify_stop_then_land_is_soft(fleet9, cache):
     try:
         takeoff(scf, fleet9, i)
         x, y, _ = truth(fleet9)["pos"][i]
-        for _ in range(20):
+        for _ in range(10):
             cf.commander.send_position_setpoint(x, y, 1.0, 0.0)
             time.sleep(0.05)
         cf.commander.send_notify_setpoint_stop()
-        cf.high_level_commander.land(0.0, 1.5)
+        cf.high_level_commander.land(0.0, 1.0)
         assert wait_until(lambda: truth(fleet9)["mode"][i] == "LANDED", 4.0)
         t = truth(fleet9)
         assert not t["locked"][i] and t["crashes"][i] == 0
@@ -389,8 +479,8 @@ def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
     scf = connect(fleet9.uris[i], cache)
     cf = scf.cf
     try:
-        takeoff(scf, fleet9, i)
-        for _ in range(6):
+        takeoff(scf, fleet9, i, duration=0.6)
+        for _ in range(3):
             cf.supervisor.send_emergency_stop_watchdog()
             time.sleep(0.2)
         t_last = time.monotonic()
@@ -405,59 +495,135 @@ def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
 
 
 @pytest.mark.slow
-def test_swarm_of_nine_opens_in_parallel(cache):
-    proc, uris = spawn_fleet(9, env=cli_env())
+def test_streaming_priority_lasts_after_close_link(fleet9, cache):
+    """commander.c (firmware 2026.08): close_link's zero-thrust set-point holds the streaming priority for good;
+    the next session's HL take-off is planned but not flown until a notify-setpoint-stop hands over to it."""
+    i = 5
+    scf = connect(fleet9.uris[i], cache)
+    scf.close_link()  # on the ground: what a no-go preflight does
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
     try:
-        swarm = Swarm(uris, factory=CachedCfFactory(rw_cache=cache))
-        done = threading.Event()
-        t0 = time.monotonic()
-        th = threading.Thread(target=lambda: (swarm.open_links(), done.set()), daemon=True)
-        th.start()
-        assert done.wait(10.0), "Swarm.open_links did not finish"
-        opened_s = time.monotonic() - t0
-        try:
-            assert opened_s < 5.0
-            pos = swarm.get_estimated_positions()
-            grid = grid_starts(9)
-            for k, uri in enumerate(uris):
-                assert abs(pos[uri].x - grid[k][0]) < 0.6 and abs(pos[uri].y - grid[k][1]) < 0.6  # LPS noise
-            assert all(truth(proc)["client"])
-        finally:  # in parallel: cflib's close_link takes ~0.5 s each (its packet thread's poll)
-            swarm.parallel_safe(lambda scf: scf.close_link())
+        cf.high_level_commander.takeoff(0.8, 0.5)
+        time.sleep(0.8)
+        t = truth(fleet9)
+        assert t["mode"][i] == "LANDED" and t["pos"][i][2] == 0.0, t["mode"][i]
+        assert t["supervisor"][i] & (1 << 8) and not t["supervisor"][i] & (1 << 4)  # HL "active", not flying
+        cf.commander.send_notify_setpoint_stop()  # relaxed: the planner's take-off drives the drone now
+        assert wait_until(lambda: truth(fleet9)["pos"][i][2] > 0.4, 3.0)
+        assert truth(fleet9)["mode"][i] == "HL"
     finally:
-        stop_fleet(proc)
+        scf.close_link()
 
 
 @pytest.mark.slow
-def test_fault_close_is_noticed_but_silent_is_not(cache):
-    proc, uris = spawn_fleet(2, extra_args=["--noise", "none"], env=cli_env())
+def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet9, cache):
+    """The smaller firmware-2026.08 behaviours, seen through cflib: idle bits 0x20E, stabilizer.stop UINT8, the
+    persistent (extended) parameters and the trajectory memory cflib discovers while connecting, the HL
+    commander's result bytes (take-off only from an idle planner), the e-stop locked within a supervisor tick
+    while still falling, pm.state low power after 5 s and the shutdown 5 s critically low."""
+    from cflib.crazyflie.mem import MemoryElement
+
+    i = 6
+    scf = connect(fleet9.uris[i], cache)
+    cf = scf.cf
+    t_low = time.monotonic()
+    cf.param.set_value("pm.lowVoltage", 4.5)  # the battery is "below" it from now: low power in 5 s
     try:
-        scfs = [connect(u, cache) for u in uris]
-        lost = [threading.Event(), threading.Event()]
-        data_t = [[], []]
-        for k, scf in enumerate(scfs):
-            scf.cf.connection_lost.add_callback(lambda uri, msg, k=k: lost[k].set())
-            lc = LogConfig(f"z{k}", 50)
-            lc.add_variable("stateEstimate.z")
-            lc.data_received_cb.add_callback(lambda ts, d, _, k=k: data_t[k].append(time.monotonic()))
-            scf.cf.log.add_config(lc)
-            lc.start()
-        assert wait_until(lambda: all(len(x) > 3 for x in data_t), 2.0)
+        assert cf.platform.get_protocol_version() == 12
+        assert cf.param.toc.get_element_by_complete_name("stabilizer.stop").ctype == "uint8_t"
+        assert cf.param.toc.get_element_by_complete_name("supervisor.tmblChckEn").is_persistent()
+        assert not cf.param.toc.get_element_by_complete_name("loco.mode").is_persistent()
+        states: list = []
+        cf.param.persistent_get_state("pm.lowVoltage", lambda name, st: states.append(st))
+        stored: list = []
+        cf.param.persistent_store("supervisor.tmblChckEn", lambda name, ok: stored.append(ok))
+        assert wait_until(lambda: states and stored, 2.0)
+        assert states[0].default_value == pytest.approx(3.2) and not states[0].is_stored and stored == [True]
+        (traj,) = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
+        assert traj.size == crtp.MEM_TRAJ_SIZE
 
-        t0 = time.monotonic()
-        assert inject_remote(proc.base_port, 0, "link_drop") == {"ok": True}
-        assert lost[0].wait(1.0), "connection_lost did not fire within 1 s"
-        assert time.monotonic() - t0 < 1.0 and truth(proc)["link"][0] == "closed"
-
-        assert inject_remote(proc.base_port, "cf02", "silent_link") == {"ok": True}
-        time.sleep(0.2)
-        n = len(data_t[1])
-        time.sleep(2.0)
-        assert len(data_t[1]) == n, "a silent drone sent log data"
-        assert scfs[1].is_link_open() and not lost[1].is_set()  # cflib never notices: needs a freshness watchdog
+        replies: list[bytes] = []
+        cf.add_port_callback(crtp.PORT_HL_COMMANDER, lambda pk: replies.append(bytes(pk.data)))
+        lc = LogConfig("sup", 10)
+        for v in ("stateEstimate.z", "supervisor.info", "pm.state"):
+            lc.add_variable(v)
+        got: list[tuple[float, dict]] = []
+        lc.data_received_cb.add_callback(lambda ts, data, _: got.append((time.monotonic(), data)))
+        cf.log.add_config(lc)
+        lc.start()
+        assert wait_until(lambda: got, 2.0) and got[-1][1]["supervisor.info"] == 0x20E
+        cf.high_level_commander.takeoff(1.0, 1.0)
+        assert wait_until(lambda: abs(truth(fleet9)["pos"][i][2] - 1.0) < 0.05, 3.0)
+        cf.param.set_value("pm.criticalLowVoltage", 4.4)  # critically low too, ~2 s later: shutdown 5 s after
+        t_crit = time.monotonic()
+        cf.high_level_commander.takeoff(1.5, 1.0)  # the planner is not idle: refused
+        assert wait_until(lambda: len(replies) >= 2, 1.0)
+        assert replies[0][0] == crtp.HL_TAKEOFF2 and replies[0][3] == 0 and replies[1][3] == 1, replies
+        t_stop = time.monotonic()
+        cf.supervisor.send_emergency_stop()
+        assert wait_until(lambda: any(d["supervisor.info"] & (1 << 6) for t, d in got if t > t_stop), 1.0)
+        t_lock, d_lock = next((t, d) for t, d in got if t > t_stop and d["supervisor.info"] & (1 << 6))
+        assert t_lock - t_stop < 0.3 and d_lock["stateEstimate.z"] > 0.3  # locked while still falling
+        assert wait_until(lambda: any(d["pm.state"] == 3 for _, d in got), 6.0)
+        t_pm = next(t for t, d in got if d["pm.state"] == 3)
+        assert 4.9 < t_pm - t_low < 6.5
+        assert wait_until(lambda: truth(fleet9)["link"][i] == "off", max(0.5, t_crit + 6.5 - time.monotonic()))
+        assert time.monotonic() - t_crit > 4.9  # 5 s critically low, in low power
     finally:
-        close_all(scfs)
-        stop_fleet(proc)
+        scf.close_link()
+        reboot_remote(fleet9.base_port, i)
+
+
+@pytest.mark.slow
+def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet9, cache):
+    """log.c: the log blocks go 1 s after the last packet (not at once); cflib notices a closed peer
+    (connection_lost) but never reopens the link, so data only flows again through a new connection that
+    creates its blocks again; a silent peer cflib never notices at all (a freshness watchdog must)."""
+    i = 7
+
+    def logging(scf: SyncCrazyflie) -> list[float]:
+        got: list[float] = []
+        lc = LogConfig("z", 20)
+        lc.add_variable("stateEstimate.z")
+        lc.data_received_cb.add_callback(lambda ts, d, _: got.append(time.monotonic()))
+        scf.cf.log.add_config(lc)
+        lc.start()
+        assert wait_until(lambda: got, 2.0)
+        return got
+
+    scf = connect(fleet9.uris[i], cache)
+    lost = threading.Event()
+    scf.cf.connection_lost.add_callback(lambda uri, msg: lost.set())
+    got = logging(scf)
+    try:
+        t0 = time.monotonic()
+        assert inject_remote(fleet9.base_port, i, "link_drop", duration=0.4) == {"ok": True}
+        assert lost.wait(1.0), "connection_lost did not fire within 1 s"
+        assert truth(fleet9)["link"][i] == "closed"
+        time.sleep(max(0.0, t0 + 0.6 - time.monotonic()))
+        t = truth(fleet9)
+        assert t["link"][i] == "open" and t["blocks"][i], t["blocks"][i]  # back, blocks not yet dropped
+        assert wait_until(lambda: not truth(fleet9)["blocks"][i], 1.5)  # 1 s without a packet: gone
+        n = len(got)
+        time.sleep(0.3)
+        assert len(got) == n and not scf.cf.is_connected()  # cflib did not reopen it
+    finally:
+        scf.close_link()
+    scf = connect(fleet9.uris[i], cache)  # the ground station reopens it: blocks must be created again
+    try:
+        assert not truth(fleet9)["blocks"][i]
+        got = logging(scf)
+        lost.clear()
+        scf.cf.connection_lost.add_callback(lambda uri, msg: lost.set())
+        assert inject_remote(fleet9.base_port, i, "silent_link", duration=1.5) == {"ok": True}
+        time.sleep(0.2)
+        n = len(got)
+        time.sleep(1.1)
+        assert len(got) == n, "a silent drone sent log data"
+        assert scf.is_link_open() and not lost.is_set()  # cflib never notices: needs a freshness watchdog
+    finally:
+        scf.close_link()
 
 
 @pytest.mark.slow

@@ -32,7 +32,11 @@ LOG_MAX_BYTES = 26
 MAIN_VARS = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw",
              "pm.vbat", "supervisor.info", "pm.state")
 REQUIRED_VARS = ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z")
-VAR_VARS = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
+#: The Kalman filter's position variances P[X][X], P[Y][Y], P[Z][Z] (estimator_kalman.c). Not varPX/Y/Z: those
+#: are velocity variances, 1e-4 right after a reset, and say nothing about where the drone believes it is.
+VAR_VARS = ("kalman.varX", "kalman.varY", "kalman.varZ")
+#: Logged beside the variances when the TOC has it: the Loco deck's running mode (the parameter is the request).
+LOCO_LOG = "loco.mode"
 _TYPE_SIZE = {"uint8_t": 1, "int8_t": 1, "uint16_t": 2, "int16_t": 2, "uint32_t": 4, "int32_t": 4,
               "float": 4, "FP16": 2}
 
@@ -59,6 +63,32 @@ def init_drivers() -> None:
         logging.getLogger("cflib").addHandler(logging.NullHandler())
         cflib.crtp.init_drivers()
         _drivers_ready = True
+
+
+def check_radio_present(links: list[Link]) -> None:
+    """radio:// URIs need a Crazyradio: fail before anything is opened, with one line for the CLI."""
+    radio_links = [lk for lk in links if lk.uri.startswith("radio://")]
+    if not radio_links:
+        return
+    import cflib.crtp
+
+    try:
+        status = str(cflib.crtp.get_interfaces_status().get("radio", ""))
+    except Exception as exc:  # noqa: BLE001 - a broken USB stack is "no radio" to the user
+        status = f"Crazyradio not usable ({exc})"
+    if "not found" in status.lower() or "not usable" in status.lower():
+        first = radio_links[0]
+        raise RadioUnavailable(f"no Crazyradio found ({status}); {len(radio_links)} drones need one, "
+                               f"e.g. {first.id} at {first.uri}")
+
+
+def link_stats(lk: Link) -> dict[str, Any]:
+    """One link's sender counters, reconnects and connection times."""
+    s = lk.sender
+    out: dict[str, Any] = {} if s is None else {**s.sent, "coalesced": s.coalesced, "dropped": s.dropped,
+                                                 "pending": s.pending(), "errors": list(s.errors)}
+    out.update(reconnects=lk.reconnects, attempts=lk.attempts, t_open=lk.t_open, t_connected=lk.t_connected)
+    return out
 
 
 def default_cache_dir() -> Path:
@@ -88,6 +118,10 @@ def explain_failure(uri: str, msg: str) -> str:
     if "Cannot find a Crazyradio Dongle" in text:
         m = re.match(r"radio://([^/]+)/", uri)
         return f"Crazyradio {m.group(1) if m else '?'} not found (is the dongle plugged in?)"
+    m = re.search(r"Cannot find radio with serial (\S+)", text)
+    if m:
+        return (f"Crazyradio with serial {m.group(1)} not found (plugged in? radio://<serial>/... names one dongle "
+                "wherever it is plugged; radio://N counts dongles in USB enumeration order)")
     if "refused" in text.lower():
         return "connection refused (nothing listening at that address?)"
     return first_line(text)
@@ -123,6 +157,19 @@ class Link:
     var_arr: np.ndarray | None = None
     var_arr_src: tuple[float, float, float] | None = None
     t_var: float = -np.inf
+    loco_mode: int | None = None  # the running Loco mode as last logged
+    hl_reply: tuple[int, int, float] | None = None  # the HL commander's last answer (command, result, time)
+    # reopening a LOST link (cfflock.radio.reconnect)
+    reconnecting: bool = False  # an attempt is under way
+    attempts: int = 0
+    attempt_t0: float = -np.inf
+    attempt_error: str = ""
+    next_try: float = -np.inf
+    reconnects: int = 0  # attempts that brought the link back UP
+    lost_detail: str = ""  # why the link was lost, while reconnect attempts fail
+    t_up: float = -np.inf  # clock time the link last came UP
+    t_open: float = -np.inf  # monotonic time open_link was called (the cold-cache order)
+    t_connected: float = -np.inf  # monotonic time cflib's `connected` fired
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     # ------------------------------------------------------------------ cflib callbacks (cflib threads)
@@ -133,6 +180,8 @@ class Link:
         with self.lock:
             if self.state in (LinkState.CONNECTING, LinkState.UP):
                 self.state, self.detail = LinkState.FAILED, f"{self.id} {self.uri}: {explain_failure(self.uri, msg)}"
+            elif self.state is LinkState.LOST and self.reconnecting:
+                self.attempt_error = explain_failure(self.uri, msg)
 
     def on_lost(self, msg: str) -> None:
         with self.lock:
@@ -141,6 +190,8 @@ class Link:
             if self.state is LinkState.CONNECTING:
                 self.state = LinkState.FAILED
                 self.detail = f"{self.id} {self.uri}: lost while connecting: {first_line(msg)}"
+            elif self.state is LinkState.LOST and self.reconnecting:
+                self.attempt_error = first_line(msg)
             elif self.state in (LinkState.UP, LinkState.LOST):
                 self.state, self.silent = LinkState.LOST, False
                 self.detail = f"{self.id} {self.uri}: connection lost: {first_line(msg)}"
@@ -152,12 +203,21 @@ class Link:
             elif self.state is LinkState.UP:  # connection_lost follows with the reason
                 self.state, self.silent, self.detail = LinkState.LOST, False, f"{self.id} {self.uri}: disconnected"
 
+    def begin_reconnect(self) -> None:
+        """Forget the lost connection's progress; the state stays LOST until the new one is up."""
+        with self.lock:
+            self.reconnecting, self.attempt_error = True, ""
+            self.connected = self.fully = self.log_started = False
+            self.log_error, self.blocks, self.has_var = "", [], False
+
     # ------------------------------------------------------------------ the caller's side
     def reset(self) -> None:
         """Forget the previous connection before opening a new one."""
         self.state, self.detail, self.closing = LinkState.CONNECTING, "", False
         self.connected = self.fully = self.log_started = self.silent = False
         self.log_error, self.blocks, self.has_var = "", [], False
+        self.var = self.var_arr = self.var_arr_src = None
+        self.loco_mode = None
 
     def fail(self, why: str) -> None:
         """FAILED with a reason, and closed off the caller's thread."""
@@ -189,7 +249,8 @@ def setup_logs(lk: Link, log_period_ms: int, var_period_ms: int,
     """Create the log blocks once per connection; missing required variables fail the link.
 
     The main block carries MAIN_VARS that the TOC has (shedding extras past LOG_MAX_BYTES); the variance
-    block (VAR_VARS) only if the TOC has all three. Errors land in `lk.log_error`, which `open()` reports.
+    block (VAR_VARS, and the running `loco.mode` where the TOC has it) only if the TOC has all three.
+    Errors land in `lk.log_error`, which `open()` reports.
     """
     from cflib.crazyflie.log import LogConfig
 
@@ -213,7 +274,8 @@ def setup_logs(lk: Link, log_period_ms: int, var_period_ms: int,
     main = LogConfig(name="cfflock", period_in_ms=log_period_ms)
     for v in names:
         main.add_variable(v)
-    main.data_received_cb.add_callback(lambda ts, data, lc: on_log(i, ts, data))
+    # an abandoned connection (cfflock.radio.reconnect) may still deliver a packet: only the current one counts
+    main.data_received_cb.add_callback(lambda ts, data, lc: lk.cf is cf and on_log(i, ts, data))
     main.error_cb.add_callback(lambda lc, msg: setattr(lk, "log_error", f"log block error: {msg}"))
     try:
         cf.log.add_config(main)
@@ -226,7 +288,9 @@ def setup_logs(lk: Link, log_period_ms: int, var_period_ms: int,
         var = LogConfig(name="cfflock-var", period_in_ms=var_period_ms)
         for v in VAR_VARS:
             var.add_variable(v)
-        var.data_received_cb.add_callback(lambda ts, data, lc: on_var(i, data))
+        if ctype(LOCO_LOG) is not None:
+            var.add_variable(LOCO_LOG)
+        var.data_received_cb.add_callback(lambda ts, data, lc: lk.cf is cf and on_var(i, data))
         try:
             cf.log.add_config(var)
             var.start()

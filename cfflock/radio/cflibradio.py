@@ -9,8 +9,12 @@ Why it looks the way it does (cflib-notes §3, §4, §7, §10):
   per-drone sender thread (`cfflock.radio.sender`). Order per drone is kept (notify-setpoint-stop then land
   stay back to back); an unsent position set-point is replaced by a newer one instead of queueing behind it.
 * One log block per drone (position, yaw, battery, supervisor bits, power state: 23 of 26 bytes) at the
-  mission's rate, plus a slower block with the Kalman position variance; both created once per connection
-  (`cfflock.radio.cflib_link`, with the link's state machine).
+  mission's rate, plus a slower block with the Kalman position variance (kalman.varX/Y/Z) and the running
+  loco.mode; both created once per connection (`cfflock.radio.cflib_link`, with the link's state machine).
+* A LOST link is reopened from `poll()` (`cfflock.radio.reconnect`): cflib never does, and the firmware drops
+  its log blocks 1 s after the last packet, so the new connection creates them again.
+* With a cold TOC cache one link connects first and writes the cache; the others follow in parallel and read
+  it, instead of nine links downloading the same TOCs and writing the same file at once.
 * `close()` ends in cflib's `close_link()`, which sends a zero-thrust set-point: it cuts the motors. The loop
   only calls it with every drone on the ground.
 """
@@ -28,7 +32,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cfflock.radio.base import VAR_RATE_HZ, Estimate, EstimateBatch, LinkInfo, LinkState, RadioUnavailable
-from cfflock.radio.cflib_link import Link, default_cache_dir, init_drivers, period_ms, setup_logs
+from cfflock.radio.cflib_link import (
+    Link,
+    check_radio_present,
+    default_cache_dir,
+    init_drivers,
+    link_stats,
+    period_ms,
+    setup_logs,
+)
+from cfflock.radio.reconnect import SILENT_AFTER_S, Reconnector, abandon, watch
 from cfflock.radio.sender import Job, Sender
 
 if TYPE_CHECKING:
@@ -36,9 +49,6 @@ if TYPE_CHECKING:
     from cfflock.mission import Mission
     from cfflock.radio.preflight import PreflightReport
 
-#: A link that delivered no log packet for this long is reported LOST (the loop's own stale-estimate rule
-#: fires earlier, at safety.link_timeout_s).
-SILENT_AFTER_S = 1.0
 #: The variance block runs at most VAR_RATE_HZ (cfflock.radio.base): it is for the preflight convergence check
 #: and outlier rejection, not for control, and every block costs one radio packet per period.
 
@@ -59,44 +69,38 @@ class CflibRadio:
         self._links = [Link(i, d.id, d.uri) for i, d in enumerate(mission.drones)]
         self._rx: deque[tuple[int, float, int, dict[str, float]]] = deque()
         self._closed = False
+        self._reconnect = Reconnector(self._reopen)
         init_drivers()
-        self._check_radio_present()
-
-    # ------------------------------------------------------------------ availability
-    def _check_radio_present(self) -> None:
-        """radio:// URIs need a Crazyradio: fail before anything is opened, with one line for the CLI."""
-        radio_links = [lk for lk in self._links if lk.uri.startswith("radio://")]
-        if not radio_links:
-            return
-        import cflib.crtp
-
-        try:
-            status = str(cflib.crtp.get_interfaces_status().get("radio", ""))
-        except Exception as exc:  # noqa: BLE001 - a broken USB stack is "no radio" to the user
-            status = f"Crazyradio not usable ({exc})"
-        if "not found" in status.lower() or "not usable" in status.lower():
-            first = radio_links[0]
-            raise RadioUnavailable(f"no Crazyradio found ({status}); {len(radio_links)} drones need one, "
-                                   f"e.g. {first.id} at {first.uri}")
+        check_radio_present(self._links)
 
     # ------------------------------------------------------------------ cflib callbacks (cflib threads)
     def _wire(self, lk: Link) -> None:
+        """A new Crazyflie for the link; its callbacks act only while it is the link's current one."""
         from cflib.crazyflie import Crazyflie
 
         cf = Crazyflie(rw_cache=str(self.cache_dir))
         lk.cf = cf
-        cf.connected.add_callback(lambda uri: self._on_connected(lk))
-        cf.fully_connected.add_callback(lambda uri: lk.on_fully())
-        cf.connection_failed.add_callback(lambda uri, msg: lk.on_failed(msg))
-        cf.connection_lost.add_callback(lambda uri, msg: lk.on_lost(msg))
-        cf.disconnected.add_callback(lambda uri: lk.on_disconnected())
+        cf.connected.add_callback(lambda uri: lk.cf is cf and self._on_connected(lk, cf))
+        cf.fully_connected.add_callback(lambda uri: lk.cf is cf and lk.on_fully())
+        cf.connection_failed.add_callback(lambda uri, msg: lk.cf is cf and lk.on_failed(msg))
+        cf.connection_lost.add_callback(lambda uri, msg: lk.cf is cf and lk.on_lost(msg))
+        cf.disconnected.add_callback(lambda uri: lk.cf is cf and lk.on_disconnected())
 
-    def _on_connected(self, lk: Link) -> None:
+    def _on_connected(self, lk: Link, cf: Any) -> None:
+        from cflib.crtp.crtpstack import CRTPPort
+
+        lk.t_connected = time.monotonic()
+        cf.add_port_callback(CRTPPort.SETPOINT_HL, lambda pk: lk.cf is cf and self._on_hl_reply(lk, pk))
         lk.connected = True
-        lk.protocol = int(lk.cf.platform.get_protocol_version())
+        lk.protocol = int(cf.platform.get_protocol_version())
         if lk.sender is not None:  # the log blocks are created off cflib's thread
             lk.sender.put(Job("cmd", lambda: setup_logs(lk, self.log_period_ms, self.var_period_ms, self._on_log,
                                                         self._on_var)))
+
+    def _on_hl_reply(self, lk: Link, pk: Any) -> None:
+        data = bytes(pk.data)
+        if len(data) >= 4:
+            lk.hl_reply = (data[0], data[3], self.clock.now())
 
     def _on_log(self, i: int, ts: int, data: dict[str, float]) -> None:
         t = self.clock.now()
@@ -105,24 +109,29 @@ class CflibRadio:
 
     def _on_var(self, i: int, data: dict[str, float]) -> None:
         lk = self._links[i]
-        lk.var = (data["kalman.varPX"], data["kalman.varPY"], data["kalman.varPZ"])
+        lk.var = (data["kalman.varX"], data["kalman.varY"], data["kalman.varZ"])  # position variance (m²)
+        mode = data.get("loco.mode")
+        if mode is not None:
+            lk.loco_mode = int(mode)
         lk.t_var = self.clock.now()
 
     # ------------------------------------------------------------------ Radio interface
     def open(self, deadline_s: float) -> dict[int, LinkInfo]:
-        """Open every link in parallel; whatever is not UP after `deadline_s` is FAILED and closed."""
+        """Open every link in parallel; whatever is not UP after `deadline_s` is FAILED and closed.
+
+        With a cold TOC cache (no cache file yet) the first link opens alone until its TOCs are in (at most
+        half the deadline), so the others read the cache it wrote instead of all writing it at once."""
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         t_end = self.clock.now() + deadline_s
-        openers = []
-        for lk in self._links:
-            if lk.state in (LinkState.UP, LinkState.CONNECTING):
-                continue
-            lk.reset()
-            self._wire(lk)
-            lk.sender = Sender(lk.id, self.clock, self.trace)
-            th = threading.Thread(target=self._open_one, args=(lk,), name=f"cfflock-open-{lk.id}", daemon=True)
-            th.start()
-            openers.append(th)
+        todo = [lk for lk in self._links if lk.state not in (LinkState.UP, LinkState.CONNECTING)]
+        if todo and not any(self.cache_dir.glob("*.json")):
+            first = todo.pop(0)
+            self._start(first)
+            t_first = self.clock.now() + deadline_s / 2
+            while not first.connected and first.state is LinkState.CONNECTING and self.clock.now() < t_first:
+                time.sleep(0.005)
+        for lk in todo:
+            self._start(lk)
         while True:
             now = self.clock.now()
             pending = False
@@ -152,11 +161,32 @@ class CflibRadio:
             raise RadioUnavailable(f"no usable Crazyradio: {no_dongle[0].detail}")
         return {i: self.link(i) for i in range(self.n)}
 
-    def _open_one(self, lk: Link) -> None:
+    def _start(self, lk: Link) -> None:
+        lk.reset()
+        self._wire(lk)
+        lk.sender = Sender(lk.id, self.clock, self.trace)
+        threading.Thread(target=self._open_one, args=(lk, lk.cf), name=f"cfflock-open-{lk.id}", daemon=True).start()
+
+    def _open_one(self, lk: Link, cf: Any) -> None:
+        lk.t_open = time.monotonic()
         try:
-            lk.cf.open_link(lk.uri)  # non-blocking in cflib, but a radio send can stall: keep it off the caller
+            cf.open_link(lk.uri)  # non-blocking in cflib, but a radio send can stall: keep it off the caller
         except Exception as exc:  # noqa: BLE001
-            lk.on_failed(f"{type(exc).__name__}: {exc}")
+            if lk.cf is cf:
+                lk.on_failed(f"{type(exc).__name__}: {exc}")
+
+    def _reopen(self, lk: Link) -> None:
+        """One reconnect attempt (called from poll): abandon the lost Crazyflie and its sender thread (which
+        cflib may have deadlocked, cfflock.radio.reconnect), open a new one with a new sender."""
+        old, old_sender = lk.cf, lk.sender
+        lk.begin_reconnect()
+        self._wire(lk)
+        lk.sender = Sender(lk.id, self.clock, self.trace)
+        if old_sender is not None:
+            old_sender.stop(0.0)
+        threading.Thread(target=abandon, args=(old,), name=f"cfflock-abandon-{lk.id}", daemon=True).start()
+        threading.Thread(target=self._open_one, args=(lk, lk.cf), name=f"cfflock-reopen-{lk.id}",
+                         daemon=True).start()
 
     def poll(self) -> list[Estimate]:
         """Drain what the log callbacks delivered, in arrival order; also runs the freshness watchdog."""
@@ -188,15 +218,9 @@ class CflibRadio:
 
     def _watchdog(self) -> None:
         now = self.clock.now()
-        for lk in self._links:
-            if lk.state is LinkState.UP and now - lk.last_rx > SILENT_AFTER_S:
-                with lk.lock:
-                    if lk.state is LinkState.UP:
-                        lk.state, lk.silent = LinkState.LOST, True
-            elif lk.state is LinkState.LOST and lk.silent and now - lk.last_rx <= SILENT_AFTER_S:
-                with lk.lock:  # data flows again: the link was only quiet
-                    if lk.state is LinkState.LOST and lk.silent:
-                        lk.state, lk.silent = LinkState.UP, False
+        watch(self._links, now, time.monotonic())
+        if not self._closed:
+            self._reconnect.tick(self._links, now)
 
     def link(self, i: int) -> LinkInfo:
         lk = self._links[i]
@@ -234,8 +258,19 @@ class CflibRadio:
             self.send_position(int(i), xyz[k], 0.0)
 
     def takeoff(self, i: int, height: float, duration_s: float) -> None:
+        """Notify-setpoint-stop, then the HL take-off, back to back in one job.
+
+        The streaming priority lasts (commander.c, firmware >= 2023.06): after any streamed set-point -
+        cflib's close_link() sends one, so a previous session or a no-go preflight leaves it - the
+        firmware plans an HL take-off but ignores its set-points. Relaxing the priority first makes the
+        take-off fly; on a drone that holds no streaming priority the notify changes nothing."""
         h, d = float(height), float(duration_s)
-        self._cmd(i, lambda cf: cf.high_level_commander.takeoff(h, d, yaw=0.0))  # yaw in radians
+
+        def run(cf: Any) -> None:
+            cf.commander.send_notify_setpoint_stop()
+            cf.high_level_commander.takeoff(h, d, yaw=0.0)  # yaw in radians
+
+        self._cmd(i, run)
 
     def land(self, i: int, height: float, duration_s: float) -> None:
         h, d = float(height), float(duration_s)
@@ -259,6 +294,10 @@ class CflibRadio:
             lk.sender.urgent(Job("cmd", lambda: cf.supervisor.send_emergency_stop()))
         else:  # firmware before 2026.04 only has the legacy localization channel
             lk.sender.urgent(Job("cmd", lambda: cf.loc.send_emergency_stop()))
+
+    def arm(self, i: int) -> None:
+        """supervisor.send_arming_request(True) (cflib falls back to the platform port below protocol 12)."""
+        self._cmd(i, lambda cf: cf.supervisor.send_arming_request(True))
 
     def keepalive(self, i: int) -> None:
         lk = self._links[i]
@@ -295,6 +334,14 @@ class CflibRadio:
     def has_variance(self, i: int) -> bool:
         return self._links[i].has_var
 
+    def hl_reply(self, i: int) -> tuple[int, int, float] | None:
+        """(command, result, clock time) of the last HL commander answer: 0 ok, 1 refused, 16 EBUSY."""
+        return self._links[i].hl_reply
+
+    def loco_mode(self, i: int) -> int | None:
+        """The Loco deck's running mode as last logged (None before the first sample or without the variable)."""
+        return self._links[i].loco_mode
+
     def pm_state(self, i: int) -> int | None:
         return self._links[i].pm_state
 
@@ -308,13 +355,8 @@ class CflibRadio:
 
     # ------------------------------------------------------------------ diagnostics, close, truth
     def stats(self) -> dict[str, Any]:
-        """Per-drone send counters (benchmarks, post-flight diagnostics)."""
-        out = {}
-        for lk in self._links:
-            s = lk.sender
-            out[lk.id] = {} if s is None else {**s.sent, "coalesced": s.coalesced, "dropped": s.dropped,
-                                               "pending": s.pending(), "errors": list(s.errors)}
-        return out
+        """Per-drone send counters and connection times (benchmarks, post-flight diagnostics)."""
+        return {lk.id: link_stats(lk) for lk in self._links}
 
     def close(self) -> None:
         """Flush each drone's queued commands, then close its link. Motors stop: call only on the ground."""
