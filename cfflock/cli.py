@@ -44,9 +44,11 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     m = _load(args)
     con = Console(highlight=False)
+    p = m.params
+    detail = (f"preset eps={p.eps} N*={p.n_star} r_H={p.r_neigh}" if hasattr(p, "n_star") else
+              f"preset {m.controller_preset or 'defaults'}")
     con.print(f"[bold]{escape(m.name)}[/bold] ({escape(str(m.path))}): OK — {m.n} drones, controller "
-              f"{m.controller} at {m.rate_hz:g} Hz, preset eps={m.params.eps} N*={m.params.n_star} "
-              f"r_H={m.params.r_neigh}")
+              f"{escape(m.controller)} at {m.rate_hz:g} Hz, {escape(detail)}")
     radios: dict[str, int] = {}
     for d in m.drones:
         r = RADIO_URI.match(d.uri)
@@ -200,6 +202,17 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return replay_command(args)
 
 
+def controller_name(text: str) -> str:
+    """`--controller`: a registered name (cfflock.controllers_registry) or a module:Name that loads."""
+    from cfflock import controllers_registry
+
+    try:
+        controllers_registry.lookup(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that reports a bad command line as one line (its usage is one `--help` away)."""
 
@@ -235,7 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="simulate a mission as fast as possible (deterministic)")
     common(s)
     s.add_argument("--drones", type=int, help="flock size (missions with a flock: generator)")
-    s.add_argument("--controller", choices=["spc", "pfc"])
+    s.add_argument("--controller", type=controller_name, metavar="NAME",
+                   help="controller: spc, pfc, reynolds, olfati, an installed plug-in, or package.module:Name / "
+                        "path/to/file.py:Name (docs/controllers.md)")
     s.add_argument("--llc", choices=["A", "B"])
     s.add_argument("--json", action="store_true", help="print the result as one JSON object")
     s.set_defaults(func=cmd_sim, no_dashboard=True)

@@ -16,6 +16,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("cfflock", "cfflock.errors", "cfflock.vocab", "cfflock.clock"),  # the shared words and time
     ("cfflock.controller", "cfflock.metrics", "cfflock.landing", "cfflock.safety.rules",  # pure arrays
      "cfflock.radio.base"),  # the seam's records and protocols
+    ("cfflock.controllers_registry",),  # controllers by name: reads package metadata, imports plug-ins
     ("cfflock.mission",),
     ("cfflock.safety", "cfflock.sim", "cfflock.radio", "cfflock.log", "cfflock.dashboard"),
     ("cfflock.flight", "cfflock.sim.vcf"),
@@ -104,7 +105,13 @@ def test_no_import_cycle() -> None:
     assert cycles == []
 
 
-@pytest.mark.parametrize("name", [m for m in MODULES if m.startswith(PURE)])
+def _is_pure(name: str) -> bool:
+    """In a pure room: the room itself or a module inside it (cfflock.controllers_registry is not in
+    cfflock.controller)."""
+    return any(name == p or name.startswith(p + ".") for p in PURE)
+
+
+@pytest.mark.parametrize("name", [m for m in MODULES if _is_pure(m)])
 def test_pure_rooms_import_no_io(name: str) -> None:
     bad = sorted(i for i in _imports(name, MODULES[name]) if i.split(".")[0] in IMPURE_IMPORTS
                  or i.startswith(tuple(p for p in IMPURE_IMPORTS if "." in p)))

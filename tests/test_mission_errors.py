@@ -34,7 +34,7 @@ CASES = [
     ("missing geofence", HOVER9, [(("geofence",), _DEL)], ["geofence", "required key is missing"]),
     ("missing timeline", HOVER9, [(("timeline",), _DEL)], ["timeline", "required"]),
     ("missing mission name", HOVER9, [(("mission", "name"), _DEL)], ["mission.name", "required"]),
-    ("bad controller type", HOVER9, [(("controller", "type"), "mpc")], ["controller.type", "'spc' or 'pfc'"]),
+    ("bad controller type", HOVER9, [(("controller", "type"), "mpc")], ["controller.type", "unknown controller 'mpc'", "'reynolds' or 'olfati'"]),
     ("bad preset", HOVER9, [(("controller", "preset"), "C")], ["controller.preset", "'hardware'"]),
     ("unknown controller param", HOVER9, [(("controller", "params"), {"epsilon": 0.1})],
      ["controller.params", "unknown controller parameter 'epsilon'"]),

@@ -2,17 +2,20 @@
 
 Both are passed in, so a test, the fault injector or a benchmark wraps or replaces them without touching
 the loop: a controller is any callable with the `Controller` signature; the default is the mission's own
-SPC or PFC batch call.
+controller (any registered one: SPC, PFC, Reynolds, Olfati-Saber, a plug-in) behind `RegisteredController`.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
-from cfflock.controller import controller_batch
+from cfflock.controller import Observation, VelocityEstimator
 from cfflock.mission import Mission
+
+#: bandwidth (rad/s) of the shared velocity estimator for controllers whose Params have no `vel_wn`
+DEFAULT_VEL_WN = 4.0
 
 
 class Controller(Protocol):
@@ -24,14 +27,38 @@ class Controller(Protocol):
         ...
 
 
+class RegisteredController:
+    """A registered controller class as the loop's `Controller`: one instance per run (its state starts
+    fresh, so a run is a function of mission, seed and flags), the time step since its previous tick, the
+    shared velocity estimator when the class asks for velocities, and a shape check on what it returns (a
+    wrong shape would otherwise broadcast silently into the set-points; raising lands the flock)."""
+
+    def __init__(self, mission: Mission) -> None:
+        cls = mission.controller_class
+        self.name = mission.controller
+        self.ctl: Any = cls(mission.params, mission.n)
+        self.period = 1.0 / mission.rate_hz
+        self.t_prev: float | None = None
+        self.velocities: VelocityEstimator | None = None
+        if getattr(cls, "needs_velocities", False):
+            wn = float(getattr(mission.params, "vel_wn", DEFAULT_VEL_WN))
+            self.velocities = VelocityEstimator(mission.n, wn=wn)
+
+    def __call__(self, t: float, idx: np.ndarray, views: np.ndarray, target: np.ndarray,
+                 obstacles: np.ndarray) -> np.ndarray:
+        dt = self.period if self.t_prev is None or not t > self.t_prev else t - self.t_prev
+        self.t_prev = t
+        vel = None if self.velocities is None else self.velocities.update(t, idx, views)
+        out = np.asarray(self.ctl.step(Observation(t, dt, idx, views, target, obstacles, vel)), dtype=float)
+        if out.shape != (len(idx), 3):
+            raise ValueError(f"controller {self.name} returned set-points of shape {out.shape}, expected "
+                             f"({len(idx)}, 3)")
+        return out
+
+
 def mission_controller(mission: Mission) -> Controller:
-    """The mission's controller (spc | pfc) with its parameters, as one batched call per tick."""
-    kind, params = mission.controller, mission.params
-
-    def batch(t: float, idx: np.ndarray, views: np.ndarray, target: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
-        return controller_batch(kind, views, target, obstacles, params)
-
-    return batch
+    """The mission's controller with its parameters, as one batched call per tick."""
+    return RegisteredController(mission)
 
 
 class Views(Protocol):

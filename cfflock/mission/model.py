@@ -9,9 +9,12 @@ from typing import Any
 
 import numpy as np
 
-from cfflock.controller import SPCParams
+from cfflock.controller import SPC, SPCParams, params_dict
 from cfflock.metrics import Thresholds
 from cfflock.mission.schema import Event, MissionFile
+
+#: a Crazyflie 2.1's radius (m) for the thresholds when a controller has no r_drone parameter (spc-notes §5.1)
+R_DRONE = SPCParams.r_drone
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,12 +33,15 @@ class Mission:
     text: str
     spec: MissionFile
     drones: tuple[Drone, ...]
-    params: SPCParams
+    params: SPCParams | Any  # the controller's Params instance (SPCParams for SPC and PFC)
     thresholds: Thresholds
     obstacles: np.ndarray  # (k, 3) [x, y, r]
     fence_min: np.ndarray
     fence_max: np.ndarray
     timeline: tuple[Event, ...]
+    controller_class: type = SPC  # resolved from spec.controller.type (cfflock.controllers_registry)
+    controller_preset: str | None = None  # the preset `params` started from (None: the Params defaults)
+    controller_source: str = "builtin"  # builtin | entry point <dist> <version> | module <file>
 
     @property
     def name(self) -> str:
@@ -52,6 +58,11 @@ class Mission:
     @property
     def controller(self) -> str:
         return self.spec.controller.type
+
+    @property
+    def r_drone(self) -> float:
+        """The drone radius of the thresholds: the controller's `r_drone` parameter if it has one."""
+        return float(getattr(self.params, "r_drone", R_DRONE))
 
     @property
     def llc(self) -> str:
@@ -81,6 +92,9 @@ class Mission:
             "name": self.name,
             "path": str(self.path),
             "controller": self.controller,
+            "controller_preset": self.controller_preset,
+            "controller_source": self.controller_source,
+            "controller_params": params_dict(self.params),
             "llc": self.llc,
             "seed": self.seed,
             "rate_hz": self.rate_hz,

@@ -10,11 +10,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from cfflock.controller import preset
+from cfflock import controllers_registry as registry
 from cfflock.errors import MissionError
 from cfflock.metrics import Thresholds
 from cfflock.mission.drones import Where, make_drones
-from cfflock.mission.model import Drone, Mission
+from cfflock.mission.model import R_DRONE, Drone, Mission
 from cfflock.mission.schema import RADIO_URI, MissionFile
 from cfflock.mission.yamlfile import locate
 from cfflock.radio.base import VAR_RATE_HZ
@@ -32,18 +32,19 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
         return MissionError(f"{locate(path, loc, root)}: {msg}")
 
     c = spec.controller
-    name = spec.sim.llc if c.preset == "auto" else c.preset
     try:
-        params = preset(name, **c.params)
+        entry = registry.lookup(c.type)
+        params, used_preset = registry.make_params(entry.cls, c.preset, spec.sim.llc, c.params)
     except (TypeError, ValueError) as exc:
         raise fail(("controller", "params"), str(exc)) from None
+    r_drone = float(getattr(params, "r_drone", R_DRONE))
     r_obs = spec.obstacles[0].radius if spec.obstacles else 0.15
-    thresholds = Thresholds.from_radii(params.r_drone, r_obs, spec.safety.r_safety, spec.safety.comp_thr)
+    thresholds = Thresholds.from_radii(r_drone, r_obs, spec.safety.r_safety, spec.safety.comp_thr)
     obstacles = np.array([[o.x, o.y, o.radius] for o in spec.obstacles], float).reshape(-1, 3)
     fence = spec.geofence
     lo, hi = np.array(fence.min, float), np.array(fence.max, float)
     inner_lo, inner_hi = lo + fence.margin, hi - fence.margin
-    drones, where = make_drones(path, spec, root, thresholds.dist_thr, params.r_drone + spec.safety.r_safety,
+    drones, where = make_drones(path, spec, root, thresholds.dist_thr, r_drone + spec.safety.r_safety,
                                 inner_lo, inner_hi, obstacles)
 
     ids: dict[str, int] = {}
@@ -73,7 +74,7 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
                 raise MissionError(f"{where(max(a, b), 'initial_position')}: {what}s of {drones[a].id} and "
                                    f"{drones[b].id} are {dmin:.3f} m apart; expected at least dist_thr = "
                                    f"{thresholds.dist_thr:.2f} m")
-    _check_obstacles(spec, drones, params.r_drone, where)
+    _check_obstacles(spec, drones, r_drone, where)
     for i, e in enumerate(spec.timeline):
         if e.action == "takeoff" and e.height is not None and not inner_lo[2] <= e.height <= inner_hi[2]:
             raise fail(("timeline", i, "height"), f"take-off height {e.height} m is outside the geofence's "
@@ -98,7 +99,7 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
                 raise fail(("timeline", i, "target"), f"target {list(e.target)} is outside the geofence "
                            f"(min {list(fence.min)}, max {list(fence.max)}, margin {fence.margin} m)")
             for k, o in enumerate(spec.obstacles):
-                if np.hypot(tgt[0] - o.x, tgt[1] - o.y) < o.radius + params.r_drone:
+                if np.hypot(tgt[0] - o.x, tgt[1] - o.y) < o.radius + r_drone:
                     raise fail(("timeline", i, "target"), f"target {list(e.target)} is inside obstacle {k} at "
                                f"({o.x}, {o.y}) with radius {o.radius} m; the flock could never reach it")
             if "enable_controller" not in actions[:i + 1]:
@@ -114,7 +115,8 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
     _check_faults(spec, fail)
     _check_radio_budget(spec, drones, fail)
 
-    return Mission(path, text, spec, drones, params, thresholds, obstacles, lo, hi, tuple(spec.timeline))
+    return Mission(path, text, spec, drones, params, thresholds, obstacles, lo, hi, tuple(spec.timeline), entry.cls,
+                   used_preset, entry.source)
 
 
 def _closest_pair(pts: np.ndarray) -> tuple[int, int, float]:

@@ -9,8 +9,6 @@ Cross-checks that need more than one key (geometry, the timeline's order, radio 
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import re
 import types
 import typing
@@ -18,7 +16,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationInfo, field_validator, model_validator
 
-from cfflock.controller import SPCParams
+from cfflock import controllers_registry as registry
+from cfflock.controller import SPC_LIMITS
 
 #: what a flight can be: beyond these a value is a typo, not a plan
 MAX_MISSION_S = 3600.0  # a timeline event, fault time or duration (a Crazyflie battery lasts ~7 min)
@@ -30,12 +29,8 @@ Coord = Annotated[float, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
 Vec3 = tuple[Coord, Coord, Coord]
 Vec2 = tuple[Coord, Coord]
 
-#: controller.params: field -> (lowest, highest); r_neigh may also be .inf (a global neighbourhood)
-PARAM_LIMITS: dict[str, tuple[float, float]] = {
-    "w_coh": (0.0, 1e4), "w_sep": (0.0, 1e4), "w_tar": (0.0, 1e4), "w_obs": (0.0, 1e4), "r_drone": (0.01, 1.0),
-    "r_neigh": (0.05, MAX_COORD_M), "eps": (1e-4, 1.0), "n_star": (1, 100), "pfc_gain": (0.0, 1.0),
-    "hat0": (1e-12, 1.0), "pfc_max_step": (1e-3, 10.0),
-}
+#: SPC's and PFC's controller.params limits (kept under this name; every controller has its own `param_limits`)
+PARAM_LIMITS: dict[str, tuple[float, float]] = dict(SPC_LIMITS)
 
 #: radio://<index or serial>/<channel>/<datarate>/<address>[?rate_limit=N] (cflib's radiodriver.parse_uri)
 RADIO_URI = re.compile(r"^radio://(?P<dongle>[0-9]{1,2}|[0-9A-Fa-f]{8,16})/(?P<channel>[0-9]{1,3})/"
@@ -133,39 +128,37 @@ class CrazyswarmDrones(_Model):
 
 
 class ControllerConfig(_Model):
-    type: Literal["spc", "pfc"] = "spc"
-    preset: Literal["A", "B", "hardware", "auto"] = "auto"
+    """Which controller flies the flock (a registry name, cfflock.controllers_registry) and its parameters.
+
+    `params` are checked against the chosen controller's `Params` fields, types and limits, so a typo is one
+    line naming the key; `preset: auto` is the controller's own choice for `sim.llc` (SPC/PFC: A or B)."""
+
+    type: Annotated[str, Field(min_length=1, max_length=300)] = "spc"
+    preset: Annotated[str, Field(min_length=1, max_length=100)] = "auto"
     params: dict[str, Any] = Field(default_factory=dict)
     rate_hz: Annotated[float, Field(gt=0, le=200)] = 20.0
 
-    @field_validator("params")
+    @field_validator("type")
     @classmethod
-    def _params(cls, v: dict[str, Any]) -> dict[str, Any]:
-        fields = {f.name: f for f in dataclasses.fields(SPCParams)}
-        for key, value in v.items():
-            if key not in fields:
-                raise ValueError(f"unknown controller parameter {key!r}; known: {', '.join(sorted(fields))}")
-            _check_param(key, value, str(fields[key].type))
+    def _type(cls, v: str) -> str:
+        registry.lookup(v)  # ValueError: unknown name, or a module that does not load
         return v
 
+    @field_validator("preset")
+    @classmethod
+    def _preset(cls, v: str, info: ValidationInfo) -> str:
+        name = info.data.get("type")
+        if name is not None:  # else the type's own error is the one to report
+            registry.check_preset(registry.lookup(name).cls, v, name)
+        return v
 
-def _check_param(key: str, value: Any, typ: str) -> None:
-    """One controller parameter against its SPCParams field type and PARAM_LIMITS (raises ValueError)."""
-    if typ == "bool":
-        if not isinstance(value, bool):
-            raise ValueError(f"{key}: expected true or false, got {value!r}")
-        return
-    if typ not in ("float", "int"):
-        return  # a choice (dyn_n_from): SPCParams names the allowed values
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"{key}: expected a number, got {value!r}")
-    if key == "r_neigh" and value == math.inf:
-        return  # a global neighbourhood
-    lo, hi = PARAM_LIMITS.get(key, (-MAX_COORD_M, MAX_COORD_M))
-    if not (math.isfinite(value) and lo <= value <= hi):
-        raise ValueError(f"{key}: expected a number from {lo:g} to {hi:g}, got {value!r}")
-    if typ == "int" and int(value) != value:
-        raise ValueError(f"{key}: expected a whole number, got {value!r}")
+    @field_validator("params")
+    @classmethod
+    def _params(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        name = info.data.get("type")
+        if name is not None:
+            registry.check_params(registry.lookup(name).cls, v, name)
+        return v
 
 
 class Event(_Model):
