@@ -19,7 +19,13 @@ v_i its own reference velocity, `base.SetpointIntegrator`):
             + c2_beta sum_{k: |qh_k - q_i| < r'} rho_{h_beta}(|qh_k - q_i|_s / d_beta) (ph_k - v_i)
     u_gamma = -c1_gamma sigma_1(q_i - q_target) - c2_gamma v_i            (static target: p_r = 0)
 
-with r = r_ratio d, d' = d_obs_ratio d, r' = r_obs_ratio d' (the paper: 1.2, 0.6, 1.2). The beta-agent of the
+with r = r_ratio d, d' = d_obs_ratio d, r' = r_obs_ratio d' (the paper: 1.2, 0.6, 1.2).
+
+Units: the sigma-norm, sigma_1 and phi are not scale-free, and the paper's constants (d = 7, eps = 0.1, a = b = 5)
+are in its own length unit. So every length above is in paper units: positions enter as q / unit and the
+positional terms (c1 ...) leave multiplied by unit (m/s^2); velocity terms (c2 ...) are unit-free. `unit`
+(metres per paper unit) thus sets the lattice spacing d * unit in metres and keeps the paper's shape of
+every function and the meaning of its gain rules. The beta-agent of the
 infinitely tall cylinder k (axis o_k, radius R_k = r_k + r_drone so clearances are between surfaces) is the
 closest point of its surface, at the drone's height (the paper's Lemma 4 for a sphere, in xy):
 
@@ -50,7 +56,8 @@ __all__ = ["OlfatiSaber", "OlfatiParams", "olfati_accel", "sigma_norm", "sigma_g
 class OlfatiParams:
     """Olfati-Saber Algorithm 3; defaults are the tuned baseline (docs/controllers.md "Tuning")."""
 
-    d: float = 0.6  # m, lattice spacing
+    unit: float = 0.6 / 7.0  # metres per paper length unit: the lattice spacing is d * unit
+    d: float = 7.0  # the paper's lattice spacing (paper units)
     r_ratio: float = 1.2  # interaction range r = r_ratio d
     d_obs_ratio: float = 0.6  # d' = d_obs_ratio d, desired clearance to an obstacle's surface
     r_obs_ratio: float = 1.2  # r' = r_obs_ratio d'
@@ -76,7 +83,7 @@ class OlfatiParams:
             v = getattr(self, f.name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{f.name} must be a finite number >= 0, got {v!r}")
-        for name in ("d", "r_ratio", "d_obs_ratio", "r_obs_ratio", "eps", "a", "b", "lead_max", "vel_wn"):
+        for name in ("unit", "d", "r_ratio", "d_obs_ratio", "r_obs_ratio", "eps", "a", "b", "lead_max", "vel_wn"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.a > self.b:
@@ -87,7 +94,7 @@ class OlfatiParams:
 
 
 LIMITS = MappingProxyType({
-    "d": (0.05, 10.0), "r_ratio": (1.0, 10.0), "d_obs_ratio": (0.01, 10.0), "r_obs_ratio": (1.0, 10.0),
+    "unit": (1e-3, 10.0), "d": (0.05, 100.0), "r_ratio": (1.0, 10.0), "d_obs_ratio": (0.01, 10.0), "r_obs_ratio": (1.0, 10.0),
     "eps": (1e-4, 100.0), "a": (1e-3, 1e3), "b": (1e-3, 1e3), "h_alpha": (0.0, 0.99), "h_beta": (0.0, 0.99),
     "c1_alpha": (0.0, 1e4), "c2_alpha": (0.0, 1e4), "c1_beta": (0.0, 1e4), "c2_beta": (0.0, 1e4),
     "c1_gamma": (0.0, 1e4), "c2_gamma": (0.0, 1e4), "r_drone": (0.01, 1.0), "v_max": (0.0, 10.0),
@@ -136,9 +143,10 @@ def _snorm(length: float, eps: float) -> float:
 
 
 def olfati_accel(obs: Observation, v: Array, p: OlfatiParams) -> dict[str, Array]:
-    """The three terms u_alpha, u_beta, u_gamma (m, 3) each, for reference velocities v (m, 3)."""
-    Q = obs.own()
-    D = obs.relative()  # q_j - q_i
+    """The three terms u_alpha, u_beta, u_gamma (m/s^2, (m, 3) each), for reference velocities v (m, 3) m/s."""
+    L = p.unit
+    Q = obs.own() / L
+    D = obs.relative() / L  # q_j - q_i
     dist = np.sqrt((D * D).sum(-1))
     mask = neighbour_mask(dist, p.r_ratio * p.d)
     Dm = np.where(mask[..., None], D, 0.0)
@@ -147,14 +155,14 @@ def olfati_accel(obs: Observation, v: Array, p: OlfatiParams) -> dict[str, Array
     aij = np.where(mask, bump(z / _snorm(p.r_ratio * p.d, p.eps), p.h_alpha), 0.0)
     W = np.where(mask[..., None], np.broadcast_to(obs.velocity_rows(), D.shape), 0.0)
     cons = (aij[..., None] * (W - v[:, None, :])).sum(1)
-    u_alpha = p.c1_alpha * grad_term.sum(1) + p.c2_alpha * cons
+    u_alpha = (L * p.c1_alpha) * grad_term.sum(1) + p.c2_alpha * cons
 
     u_beta = np.zeros_like(Q)
     K = obs.obstacles
     if len(K):
-        rel = Q[:, None, :2] - K[None, :, :2]  # (m, k, 2)
+        rel = Q[:, None, :2] - K[None, :, :2] / L  # (m, k, 2)
         Dk = np.sqrt((rel * rel).sum(-1))
-        R = K[None, :, 2] + p.r_drone
+        R = (K[None, :, 2] + p.r_drone) / L
         with np.errstate(divide="ignore", invalid="ignore"):
             ak = np.where((Dk > 1e-9)[..., None], rel / Dk[..., None], np.array([1.0, 0.0]))
         gap = np.maximum(Dk - R, 0.0)
@@ -171,13 +179,13 @@ def olfati_accel(obs: Observation, v: Array, p: OlfatiParams) -> dict[str, Array
         ph[..., 2] = v[:, None, 2]
         bik = np.where(near, bump(zb / _snorm(p.d_obs_ratio * p.d, p.eps), p.h_beta), 0.0)
         damp = (bik[..., None] * (ph - v[:, None, :])).sum(1)
-        u_beta = p.c1_beta * pos.sum(1) + p.c2_beta * damp
+        u_beta = (L * p.c1_beta) * pos.sum(1) + p.c2_beta * damp
 
     if obs.target is None:
         u_gamma = -p.c2_gamma * v
     else:
-        e = Q - obs.target
-        u_gamma = -p.c1_gamma * e / np.sqrt(1.0 + (e * e).sum(-1))[:, None] - p.c2_gamma * v
+        e = Q - obs.target / L
+        u_gamma = -(L * p.c1_gamma) * e / np.sqrt(1.0 + (e * e).sum(-1))[:, None] - p.c2_gamma * v
     return {"alpha": u_alpha, "beta": u_beta, "gamma": u_gamma}
 
 
