@@ -1,4 +1,4 @@
-"""`cfflock bench`: the paper's SPC-vs-PFC grid (spc-notes §6) as runs an executor can take.
+"""`cfflock bench`: the paper's grid (spc-notes §6) for any set of controllers, as runs an executor can take.
 
 Why this shape: every run is a pure function of its `RunSpec` (grid key + overrides), executed by a
 top-level function, so any `concurrent.futures` executor (a local process pool or a Dask cluster's
@@ -23,7 +23,9 @@ MISSION_DIR = Path(__file__).resolve().parents[2] / "missions"
 OBSTACLES = (0, 3, 11)
 DRONES = (4, 9, 15, 30)
 LLCS = ("A", "B")
-CONTROLLERS = ("spc", "pfc")
+CONTROLLERS = ("spc", "pfc")  # the default: the paper's comparison
+#: the four built-ins (`--controllers all`); any registered name or module:Name may be benched
+ALL_CONTROLLERS = ("spc", "pfc", "reynolds", "olfati")
 #: the window's worst value of each metric, as `sim --json` and the rows name it (min_dist_min, ...)
 METRICS = tuple(r.summary_key for r in METRIC_RULES)
 #: fields that measure the machine, not the flock: excluded when comparing executors
@@ -148,8 +150,9 @@ class Plan:
     def sort_key(self) -> Callable[[dict[str, Any]], tuple]:
         """Row order = plan order, whatever order the executor finished the runs in."""
         idx = {name: i for i, (name, _) in enumerate(self.variants)}
+        ctl = {name: i for i, name in enumerate(self.controllers)}
         return lambda r: (idx.get(r["variant"], len(idx)), r["obstacles"], r["drones"], r["llc"],
-                          CONTROLLERS.index(r["controller"]) if r["controller"] in CONTROLLERS else 9, r["seed"])
+                          ctl.get(r["controller"], len(ctl)), r["controller"], r["seed"])
 
 
 def validate(plan: Plan) -> None:

@@ -15,8 +15,19 @@ from pathlib import Path
 from typing import Any
 
 from cfflock.errors import UsageError
-from cfflock.lab.bench import CONTROLLERS, DRONES, LLCS, OBSTACLES, SHORT_TIMELINE, SWEEPS, Plan, run_plan, validate
-from cfflock.lab.bench_report import aggregate, claims_markdown, markdown_table, rich_table, write_csv
+from cfflock.lab.bench import (
+    ALL_CONTROLLERS,
+    CONTROLLERS,
+    DRONES,
+    LLCS,
+    OBSTACLES,
+    SHORT_TIMELINE,
+    SWEEPS,
+    Plan,
+    run_plan,
+    validate,
+)
+from cfflock.lab.bench_report import aggregate, claims_markdown, compare_markdown, markdown_table, rich_table, write_csv
 from cfflock.mission.overrides import parse_overrides
 
 
@@ -37,13 +48,34 @@ def _choice_list(choices: Sequence[str], upper: bool) -> Callable[[str], list[st
     return parse
 
 
+def _controller_list(s: str) -> list[str]:
+    """`--controllers spc,pfc,reynolds,my.module:Name` (or `all` for the four built-ins): registry names."""
+    from cfflock import controllers_registry
+
+    items = list(ALL_CONTROLLERS) if s.strip() == "all" else [x.strip() for x in s.split(",") if x.strip()]
+    items = [x.lower() if x.lower() in ALL_CONTROLLERS else x for x in items]  # SPC,PFC as before
+    if not items:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of controllers, got {s!r}")
+    for x in items:
+        try:
+            controllers_registry.lookup(x)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    if len(set(items)) != len(items):
+        raise argparse.ArgumentTypeError(f"a controller is listed twice in {s!r}")
+    return items
+
+
 def register(sub: Any) -> None:
     """Add the `bench` subcommand to the `cfflock` argparse subparsers."""
-    b = sub.add_parser("bench", help="run the paper's SPC-vs-PFC grid (spc-notes §6): table, figure, JSON lines")
+    b = sub.add_parser("bench", help="run the paper's grid (spc-notes §6) for SPC, PFC or any controllers: table, "
+                       "figure, JSON lines")
     b.add_argument("--obstacles", type=_int_list, help="obstacle scenarios, subset of 0,3,11 (default: all)")
     b.add_argument("--drones", type=_int_list, help="flock sizes, subset of 4,9,15,30 (default: all)")
     b.add_argument("--llc", type=_choice_list(LLCS, True), help="A,B (default: both)")
-    b.add_argument("--controller", type=_choice_list(CONTROLLERS, False), help="spc,pfc (default: both)")
+    b.add_argument("--controllers", "--controller", dest="controller", type=_controller_list, metavar="LIST",
+                   help="controllers to compare, e.g. spc,pfc,reynolds,olfati or all (any registered name or "
+                        "package.module:Name; default: spc,pfc)")
     b.add_argument("--seeds", type=int, default=None, help="seeds 0..K-1 per cell (default 5)")
     b.add_argument("--seed-list", type=_int_list, help="explicit seeds, e.g. 3,7,11")
     b.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -145,6 +177,7 @@ def write_outputs(out: Path, plan: Plan, rows: list[dict[str, Any]], meta: dict[
     write_csv(out / "aggregate.csv", aggs)
     (out / "aggregate.md").write_text(f"<!-- {meta['command']} -->\n\n" + markdown_table(aggs))
     (out / "claims.md").write_text(f"<!-- {meta['command']} -->\n\n" + claims_markdown(aggs))
+    (out / "controllers.md").write_text(f"<!-- {meta['command']} -->\n\n" + compare_markdown(aggs))
     (out / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     if figure:
         from cfflock.lab.bench_plot import plot_metrics
@@ -211,7 +244,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     when = f" in {wall:.1f} s" if wall is not None else ""
     wide.print(rich_table(aggs, f"cfflock bench: {len(rows)} runs{when} ({where})"))
     wide.print(claims_markdown(aggs))
-    con.print(f"wrote {out}/runs.jsonl, aggregate.csv, aggregate.md, claims.md"
+    if len({a["controller"] for a in aggs}) > 2 or any(a["controller"] not in CONTROLLERS for a in aggs):
+        wide.print(compare_markdown(aggs))
+    con.print(f"wrote {out}/runs.jsonl, aggregate.csv, aggregate.md, claims.md, controllers.md"
               + ("" if args.no_figure else ", metrics.png"))
     errors = [r for r in rows if r["outcome"] == "error"]
     if errors:
@@ -232,9 +267,10 @@ def load_rows(path: Path) -> tuple[list[dict[str, Any]], Plan]:
     for r in rows:
         variants.setdefault(r["variant"], None)
     uniq = sorted
+    named = list(dict.fromkeys(r["controller"] for r in rows))
+    ctls = [c for c in ALL_CONTROLLERS if c in named] + [c for c in named if c not in ALL_CONTROLLERS]
     plan = Plan(obstacles=uniq({r["obstacles"] for r in rows}), drones=uniq({r["drones"] for r in rows}),
-                llcs=uniq({r["llc"] for r in rows}), controllers=[c for c in CONTROLLERS if any(
-                    r["controller"] == c for r in rows)], seeds=uniq({r["seed"] for r in rows}),
+                llcs=uniq({r["llc"] for r in rows}), controllers=ctls, seeds=uniq({r["seed"] for r in rows}),
                 variants=[(v, {}) for v in variants])
     return rows, plan
 

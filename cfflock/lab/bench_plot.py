@@ -1,4 +1,4 @@
-"""The bench figure, in the spirit of the paper's "metrics-new": one column per LLC, SPC against PFC per scenario.
+"""The bench figure, in the spirit of the paper's "metrics-new": one column per LLC, every controller per scenario.
 
 Rows are the three metrics (min dist_min, max comp_max, min clear_obj) because their scales differ by 10×;
 markers are the median over seeds, bars span best to worst seed, dashed lines are the thresholds.
@@ -13,7 +13,21 @@ from cfflock.vocab import METRIC_RULES
 
 #: one row per metric: (row key, axis label, threshold key, True if below the threshold is bad)
 ROWS = [(r.summary_key, r.label, r.threshold, r.below_is_bad) for r in METRIC_RULES]
-STYLE = {"spc": ("tab:blue", "o", -0.17), "pfc": ("tab:red", "s", 0.17)}
+STYLE = {"spc": ("tab:blue", "o"), "pfc": ("tab:red", "s"), "reynolds": ("tab:green", "^"),
+         "olfati": ("tab:purple", "D")}
+EXTRA = [("tab:orange", "v"), ("tab:brown", "P"), ("tab:pink", "X"), ("tab:gray", "*"), ("tab:olive", "h")]
+
+
+def _styles(controllers: list[str]) -> dict[str, tuple[str, str, float]]:
+    """Colour, marker and x offset per controller (built-ins keep their colours; offsets spread the markers)."""
+    k = len(controllers)
+    width = 0.17 * 2 if k <= 2 else 0.7
+    extra = iter(EXTRA * (1 + k // len(EXTRA)))
+    out = {}
+    for i, c in enumerate(controllers):
+        colour, marker = STYLE.get(c) or next(extra)
+        out[c] = (colour, marker, (i - (k - 1) / 2) * (width / max(k - 1, 1)))
+    return out
 
 
 def _scenarios(aggs: list[dict[str, Any]]) -> list[tuple]:
@@ -24,13 +38,14 @@ def _scenarios(aggs: list[dict[str, Any]]) -> list[tuple]:
 
 
 def plot_metrics(aggs: list[dict[str, Any]], path: Path, title: str = "") -> None:
-    """Write the PNG (matplotlib Agg, no display needed)."""
+    """Write the PNG (matplotlib Agg, no display needed); one marker colour per controller."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     llcs = sorted({a["llc"] for a in aggs})
+    styles = _styles(list(dict.fromkeys(a["controller"] for a in aggs)))
     scen = _scenarios(aggs)
     multi_variant = len({s[0] for s in scen}) > 1
     labels = [(f"{v}\n" if multi_variant else "") + f"{o} obs\n{n} dr" for v, o, n in scen]
@@ -41,7 +56,7 @@ def plot_metrics(aggs: list[dict[str, Any]], path: Path, title: str = "") -> Non
         for row, (metric, ylabel, thr_name, below) in enumerate(ROWS):
             ax = axes[row][col]
             thr = None
-            for ctrl, (colour, marker, dx) in STYLE.items():
+            for ctrl, (colour, marker, dx) in styles.items():
                 xs, med, lo, hi = [], [], [], []
                 for x, s in enumerate(scen):
                     a = by.get((*s, llc, ctrl))

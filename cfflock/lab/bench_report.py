@@ -202,3 +202,63 @@ def claims_markdown(aggs: list[dict[str, Any]]) -> str:
         holds = {True: "yes", False: "**no**", None: "n/a"}[c["holds"]]
         lines.append(f"| {c['variant']} | ({c['claim']}) {c['summary']} | {holds} | {c['evidence']} |")
     return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------- any controllers
+def _beats(metric: str, a: float | None, b: float | None) -> bool:
+    """a strictly better than b on the median (None never is)."""
+    if a is None or b is None:
+        return False
+    return a > b if RULE_OF_KEY[metric].below_is_bad else a < b
+
+
+def compare_markdown(aggs: list[dict[str, Any]]) -> str:
+    """Every controller of the bench on the claims' metrics, and against SPC cell by cell (docs/results.md).
+
+    Per controller: cells whose median is past a threshold, runs with a violating tick, the worst run, and in
+    how many cells its median beats SPC's. Then, per obstacle set and LLC, the runs violating dist_thr /
+    clear_thr (claim 2's ordering, for every controller)."""
+    lines: list[str] = []
+    for v in dict.fromkeys(a["variant"] for a in aggs):
+        cells = [a for a in aggs if a["variant"] == v]
+        ctls = list(dict.fromkeys(a["controller"] for a in cells))
+        spc = {(a["obstacles"], a["drones"], a["llc"]): a for a in cells if a["controller"] == "spc"}
+        head = f"variant {v}: " if len({a["variant"] for a in aggs}) > 1 else ""
+        lines += [f"{head}medians past the threshold (cells), runs with a violating tick, worst run; 'beats SPC': "
+                  "cells where the median is strictly better than SPC's", "",
+                  "| ctrl | runs | cells past dist/comp/clear | runs past dist/comp/clear | worst dist_min | "
+                  "worst comp_max | worst clear_obj | beats SPC dist/comp/clear |",
+                  "|---|---:|---|---|---:|---:|---:|---|"]
+        for c in ctls:
+            cs = [a for a in cells if a["controller"] == c]
+            past, runs, worst, beats = [], [], [], []
+            for rule in METRIC_RULES:
+                k, thr = rule.summary_key, rule.threshold
+                have = [a for a in cs if a[f"{k}_median"] is not None]
+                past.append(f"{sum(_viol(k, a[f'{k}_median'], a[thr]) for a in have)}/{len(have)}")
+                runs.append(str(sum(a[f"viol_runs_{thr}"] for a in cs)))
+                ws = [a[f"{k}_worst"] for a in have]
+                w = (min(ws) if rule.below_is_bad else max(ws)) if ws else None
+                thr_v = next((a[thr] for a in have), None)
+                worst.append(_fmt(k, w, thr_v))
+                pairs = [(a, spc[(a["obstacles"], a["drones"], a["llc"])]) for a in have
+                         if (a["obstacles"], a["drones"], a["llc"]) in spc and
+                         spc[(a["obstacles"], a["drones"], a["llc"])][f"{k}_median"] is not None]
+                beats.append("—" if c == "spc" else
+                             f"{sum(_beats(k, a[f'{k}_median'], b[f'{k}_median']) for a, b in pairs)}/{len(pairs)}")
+            shown = " | ".join(f"**{w}**" if w.endswith("✗") else w for w in worst)
+            lines.append(f"| {c} | {sum(a['runs'] for a in cs)} | {' / '.join(past)} | {' / '.join(runs)} | "
+                         f"{shown} | {' / '.join(beats)} |")
+        lines += ["", "runs violating dist_thr / clear_thr (of runs) per obstacle set and LLC", "",
+                  "| obst | LLC | " + " | ".join(ctls) + " |", "|---|---|" + "---|" * len(ctls)]
+        for o in sorted({a["obstacles"] for a in cells}):
+            for llc in sorted({a["llc"] for a in cells}):
+                row = []
+                for c in ctls:
+                    cs = [a for a in cells if a["controller"] == c and a["obstacles"] == o and a["llc"] == llc]
+                    n = sum(a["runs"] for a in cs)
+                    row.append(f"{sum(a['viol_runs_dist_thr'] for a in cs)} / "
+                               f"{sum(a['viol_runs_clear_thr'] for a in cs)} ({n})" if cs else "—")
+                lines.append(f"| {o} | {llc} | " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines)
