@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MISSIONS, ROOT, cli_env, run_cli
 
 from cfflock import controllers_registry as registry
 from cfflock.controller import PFC, SPC, OlfatiSaber, Reynolds, controller_batch
@@ -19,7 +20,6 @@ from cfflock.errors import MissionError
 from cfflock.flight.control import RegisteredController, mission_controller
 from cfflock.flight.session import RunOptions, run_mission
 from cfflock.lab.bench import SHORT_TIMELINE
-from conftest import MISSIONS, ROOT, cli_env, run_cli
 
 OBS0 = MISSIONS / "paper_obs0.yaml"
 OBS3 = MISSIONS / "paper_obs3.yaml"

@@ -94,7 +94,8 @@ class OlfatiParams:
 
 
 LIMITS = MappingProxyType({
-    "unit": (1e-3, 10.0), "d": (0.05, 100.0), "r_ratio": (1.0, 10.0), "d_obs_ratio": (0.01, 10.0), "r_obs_ratio": (1.0, 10.0),
+    "unit": (1e-3, 10.0), "d": (0.05, 100.0), "r_ratio": (1.0, 10.0), "d_obs_ratio": (0.01, 10.0),
+    "r_obs_ratio": (1.0, 10.0),
     "eps": (1e-4, 100.0), "a": (1e-3, 1e3), "b": (1e-3, 1e3), "h_alpha": (0.0, 0.99), "h_beta": (0.0, 0.99),
     "c1_alpha": (0.0, 1e4), "c2_alpha": (0.0, 1e4), "c1_beta": (0.0, 1e4), "c2_beta": (0.0, 1e4),
     "c1_gamma": (0.0, 1e4), "c2_gamma": (0.0, 1e4), "r_drone": (0.01, 1.0), "v_max": (0.0, 10.0),

@@ -14,8 +14,9 @@ from the shared estimator, v_i its own reference velocity, `base.SetpointIntegra
     a_i    = f_coh + f_ali + f_sep + f_tar + f_obs  -> integrated to the set-point (SetpointIntegrator)
 
 Separation is Reynolds's inverse-distance push (zero at r_sep, so it is continuous); the obstacle force
-vanishes at r_avoid and grows without bound at contact (both clipped at s_min). Coincident drones (d < 1e-9) separate along the same deterministic horizontal directions
-as SPC (`cost.coincident_dirs`); a drone on an obstacle's axis is pushed towards +x. Parameters: tuned once on
+vanishes at r_avoid and grows without bound at contact (both clipped at s_min). Coincident drones (d < 1e-9)
+separate along the same deterministic horizontal directions as SPC (`cost.coincident_dirs`); a drone on an
+obstacle's axis is pushed towards +x. Parameters: tuned once on
 the paper's 0-obstacle scenario (docs/controllers.md "Tuning"); the obstacle terms are set from the geometry,
 not tuned, since that scenario has none.
 """
