@@ -59,13 +59,26 @@ def run(job: tuple[str, dict[str, Any], int, str, int]) -> dict[str, Any]:
     from cfflock.mission import load_mission
 
     controller, params, n, llc, seed = job
-    ov = {f"controller.params.{k}": v for k, v in params.items()}
+    ov = {f"controller.params.{k}": v for k, v in derived(controller, params).items()}
     m = load_mission(MISSION, drones=n, controller=controller, llc=llc, seed=seed, overrides=ov)
     tr = Tracking()
     res = run_mission(m, RunOptions(mode="sim", log_dir=None, observers=[tr])).to_json()
     return {"params": params, "drones": n, "llc": llc, "seed": seed, "outcome": res["outcome"],
             "min_dist_min": res["min_dist_min"], "max_comp_max": res["max_comp_max"],
             "track": tr.sum / max(tr.count, 1)}
+
+
+def derived(controller: str, params: dict[str, Any]) -> dict[str, Any]:
+    """Olfati-Saber: the gains the paper's rules fix (c2 = 2 sqrt(c1) for alpha and beta, c1_beta from the
+    geometry, `olfati.with_paper_rules`) follow each candidate's c1_alpha and c1_gamma."""
+    if controller != "olfati":
+        return params
+    import dataclasses
+
+    from cfflock.controller.olfati import OlfatiParams, with_paper_rules
+
+    p = with_paper_rules(dataclasses.replace(OlfatiParams(), **params))
+    return {**params, "c2_alpha": p.c2_alpha, "c1_beta": p.c1_beta, "c2_beta": p.c2_beta}
 
 
 def judge(runs: list[dict[str, Any]]) -> dict[str, Any]:

@@ -152,3 +152,37 @@ def test_llc_model_changes_the_run_and_leaves_the_table_alone() -> None:
     assert LLC_MODELS["A"] is before
     assert slow["llc_model"] == {"wn_xy": 1.0} and slow["outcome"] == "completed"
     assert slow["max_comp_max"] != bench.run_one(spec)["max_comp_max"]
+
+
+def test_any_controllers_sort_compare_and_plot(tmp_path) -> None:
+    """Four controllers (and a module:Name) through the plan order, the comparison table and the figure."""
+    from cfflock.lab.bench_plot import plot_metrics
+
+    ctls = ["olfati", "spc", "mymod:Ctl", "reynolds"]
+    plan = Plan(obstacles=[3], drones=[9], llcs=["B"], controllers=ctls, seeds=[0, 1])
+    rows = []
+    for c, d in (("spc", 0.30), ("reynolds", 0.35), ("olfati", 0.15), ("mymod:Ctl", 0.25)):
+        rows += [_row(c, s, d, 1.0 + s, 0.30 if c != "olfati" else 0.20) for s in (1, 0)]
+    rows = sorted(rows, key=plan.sort_key())
+    assert [(r["controller"], r["seed"]) for r in rows][::2] == [(c, 0) for c in ctls]
+    md = bench_report.compare_markdown(aggregate(rows))
+    lines = {ln.split(" | ")[0][2:]: ln for ln in md.splitlines() if ln.startswith("| ") and " | 2 | " in ln}
+    assert set(lines) == set(ctls)
+    assert "| 1/1 / 0/1 / 1/1 |" in lines["olfati"] and "**0.150 ✗**" in lines["olfati"]  # dist and clear past
+    assert lines["reynolds"].endswith("| 1/1 / 0/1 / 0/1 |")  # beats SPC on dist_min only (comp, clear equal)
+    assert lines["spc"].endswith("| — / — / — |")
+    assert "| 3 | B | 2 / 2 (2) | 0 / 0 (2) | 0 / 0 (2) | 0 / 0 (2) |" in md  # plan order: olfati first
+    plot_metrics(aggregate(rows), tmp_path / "m.png")
+    assert (tmp_path / "m.png").stat().st_size > 10_000
+
+
+def test_cli_controllers_option(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+    from cfflock.cli import build_parser, main
+
+    p = build_parser()
+    assert p.parse_args(["bench", "--controllers", "all"]).controller == ["spc", "pfc", "reynolds", "olfati"]
+    assert p.parse_args(["bench", "--controller", "SPC,reynolds"]).controller == ["spc", "reynolds"]
+    for bad in ("spc,mpc", "spc,spc", ","):
+        assert main(["bench", "--quick", "--out", str(tmp_path / "x"), "--controllers", bad]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("cfflock: error:") and len(err.strip().splitlines()) == 1, err

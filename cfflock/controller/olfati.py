@@ -39,6 +39,7 @@ paper's rules are kept: c1_alpha < c1_gamma < c1_beta and c2 = 2 sqrt(c1) for ea
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 from types import MappingProxyType
@@ -141,6 +142,24 @@ def phi_beta(z: Array, p: OlfatiParams) -> Array:
 
 def _snorm(length: float, eps: float) -> float:
     return (math.sqrt(1.0 + eps * length * length) - 1.0) / eps
+
+
+def beta_gain(p: OlfatiParams) -> float:
+    """The obstacle gain c1_beta, set from the geometry (the tuning scenario has no obstacles): at half the
+    desired clearance (gap d'/2) the beta push equals the gamma pull's maximum plus one neighbour's strongest
+    alpha push (b |sigma_eps(d)|), so the flock cannot press a drone into the cylinder. The unit cancels."""
+    half = np.array([0.5 * p.d_obs_ratio * p.d, 0.0, 0.0])
+    push = -float(phi_beta(sigma_norm(half, p.eps), p)) * float(np.linalg.norm(sigma_grad(half, p.eps)))
+    alpha_max = p.b * float(np.linalg.norm(sigma_grad(np.array([p.d, 0.0, 0.0]), p.eps)))
+    return max((p.c1_gamma + p.c1_alpha * alpha_max) / push, 2.0 * p.c1_gamma)
+
+
+def with_paper_rules(p: OlfatiParams) -> OlfatiParams:
+    """c2 = 2 sqrt(c1) for the alpha and beta terms (the paper's choice) and c1_beta from `beta_gain`; the
+    gamma damping c2_gamma is left as given (docs/controllers.md "Tuning": with the saturating sigma_1 it sets
+    the transit speed unit * c1_gamma / c2_gamma)."""
+    c1b = beta_gain(p)
+    return dataclasses.replace(p, c2_alpha=2.0 * math.sqrt(p.c1_alpha), c1_beta=c1b, c2_beta=2.0 * math.sqrt(c1b))
 
 
 def olfati_accel(obs: Observation, v: Array, p: OlfatiParams) -> dict[str, Array]:

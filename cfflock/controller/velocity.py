@@ -47,12 +47,14 @@ class VelocityEstimator:
         self._t: Array | None = None  # (tracks,) time of the last update, NaN = never
         self._per_observer: bool | None = None
 
-    def _tracks(self, idx: NDArray[np.intp], per_observer: bool) -> NDArray[np.intp]:
+    def _tracks(self, idx: NDArray[np.intp], per_observer: bool) -> NDArray[np.intp] | slice:
         if self._per_observer is None or self._per_observer != per_observer:  # first call, or the mode changed
             size = self.n * self.n if per_observer else self.n
             self._x, self._v = np.zeros((size, 3)), np.zeros((size, 3))
             self._t = np.full(size, np.nan)
             self._per_observer = per_observer
+        if len(idx) == self.n and (idx == np.arange(self.n)).all():
+            return slice(None)  # the whole flock in mission order (the common case): no gather, no scatter
         if per_observer:
             return (idx[:, None] * self.n + idx[None, :]).ravel()
         return idx
@@ -66,19 +68,27 @@ class VelocityEstimator:
         finite = np.isfinite(z).all(1)
         last = self._t[tr]
         dt = t - last
-        fresh = finite & (np.isnan(last) | (dt > self.reset_after_s))
-        upd = finite & ~fresh & (dt > 0)
-        x, v = self._x[tr], self._v[tr]
-        if upd.any():
-            d = dt[upd]
-            a, b = alpha_beta(self.wn, d)
-            pred = x[upd] + v[upd] * d[:, None]
-            e = z[upd] - pred
-            x[upd] = pred + a[:, None] * e
-            v[upd] = v[upd] + (b / d)[:, None] * e
-        x[fresh] = z[fresh]
-        v[fresh] = 0.0
+        with np.errstate(invalid="ignore"):
+            fresh = finite & (np.isnan(last) | (dt > self.reset_after_s))
+            upd = finite & ~fresh & (dt > 0)
+        x, v = self._x[tr], self._v[tr]  # copies for an index array, views for the slice
+        if upd.all():  # every track advances (no NaN, no newcomer): whole-array arithmetic
+            a, b = alpha_beta(self.wn, dt)
+            pred = x + v * dt[:, None]
+            e = z - pred
+            x = pred + a[:, None] * e
+            v = v + (b / dt)[:, None] * e
+        else:
+            if upd.any():
+                d = dt[upd]
+                a, b = alpha_beta(self.wn, d)
+                pred = x[upd] + v[upd] * d[:, None]
+                e = z[upd] - pred
+                x[upd] = pred + a[:, None] * e
+                v[upd] = v[upd] + (b / d)[:, None] * e
+            x[fresh] = z[fresh]
+            v[fresh] = 0.0
         self._x[tr], self._v[tr] = x, v
         self._t[tr] = np.where(upd | fresh, t, last)
-        out = np.where(finite[:, None], v, np.nan)
+        out = v if finite.all() else np.where(finite[:, None], v, np.nan)
         return out.reshape(views.shape)
