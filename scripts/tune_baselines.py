@@ -1,6 +1,6 @@
 """Tune a baseline controller once, on the paper's 0-obstacle scenario (docs/controllers.md "Tuning").
 
-    python scripts/tune_baselines.py reynolds --grid w_coh=0.5,1,2 w_sep=0.1,0.3 --out tune-out/reynolds.jsonl
+    python scripts/tune_baselines.py reynolds --grid w_coh=0.5,1,2 w_sep=0.1,0.3 --out docs/tuning/reynolds.jsonl
     python scripts/tune_baselines.py spc --grid                      # the reference numbers (no grid)
 
 Every candidate (the Cartesian product of the --grid values on top of the controller's defaults, plus --set

@@ -305,3 +305,18 @@ def test_estimator_tracks_by_mission_index_and_per_observer():
 def test_estimator_refuses_a_bad_bandwidth():
     with pytest.raises(ValueError):
         VelocityEstimator(2, wn=0.0)
+
+
+def test_obstacle_terms_follow_their_geometric_rules():
+    """The tuning scenario has no obstacles: these parameters come from the geometry (docs/controllers.md)."""
+    from cfflock.controller.olfati import beta_gain, with_paper_rules
+    from cfflock.metrics import Thresholds
+
+    r = ReynoldsParams()
+    clear_surface = Thresholds.from_radii(r.r_drone, 0.15, 0.06, 4.0).clear_thr - 0.15 - r.r_drone
+    assert r.w_obs * (1 / clear_surface - 1 / r.r_avoid) == pytest.approx(2 * r.a_max, rel=0.01)
+    assert r.r_avoid == pytest.approx(r.v_max**2 / r.a_max, abs=0.07)
+    o = OlfatiParams()
+    assert with_paper_rules(o) == o  # the defaults obey c2 = 2 sqrt(c1) and c1_beta = beta_gain
+    assert o.c1_beta == beta_gain(o) >= 2 * o.c1_gamma
+    assert o.r_ratio * o.d * o.unit == pytest.approx(0.9)  # the interaction range is SPC's r_H

@@ -57,7 +57,7 @@ __all__ = ["OlfatiSaber", "OlfatiParams", "olfati_accel", "sigma_norm", "sigma_g
 class OlfatiParams:
     """Olfati-Saber Algorithm 3; defaults are the tuned baseline (docs/controllers.md "Tuning")."""
 
-    unit: float = 0.6 / 7.0  # metres per paper length unit: the lattice spacing is d * unit
+    unit: float = 0.9 / 8.4  # m per paper length unit: r = 1.2 d = 0.9 m, SPC's r_H (fixed); d = 0.75 m
     d: float = 7.0  # the paper's lattice spacing (paper units)
     r_ratio: float = 1.2  # interaction range r = r_ratio d
     d_obs_ratio: float = 0.6  # d' = d_obs_ratio d, desired clearance to an obstacle's surface
@@ -67,17 +67,17 @@ class OlfatiParams:
     b: float = 5.0
     h_alpha: float = 0.2
     h_beta: float = 0.9
-    c1_alpha: float = 2.0
+    c1_alpha: float = 2.0  # (tuned)
     c2_alpha: float = 2.8284271247461903  # 2 sqrt(c1_alpha)
-    c1_beta: float = 8.0
-    c2_beta: float = 5.656854249492381
-    c1_gamma: float = 4.0
-    c2_gamma: float = 4.0
+    c1_beta: float = 20.0  # beta_gain: max(geometry rule 11.2, 2 c1_gamma)
+    c2_beta: float = 8.94427190999916  # 2 sqrt(c1_beta)
+    c1_gamma: float = 10.0  # (tuned)
+    c2_gamma: float = 2.0  # (tuned; transit speed unit c1_gamma / c2_gamma = 0.54 m/s)
     r_drone: float = 0.07
-    v_max: float = 1.0  # m/s, the firmware's default velocity limit
-    a_max: float = 3.6  # m/s^2, g tan(20 deg)
-    lead_max: float = 1.0  # m, leash of the reference to the observed position
-    vel_wn: float = 4.0  # rad/s, bandwidth of the shared velocity estimator
+    v_max: float = 1.0  # m/s, the firmware's default velocity limit (fixed)
+    a_max: float = 3.6  # m/s^2, g tan(20 deg) (fixed)
+    lead_max: float = 1.0  # m, leash of the reference to the observed position (fixed)
+    vel_wn: float = 4.0  # rad/s, bandwidth of the shared velocity estimator (fixed)
 
     def __post_init__(self) -> None:
         for f in fields(self):

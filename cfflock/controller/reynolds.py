@@ -42,21 +42,21 @@ COINCIDENT = 1e-9
 class ReynoldsParams:
     """Reynolds boids; defaults are the tuned baseline (docs/controllers.md "Tuning")."""
 
-    r_perc: float = 0.9  # neighbourhood radius (m), the paper's r_H: the same sensing as SPC
-    w_coh: float = 1.0  # 1/s^2
-    w_ali: float = 1.0  # 1/s
-    w_sep: float = 1.0  # m^2/s^2
-    r_sep: float = 0.7  # m, separation acts closer than this (centre distance)
-    w_tar: float = 2.0  # 1/s
-    r_slow: float = 1.0  # m, arrival radius
-    w_obs: float = 1.0  # m^2/s^2
-    r_avoid: float = 0.5  # m, obstacle avoidance acts below this surface clearance
+    r_perc: float = 0.9  # neighbourhood radius (m), the paper's r_H: the same sensing as SPC (fixed)
+    w_coh: float = 0.1  # 1/s^2 (tuned)
+    w_ali: float = 1.5  # 1/s (tuned)
+    w_sep: float = 0.5  # m^2/s^2 (tuned)
+    r_sep: float = 0.7  # m, separation acts closer than this (centre distance; fixed)
+    w_tar: float = 4.0  # 1/s (tuned)
+    r_slow: float = 3.0  # m, arrival radius (tuned)
+    w_obs: float = 0.49  # m^2/s^2: 2 a_max at clear_thr's surface clearance 6 cm (geometry, not tuned)
+    r_avoid: float = 0.5  # m: stopping distance v_max^2 / a_max at half the acceleration limit (geometry)
     r_drone: float = 0.07
     s_min: float = 0.01  # m, clearances are clipped here
-    v_max: float = 1.0  # m/s, the firmware's default velocity limit
-    a_max: float = 3.6  # m/s^2, g tan(20 deg), the firmware's tilt limit
-    lead_max: float = 1.0  # m, leash of the reference to the observed position
-    vel_wn: float = 4.0  # rad/s, bandwidth of the shared velocity estimator
+    v_max: float = 1.25  # m/s (tuned from 1.0, the firmware's default, to 1.5)
+    a_max: float = 3.6  # m/s^2, g tan(20 deg), the firmware's tilt limit (fixed)
+    lead_max: float = 1.0  # m, leash of the reference to the observed position (fixed)
+    vel_wn: float = 4.0  # rad/s, bandwidth of the shared velocity estimator (fixed)
 
     def __post_init__(self) -> None:
         for f in fields(self):
