@@ -60,8 +60,7 @@ def available() -> dict[str, str]:
     ignored)."""
     out = {n: "builtin" for n in BUILTINS}
     for name, ep in _entry_points().items():
-        where = f"entry point {ep.value} ({_dist(ep)})"
-        out[name if name not in BUILTINS else f"{name} (ignored)"] = where
+        out[name if name not in BUILTINS else f"{name} (ignored)"] = f"entry point {ep.value} ({_dist(ep)})"
     return out
 
 
@@ -91,6 +90,8 @@ def _entry_points() -> dict[str, metadata.EntryPoint]:
     """Installed entry points of the group by name; two distributions claiming one name is an error."""
     found: dict[str, metadata.EntryPoint] = {}
     for ep in sorted(metadata.entry_points(group=GROUP), key=lambda e: (e.name, e.value)):
+        if ep.name in BUILTINS and ep.value.split(".")[0].split(":")[0] == "cfflock":
+            continue  # cfflock's own declaration of its built-ins (pyproject.toml)
         prev = found.get(ep.name)
         if prev is not None and prev.value != ep.value:
             raise ValueError(f"controller {ep.name!r} is registered twice in {GROUP}: {prev.value} "

@@ -115,12 +115,14 @@ def test_module_and_file_specs(plugin_dir: Path) -> None:
 
 def test_entry_points(tmp_path: Path, plugin_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     _dist(tmp_path, "cfflock-demo", "towards = cfflock_demo_plugin:Towards\nspc = cfflock_demo_plugin:Towards")
+    _dist(tmp_path, "cfflock", "olfati = cfflock.controller:OlfatiSaber")  # cfflock's own pyproject declaration
     monkeypatch.syspath_prepend(str(tmp_path))
     e = registry.lookup("towards")
     assert e.cls.__name__ == "Towards" and e.source == "entry point cfflock-demo 0.3"
     assert registry.lookup("spc").cls is SPC  # built-in names are reserved
     avail = registry.available()
     assert avail["towards"].startswith("entry point cfflock_demo_plugin:Towards") and "spc (ignored)" in avail
+    assert "olfati (ignored)" not in avail and avail["olfati"] == "builtin"
     assert "'towards'" in registry.describe()
 
 
