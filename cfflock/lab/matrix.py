@@ -271,7 +271,7 @@ def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], C
     settle(run, spy)
     modes = [DroneMode(int(m)).name for m in run.radio.fleet.mode]
     out = CaseResult(kind, phase, seed, res.outcome, res.reason, spy.min_pair, spy.min_ground_pair, spy.max_excursion,
-                     res.final_states, modes, res.events, sorted(promise.faulty), mission.params.r_drone,
+                     res.final_states, modes, res.events, sorted(promise.faulty), mission.r_drone,
                      mission.spec.geofence.outside_tolerance)
     out.problems = check(out, promise, ids)
     return out
