@@ -316,3 +316,30 @@ def test_a_drone_that_does_not_take_off_stays_out_and_is_reported(height, state,
     assert res.outcome == "completed"
     assert ("cf05 did not take off" in res.reason) == (height is None)
     assert DroneMode(int(inner.fleet.mode[4])).name == "LANDED"
+
+
+class LostNotifyRadio:
+    """The mock radio, except that drone `k`'s first `lose` notify-setpoint-stops never arrive: its HL land is
+    then planned but held by the streaming priority, and supervisor bit 8 still shows the plan."""
+
+    def __init__(self, inner, k: int, lose: int) -> None:
+        self.inner, self.k, self.lose = inner, k, lose
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def notify_setpoint_stop(self, i: int) -> None:
+        if i == self.k and self.lose > 0:
+            self.lose -= 1
+            return
+        self.inner.notify_setpoint_stop(i)
+
+
+def test_a_land_held_by_a_lost_notify_is_handed_over_again() -> None:
+    m = load_mission(HOVER9)
+    clock = SimClock()
+    radio = LostNotifyRadio(MockRadio(m, clock), k=4, lose=3)  # every copy of the first handover
+    res, spy, _ = _fly(m, radio=radio, clock=clock)
+    assert res.final_states[4] == "landed", res.events
+    assert radio.lose == 0 and radio.inner.fleet.mode[4] == DroneMode.LANDED
+    assert spy.pair >= 0.14 and res.outcome == "completed"

@@ -54,6 +54,8 @@ TAKEOFF_TOL_FRAC = 0.25
 TAKEOFF_GRACE_S = 2.0
 HANDOVER_S, HANDOVER_TRIES = 0.3, 3  # a land the supervisor does not show as HL is sent again after this
 LAND_COPIES = 3
+DESCENT_CHECK_M = 0.25  # planned descent before a landing drone that is not coming down is handed over again
+DESCENT_SHARE = 0.3  # of the planned descent, seen in the smoothed estimate (LPS noise ~0.1 m)
 
 
 class FleetState(LandingQueue):
@@ -96,6 +98,7 @@ class FleetState(LandingQueue):
         self.join_pending = False  # the flock was enabled: drones join as their take-off is confirmed
         self._goto_s: float | None = None  # the go-to-start's duration, once it was given
         self.land_t = np.full(n, np.inf)  # mission time of the HL land command
+        self.land_z = np.zeros(n)  # smoothed height when it was sent: is the drone coming down?
         self.land_T = np.zeros(n)  # ... and its duration
         self.lost_t = np.full(n, np.inf)  # mission time the drone was declared lost
         self._handovers = np.zeros(n, dtype=np.int64)  # repeated HL handovers of a landing drone
@@ -175,8 +178,17 @@ class FleetState(LandingQueue):
                                            f"z {self.est[i, 2]:.2f} m", i)
             elif s == TAKEOFF and t > 0:
                 self._judge_takeoff(i, t, sup)
-            if s == LANDING and sup & SUP_FLYING and not sup & SUP_HL_ACTIVE:
+            if s == LANDING and sup & SUP_FLYING and (not sup & SUP_HL_ACTIVE or not self._descending(i, t)):
                 self._retry_handover(i, t)
+
+    def _descending(self, i: int, t: float) -> bool:
+        """Whether a landing drone comes down as its HL land plans. Supervisor bit 8 cannot tell: the firmware
+        sets it from the planner's state (supervisor.c), so a land planned while a lost notify-setpoint-stop
+        left the streaming priority in place shows "HL active" while nothing flies it."""
+        planned = self.land_z[i] * min(1.0, (t - self.land_t[i]) / max(self.land_T[i], 1e-6))
+        if not planned > DESCENT_CHECK_M:
+            return True  # too early, or too low to tell from LPS noise
+        return self.land_z[i] - self.est_smooth[i, 2] > DESCENT_SHARE * planned
 
     def _retry_handover(self, i: int, t: float) -> None:
         """A landing drone still flying but not on its HL commander HANDOVER_S after the land: the notify or
@@ -188,9 +200,8 @@ class FleetState(LandingQueue):
         if self.radio.link(i).state is not LinkState.UP:
             return
         self._handovers[i] += 1
-        self.radio.notify_setpoint_stop(i)
-        self._send_land(i, float(self.land_T[i]))
-        self.land_t[i] = t
+        self._send_land(i, float(self.land_T[i]), notify=True)
+        self.land_t[i], self.land_z[i] = t, self.est_smooth[i, 2]
         self.journal.note(3, f"{self.ids[i]}: not on its HL commander {HANDOVER_S} s after the land; handing over "
                              f"again ({self._handovers[i]} of {HANDOVER_TRIES})")
 
@@ -296,21 +307,27 @@ class FleetState(LandingQueue):
         """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land."""
         if self.state[i] not in AIRBORNE_STATES or self.state[i] == LANDING:
             return
-        if self.state[i] in (FLOCK, LOST, QUEUED):
-            self.radio.notify_setpoint_stop(i)
+        streaming = self.state[i] in (FLOCK, LOST, QUEUED)
         duration = self.m.spec.safety.land_duration_s if kind != "timeline" else self.land_duration
-        self._send_land(i, duration)
+        self._send_land(i, duration, notify=streaming)
         self.state[i] = LANDING
         self._handovers[i] = 0
         self.land_t[i], self.land_T[i] = self.journal.t, duration
+        z = self.est_smooth[i, 2] if np.isfinite(self.est_smooth[i, 2]) else self.est[i, 2]
+        self.land_z[i] = z if np.isfinite(z) else 0.0
         if kind != "timeline":
             self.journal.event(kind, "land", reason, i)
 
-    def _send_land(self, i: int, duration: float) -> None:
-        """The HL land, LAND_COPIES times: a land lost after a delivered notify-setpoint-stop drops the drone
-        within one firmware tick, and a repeated land only restarts the same descent from the planner's
-        position (at 30 % packet loss one copy failed a handover in 40 landings of the fault matrix)."""
+    def _send_land(self, i: int, duration: float, notify: bool) -> None:
+        """The handover LAND_COPIES times: a notify-setpoint-stop (for a streaming drone) then the HL land.
+        A land lost after a delivered notify drops the drone within one firmware tick; a notify lost before a
+        delivered land leaves the streaming priority in place, so the land is planned but never flown and the
+        drone drops 2 s after its last set-point (commander.c). Both are idempotent: a repeated notify only
+        relaxes a relaxed priority, a repeated land restarts the same descent (at 30 % packet loss one copy
+        failed a handover in 40 landings of the fault matrix)."""
         for _ in range(LAND_COPIES):
+            if notify:
+                self.radio.notify_setpoint_stop(i)
             self.radio.land(i, 0.0, duration)
 
     def land_all_now(self, reason: str, kind: str) -> None:

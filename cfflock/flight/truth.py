@@ -28,7 +28,7 @@ class FlightTruth(Observer):
         self.ids = [d.id for d in mission.drones]
         self.lo, self.hi = mission.fence_min, mission.fence_max
         self.obstacles = mission.obstacles
-        self.r_drone = mission.params.r_drone
+        self.r_drone = mission.r_drone
         self.source: str | None = None
         self.min_pair, self.min_pair_t = math.inf, math.nan
         self.min_pair_ids: list[str] = []
