@@ -156,11 +156,11 @@ def test_fly_mock_real_time_lands_and_logs(tmp_path):
     assert s["timing"]["lateness_p99_s"] < 1.0 / 20.0
 
 
-@pytest.mark.slow
-def test_ctrl_c_lands_everyone_and_finishes_the_log(tmp_path):
-    mission = _short_mission(tmp_path, land_at=30.0)  # only Ctrl-C ends it early
+def fly_mock_until_flocking(tmp_path) -> tuple[subprocess.Popen, Path]:
+    """`cfflock fly --mock` of a mission whose own landing comes at 30 s, returned once the flock flies
+    (not a terminal, no --no-dashboard: one status line a second, so the caller's signal comes in flight)."""
+    mission = _short_mission(tmp_path, land_at=30.0)  # only the caller's signal ends it early
     logs = tmp_path / "logs"
-    # not a terminal, no --no-dashboard: one status line a second, so Ctrl-C comes once the flock flies
     proc = subprocess.Popen([sys.executable, "-m", "cfflock.cli", "fly", str(mission), "--mock",
                              "--set", "safety.land_duration_s=1.5", "--log-dir", str(logs)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
@@ -168,6 +168,12 @@ def test_ctrl_c_lands_everyone_and_finishes_the_log(tmp_path):
     for line in proc.stdout:
         if "phase=flock" in line:
             break
+    return proc, logs
+
+
+@pytest.mark.slow
+def test_ctrl_c_lands_everyone_and_finishes_the_log(tmp_path):
+    proc, logs = fly_mock_until_flocking(tmp_path)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1, err  # aborted, not a crash

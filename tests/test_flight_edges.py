@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import cli_env
 
 from cfflock.cli import main
 from cfflock.clock import SimClock
@@ -82,17 +79,9 @@ def _every_unlanded_drone_has_an_event(res, mission) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_sigterm_and_sighup_land_the_flock_like_the_first_ctrl_c(tmp_path, sig):
-    from test_flight import _short_mission
+    from test_flight import fly_mock_until_flocking
 
-    mission = _short_mission(tmp_path, land_at=30.0)  # only the signal ends it early
-    logs = tmp_path / "logs"
-    proc = subprocess.Popen([sys.executable, "-m", "cfflock.cli", "fly", str(mission), "--mock",
-                             "--set", "safety.land_duration_s=1.5", "--log-dir", str(logs)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                            env=cli_env(PYTHONUNBUFFERED="1"))
-    for line in proc.stdout:
-        if "phase=flock" in line:
-            break
+    proc, logs = fly_mock_until_flocking(tmp_path)
     proc.send_signal(sig)
     proc.send_signal(sig)  # a second one never escalates to an emergency stop (only Ctrl-C twice does)
     out, err = proc.communicate(timeout=60)
