@@ -20,6 +20,7 @@ from cfflock.clock import SimClock
 from cfflock.flight.observers import Observer
 from cfflock.flight.session import RunOptions, wire
 from cfflock.mission import load_mission
+from cfflock.radio.base import HL_CMD_TAKEOFF2, HL_EBUSY
 from cfflock.sim.faults import parse_fault_option
 from cfflock.sim.fleet import DroneMode
 from cfflock.sim.radio import MockRadio
@@ -305,6 +306,24 @@ def test_a_drone_that_does_not_take_off_stays_out_and_is_reported(height, state,
     assert res.outcome == "completed"
     assert ("cf05 did not take off" in res.reason) == (height is None)
     assert DroneMode(int(inner.fleet.mode[4])).name == "LANDED"
+
+
+class RefusedTakeoff(Takeoffs):
+    """Drone i's planner answers its take-off with EBUSY (supervisor blocks it), as crtp_commander_high_level.c
+    does for a locked or unarmed drone; the radio passes the answer on (HlReplies)."""
+
+    def hl_reply(self, i: int):
+        return (HL_CMD_TAKEOFF2, HL_EBUSY, 0.0) if i == self.i else None
+
+
+def test_a_refused_takeoff_is_reported_with_the_firmwares_answer():
+    m = load_mission(HOVER9)
+    clock = SimClock()
+    res, _, _ = _fly(m, radio=RefusedTakeoff(MockRadio(m, clock), 4, None), clock=clock)
+    (told,) = [e for e in res.events if e["drone"] == "cf05"]
+    assert told["action"] == "stay_on_ground" and "take-off not confirmed" in told["reason"]
+    assert "take-off refused: the supervisor blocks the planner (EBUSY" in told["reason"]
+    assert not [e for e in res.events if e["drone"] != "cf05" and "refused" in e["reason"]]
 
 
 class LostNotifyRadio:

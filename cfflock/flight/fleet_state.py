@@ -20,13 +20,17 @@ from cfflock.flight.journal import Journal
 from cfflock.flight.landing_queue import NEAR_GROUND_M, LandingQueue
 from cfflock.mission import Mission
 from cfflock.radio.base import (
+    HL_CMD_TAKEOFF2,
+    HL_OK,
     SUP_CRASHED,
     SUP_FLYING,
     SUP_HL_ACTIVE,
     SUP_LOCKED,
     EstimateBatch,
+    HlReplies,
     LinkState,
     Radio,
+    takeoff_status,
 )
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
 from cfflock.vocab import (
@@ -47,10 +51,8 @@ from cfflock.vocab import (
 SPEED_WINDOW_S = 0.5  # the displayed speed is the displacement over at least this long: robust to LPS noise
 SMOOTH_TAU_S = 0.5  # time constant of the smoothed estimates used for landing decisions
 DOWN_Z_M = 0.15  # an estimate this low with the supervisor's flying bit clear: on the ground
-# a take-off is confirmed within max(TAKEOFF_TOL_M, TAKEOFF_TOL_FRAC · height) of the commanded height (LPS z
-# noise is σ ≈ 0.12 m); one not confirmed TAKEOFF_GRACE_S after the take-off's duration is given up
-TAKEOFF_TOL_M = 0.3
-TAKEOFF_TOL_FRAC = 0.25
+# a take-off is confirmed by radio.base.takeoff_status; one not confirmed TAKEOFF_GRACE_S after the take-off's
+# duration is given up
 TAKEOFF_GRACE_S = 2.0
 HANDOVER_S, HANDOVER_TRIES = 0.3, 3  # a land the supervisor does not show as HL is sent again after this
 LAND_COPIES = 3
@@ -219,7 +221,7 @@ class FleetState(LandingQueue):
         duration and TAKEOFF_GRACE_S: a drone in the air is landed, one on the ground stays there."""
         h, z = float(self.takeoff_z[i]), float(self.est[i, 2])
         flying = bool(sup & SUP_FLYING)
-        if flying and abs(z - h) <= max(TAKEOFF_TOL_M, TAKEOFF_TOL_FRAC * h) and self.est_t[i] > self.t_start:
+        if takeoff_status(z, sup, h)[0] and self.est_t[i] > self.t_start:
             if self.join_pending:
                 self.state[i] = FLOCK
                 self.last_sent[i] = self.hover[i]
@@ -232,6 +234,9 @@ class FleetState(LandingQueue):
             return
         why = (f"take-off not confirmed: estimate z {z:.2f} m (commanded {h:.2f} m), supervisor "
                f"{'flying' if flying else 'not flying'} {t - self.takeoff_t[i]:.1f} s after the take-off")
+        reply = self.radio.hl_reply(i) if isinstance(self.radio, HlReplies) else None
+        if reply is not None and reply[0] == HL_CMD_TAKEOFF2 and reply[1] != HL_OK:  # the firmware said why
+            why += "; " + takeoff_status(z, sup, h, reply[1])[1]
         if flying or z > NEAR_GROUND_M:
             self.land_drone(i, why, kind="takeoff")
         else:  # never left the ground: stop its take-off and leave it there

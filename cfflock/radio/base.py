@@ -41,19 +41,25 @@ SUP_HL_TRAJ_FINISHED = 1 << 9
 #: HL commander result codes (crtp_commander_high_level.c, planner.c): the answer's byte 3
 HL_OK, HL_REFUSED, HL_EBUSY = 0, 1, 16
 HL_CMD_TAKEOFF2 = 7
-#: A take-off is confirmed when the estimate is this close to the commanded height and the supervisor flies.
-TAKEOFF_HEIGHT_TOL_M = 0.15
+#: A take-off is confirmed when the estimate is within max(TAKEOFF_TOL_M, TAKEOFF_TOL_FRAC · height) of the
+#: commanded height and the supervisor flies: LPS z noise is σ ≈ 0.12 m, so a tighter band would miss a drone
+#: that is at height on one noisy sample (the flight's judge and preflight share this one rule).
+TAKEOFF_TOL_M = 0.3
+TAKEOFF_TOL_FRAC = 0.25
 
 
-def takeoff_status(z: float, supervisor: int, height: float, hl_result: int | None = None,
-                   tol: float = TAKEOFF_HEIGHT_TOL_M) -> tuple[bool, str]:
+def takeoff_tolerance(height: float) -> float:
+    return max(TAKEOFF_TOL_M, TAKEOFF_TOL_FRAC * height)
+
+
+def takeoff_status(z: float, supervisor: int, height: float, hl_result: int | None = None) -> tuple[bool, str]:
     """Whether a drone's take-off is confirmed, from what its estimates carry, and if not, why.
 
-    Confirmed: the estimated height is within `tol` of the commanded one and supervisor.info says flying
-    (bit 4). The reason names the firmware's answer when there is one (`HlReplies`): refused by the planner
-    (it was not idle), or EBUSY (the supervisor blocks it: locked, not armed)."""
+    Confirmed: the estimated height is within `takeoff_tolerance` of the commanded one and supervisor.info
+    says flying (bit 4). The reason names the firmware's answer when there is one (`HlReplies`): refused by
+    the planner (it was not idle), or EBUSY (the supervisor blocks it: locked, not armed)."""
     flying = bool(supervisor & SUP_FLYING)
-    if flying and abs(z - height) <= tol:
+    if flying and abs(z - height) <= takeoff_tolerance(height):
         return True, ""
     if hl_result == HL_EBUSY:
         why = f"take-off refused: the supervisor blocks the planner (EBUSY, supervisor.info 0x{supervisor:03x})"
