@@ -187,3 +187,9 @@ METRIC_RULES: tuple[MetricRule, ...] = (
 RULE_OF: dict[str, MetricRule] = {r.metric: r for r in METRIC_RULES}
 #: threshold key -> default (m)
 DEFAULT_THRESHOLDS: dict[str, float] = {r.threshold: r.default for r in METRIC_RULES}
+
+
+# --------------------------------------------------------------------------------------------- radio budget
+#: The Kalman variance log block streams at most this fast: the mission's radio budget counts it and the cflib
+#: adapter configures it (cfflock.mission.resolve, cfflock.radio.cflibradio).
+VAR_RATE_HZ = 10.0

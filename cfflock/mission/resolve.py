@@ -17,8 +17,7 @@ from cfflock.mission.drones import Where, make_drones
 from cfflock.mission.model import R_DRONE, Drone, Mission
 from cfflock.mission.schema import RADIO_URI, MissionFile
 from cfflock.mission.yamlfile import locate
-from cfflock.radio.base import VAR_RATE_HZ
-from cfflock.vocab import FAULT_KINDS
+from cfflock.vocab import FAULT_KINDS, VAR_RATE_HZ
 
 #: Crazyradio budget (packets per second per dongle, each direction; cflib-notes §8) and the ping rate
 #: cflib adds per link.

@@ -23,8 +23,6 @@ class LinkState(enum.Enum):
     CLOSED = "closed"
 
 
-#: The Kalman variance log block streams at most this fast (radio budget: cfflock.mission, the cflib adapter).
-VAR_RATE_HZ = 10.0
 
 # supervisor.info bits (cflib-notes §4, "Variables to log")
 SUP_CAN_BE_ARMED = 1 << 0

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cfflock.radio.base import VAR_RATE_HZ, Estimate, EstimateBatch, LinkInfo, LinkState, RadioUnavailable
+from cfflock.radio.base import Estimate, EstimateBatch, LinkInfo, LinkState, RadioUnavailable
 from cfflock.radio.cflib_link import (
     Link,
     check_radio_present,
@@ -43,13 +43,14 @@ from cfflock.radio.cflib_link import (
 )
 from cfflock.radio.reconnect import SILENT_AFTER_S, Reconnector, abandon, watch
 from cfflock.radio.sender import Job, Sender
+from cfflock.vocab import VAR_RATE_HZ
 
 if TYPE_CHECKING:
     from cfflock.clock import Clock
     from cfflock.mission import Mission
     from cfflock.radio.preflight import PreflightReport
 
-#: The variance block runs at most VAR_RATE_HZ (cfflock.radio.base): it is for the preflight convergence check
+#: The variance block runs at most VAR_RATE_HZ (cfflock.vocab): it is for the preflight convergence check
 #: and outlier rejection, not for control, and every block costs one radio packet per period.
 
 
