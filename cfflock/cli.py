@@ -106,6 +106,8 @@ def _print_result(res: Any, as_json: bool) -> None:
         con.print(f"{len(res.events)} safety events; first: {res.events[0]}")
     if res.log_path:
         con.print(f"log: {res.log_path}" + ("" if res.log_complete else "  [red](incomplete: records dropped)[/red]"))
+    if res.log_note:
+        con.print(f"[yellow]{res.log_note}[/yellow]", soft_wrap=True)
 
 
 def _check_log_dir(path: str) -> None:

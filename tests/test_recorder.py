@@ -260,3 +260,5 @@ def test_failed_rename_mid_flight_keeps_exit_and_result_truthful(tmp_path):
     assert blocked and res.log_path.endswith(".mcap.part") and Path(res.log_path).exists()
     assert res.log_complete is True  # the CLI's "incomplete: records dropped" and exit 3 hang on this
     assert res.outcome == "completed"
+    assert res.log_note and res.log_path in res.log_note and "renaming it to" in res.log_note  # the user is told
+    assert res.to_json()["log_note"] == res.log_note

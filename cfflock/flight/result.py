@@ -27,6 +27,7 @@ class RunResult:
     lateness_p99: float = 0.0
     log_path: str | None = None
     log_complete: bool = True
+    log_note: str | None = None  # the log is finished and complete but its rename failed: where and why
     flight: dict[str, Any] = field(default_factory=dict)  # whole-flight truth (cfflock.flight.truth)
 
     @property
@@ -50,6 +51,7 @@ class RunResult:
             "final_states": self.final_states,
             "log": self.log_path,
             "log_complete": self.log_complete,
+            **({"log_note": self.log_note} if self.log_note else {}),
             **self.flight,
         }
 

@@ -154,3 +154,4 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
             if result is not None:
                 result.log_path = str(path)
                 result.log_complete = bool(rec.complete)
+                result.log_note = getattr(rec, "kept_as_part", None)
