@@ -36,6 +36,20 @@ class _File(BaseModel):
     robot_types: dict[str, dict[str, Any]] = Field(default_factory=dict)
 
 
+def _explain(err: dict[str, Any], key: str) -> str:
+    """pydantic's error on a robot's `key`, in the words of the mission errors."""
+    typ, loc = err["type"], err["loc"]
+    if typ == "missing" and len(loc) == 1:
+        example = "uri: radio://0/80/2M/E7E7E7E701" if key == "uri" else "initial_position: [0.0, 0.0, 0.0]"
+        return f"no {key} in the robot nor in its robot_types entry; expected e.g. {example}"
+    if typ == "missing":  # a short list: pydantic names the missing item
+        return f"{key}: expected a list of 3 numbers [x, y, z] (item {loc[-1]} is missing)"
+    if typ in ("tuple_too_short", "tuple_too_long"):
+        return f"{key}: expected a list of 3 numbers [x, y, z], got {err.get('input')!r}"
+    what = "robot name" if key == "id" else key
+    return f"{what}: " + err["msg"].removeprefix("Value error, ").removeprefix("Input should be ")
+
+
 def load_robots(mission_path: Path, ref: str) -> tuple[Path, list[DroneSpec]]:
     """The enabled robots of the Crazyswarm2 file `ref` (relative to the mission) as DroneSpecs."""
     path = (mission_path.parent / ref) if not Path(ref).is_absolute() else Path(ref)
@@ -60,14 +74,13 @@ def load_robots(mission_path: Path, ref: str) -> tuple[Path, list[DroneSpec]]:
                   "initial_position": robot.initial_position if robot.initial_position is not None
                   else defaults.get("initial_position")}
         try:
-            out.append(DroneSpec.model_validate(fields))
+            out.append(DroneSpec.model_validate({k: v for k, v in fields.items() if v is not None}))
         except ValidationError as exc:
             err = exc.errors()[0]
             key = err["loc"][0] if err["loc"] else "id"
-            loc = ("robots", name) if key == "id" else ("robots", name, key)
-            what = "robot name" if key == "id" else str(key)
-            msg = err["msg"].removeprefix("Value error, ").removeprefix("Input should be ")
-            raise MissionError(f"{locate(path, loc, root)}: {what}: {msg}") from None
+            absent = err["type"] == "missing" and len(err["loc"]) == 1
+            loc = ("robots", name) if key == "id" or absent else ("robots", name, key)
+            raise MissionError(f"{locate(path, loc, root)}: {_explain(err, str(key))}") from None
     if not out:
         raise MissionError(f"{locate(path, ('robots',), root)}: no enabled robot; expected at least one with "
                            "enabled: true")

@@ -4,7 +4,8 @@ A generated grid serves both the ground (spawn) and the hover (start) positions,
 vertical. Its spacing keeps two neighbours at least dist_thr apart after the hover jitter has moved both
 (the worst case of two uniform offsets of `jitter` per axis is 2·√2·jitter), and never below 0.5 m
 unless the mission sets `flock.spacing`. The grid is centred on the flock's first target (else the fence's
-centre), shifted to lie inside the fence's margin, and skips every cell too close to an obstacle; a flock
+centre), shifted to lie inside the fence's margin by the jitter (so a jittered hover position stays
+inside), and skips every cell too close to an obstacle; a flock
 that cannot fit is refused with the sizes that do not match.
 """
 
@@ -43,6 +44,7 @@ def flock_grid(f: FlockGenerator, lo: np.ndarray, hi: np.ndarray, centre: np.nda
         lay = f.layouts[n]
         return paper_grid(lay.spawn, n), paper_grid(lay.hover, n)
     s = generated_spacing(f, dist_thr)
+    lo, hi = lo + f.jitter, hi - f.jitter  # a jittered hover position stays inside the fence's margin too
     room = hi - lo
     fit = np.floor(room / s).astype(int) + 1  # cells that fit along x and y
     keep_out = obstacles[:, 2] + clear + OBSTACLE_SLACK_M + math.sqrt(2.0) * f.jitter
@@ -60,5 +62,5 @@ def flock_grid(f: FlockGenerator, lo: np.ndarray, hi: np.ndarray, centre: np.nda
     need = math.ceil(n / cols)
     raise MissionError(f"{where}: {n} drones at {s:.2f} m spacing need a {cols} x {need} grid "
                        f"({(cols - 1) * s:.1f} m x {(need - 1) * s:.1f} m) clear of the obstacles; the geofence "
-                       f"inside its margin is {room[0]:.1f} m x {room[1]:.1f} m: enlarge geofence, lower the "
-                       "flock size or set flock.spacing")
+                       f"inside its margin and the jitter is {room[0]:.1f} m x {room[1]:.1f} m: enlarge geofence, "
+                       "lower the flock size or set flock.spacing")

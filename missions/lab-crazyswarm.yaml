@@ -1,0 +1,55 @@
+# hover9's flight with the drones taken from a lab's Crazyswarm2 file (missions/crazyflies.yaml: 9 robots,
+# cf05 disabled, so 8 fly). `cfflock sim missions/lab-crazyswarm.yaml` or `cfflock fly ... --mock` rehearse it.
+mission:
+  name: lab-crazyswarm
+  description: "hover9 with the drones of a lab's Crazyswarm2 crazyflies.yaml (8 enabled of 9)"
+  source: "hardware parameters of Brandstaetter et al. 2022 (eps 0.025, N* 3, global neighbourhood)"
+
+drones:                       # the lab's Crazyswarm2 file, unchanged (relative to this mission)
+  crazyswarm: crazyflies.yaml
+
+controller:
+  type: spc
+  preset: hardware            # eps 0.025, N* 3, global neighbourhood
+  params:
+    w_obs: 12.0               # the paper's obstacle weight: the flock avoids landing or lost drones
+  rate_hz: 20                 # radio budget (docs/hardware.md): 3 drones/radio x 40 packets/s each way
+
+radio:
+  log_rate_hz: 20
+  connect_timeout_s: 10
+  positioning: tdoa3
+
+timeline:
+  - {t: 0.0,  action: takeoff, height: 1.2, duration: 3.0}
+  - {t: 4.0,  action: enable_controller}
+  - {t: 4.0,  action: set_target, target: [0.0, 0.0, 1.4]}
+  - {t: 10.0, action: metrics_start}
+  - {t: 20.0, action: set_target, target: [0.0, 1.0, 1.4]}
+  - {t: 35.0, action: set_target, target: [1.0, 0.0, 1.4]}
+  - {t: 50.0, action: set_target, target: [0.0, 0.0, 1.4]}
+  - {t: 62.0, action: metrics_stop}
+  - {t: 62.0, action: land, duration: 3.0}
+
+geofence:                     # lab volume; keep >= 0.5 m inside the anchors' convex hull
+  min: [-2.5, -2.5, 0.0]
+  max: [2.5, 2.5, 2.8]
+  margin: 0.2
+  outside_tolerance: 0.3
+  on_breach: land_drone
+
+safety:
+  r_safety: 0.06
+  comp_thr: 4.0
+  max_step: 0.5
+  link_timeout_s: 0.3
+  battery_launch_v: 3.8
+  battery_land_v: 3.3
+  battery_critical_v: 3.1
+
+sim:                          # used by --mock and `cfflock sim`
+  llc: A
+  seed: 1
+  noise: {mode: lps, sigma: 0.10, tau: 0.3, outlier_rate: 0.005, bias: 0.04}
+  latency: {observation_s: 0.02, setpoint_s: 0.02, jitter_s: 0.01}
+  loss: 0.01
