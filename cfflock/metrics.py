@@ -14,10 +14,10 @@ from cfflock.vocab import DEFAULT_THRESHOLDS, METRIC_RULES
 
 __all__ = [
     "Metrics", "Thresholds", "dist_min", "comp_max", "clear_obj", "flock_metrics", "violations",
-    "comp_thr_size_aware",
+    "comp_thr_size_aware", "closest_pair",
 ]
 
-_KDTREE_MIN = 200  # above this many drones dist_min uses a KD-tree instead of all pairs
+_KDTREE_MIN = 200  # above this many drones dist_min and closest_pair use a KD-tree instead of all pairs
 
 
 def _pos(pos: ArrayLike) -> np.ndarray:
@@ -77,6 +77,74 @@ def _min_centre_d2(p, obs):  # pragma: no cover - compiled
             if d2 < best or d2 != d2:
                 best = d2
     return best
+
+
+@njit("Tuple((float64, int64, int64))(float64[:, ::1], boolean[::1], int64[::1])", cache=True, nogil=True)
+def _closest_pair(p, air, cand):  # pragma: no cover - compiled
+    """All pairs (i < j) of the rows `cand` (ascending), at least one of the two in `air`; the first pair in
+    (i, j) order wins a tie, as numpy's argmin over the flattened distance matrix does."""
+    best, bi, bj = math.inf, -1, -1
+    m = cand.shape[0]
+    for a in range(m):
+        i = cand[a]
+        for b in range(a + 1, m):
+            j = cand[b]
+            if not (air[i] or air[j]):
+                continue
+            dx = p[i, 0] - p[j, 0]
+            dy = p[i, 1] - p[j, 1]
+            dz = p[i, 2] - p[j, 2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)  # np.linalg.norm's sum order: (x² + y²) + z²
+            if d < best:
+                best, bi, bj = d, i, j
+    return best, bi, bj
+
+
+@njit("Tuple((float64, int64, int64))(float64[:, ::1], boolean[::1], int64[:, ::1])", cache=True, nogil=True)
+def _closest_of_pairs(p, air, pairs):  # pragma: no cover - compiled
+    """The closest of the candidate pairs (i < j), ties to the lowest (i, j)."""
+    best, bi, bj = math.inf, -1, -1
+    for k in range(pairs.shape[0]):
+        i, j = pairs[k, 0], pairs[k, 1]
+        if not (air[i] or air[j]):
+            continue
+        dx = p[i, 0] - p[j, 0]
+        dy = p[i, 1] - p[j, 1]
+        dz = p[i, 2] - p[j, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d < best or (d == best and (i < bi or (i == bi and j < bj))):
+            best, bi, bj = d, i, j
+    return best, bi, bj
+
+
+def closest_pair(pos: ArrayLike, air: ArrayLike | None = None) -> tuple[float, int, int]:
+    """(distance, i, j), i < j: the closest pair of drones of which at least one is in `air` (default: all),
+    over the rows with finite positions; (inf, -1, -1) without such a pair.
+
+    The value is `np.linalg.norm(p[i] - p[j])` bit for bit and a tie goes to the lowest (i, j), as the
+    all-pairs argmin it replaces (tests/test_metrics.py holds it to that on random flocks). Above
+    `_KDTREE_MIN` rows a KD-tree finds the nearest neighbour of every airborne drone (the closest pair
+    with an airborne member is one of those), and the pairs within that distance (plus a margin for the
+    tree's own rounding) are compared exactly: O(n log n) instead of n² distances per tick.
+    """
+    p = _c(_pos(pos))
+    n = len(p)
+    a = np.ones(n, bool) if air is None else np.ascontiguousarray(air, bool)
+    ok = np.isfinite(p).all(axis=1)
+    if not (a & ok).any() or ok.sum() < 2:
+        return math.inf, -1, -1
+    if n <= _KDTREE_MIN:
+        d, i, j = _closest_pair(p, a, np.flatnonzero(ok).astype(np.int64))
+        return float(d), int(i), int(j)
+    rows = np.flatnonzero(ok)
+    q = p[rows]
+    qa = a[rows]
+    tree = cKDTree(q)
+    dd, _ = tree.query(q[qa], k=2)
+    r = float(dd[:, 1].min())
+    pairs = tree.query_pairs(r * (1.0 + 1e-9) + 1e-300, output_type="ndarray").astype(np.int64)
+    d, i, j = _closest_of_pairs(q, qa, np.ascontiguousarray(pairs.reshape(-1, 2)))
+    return float(d), int(rows[i]), int(rows[j])
 
 
 def _c(a: np.ndarray) -> np.ndarray:

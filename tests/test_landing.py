@@ -233,3 +233,70 @@ def test_a_lost_drone_is_avoided_at_every_height():
     spot = landing_spots(*args, everywhere=np.array([False, True]))[0]
     assert np.linalg.norm(spot - pos[1, :2]) >= SIDESTEP_SEP_M
     assert _dist_to_segment(pos[1, :2], pos[0, :2], spot) >= SIDESTEP_SEP_M - 1e-12
+
+
+def _ref_may_descend(pos, waiting, airborne, r_xy=0.6, z_margin=0.05):
+    """The all-pairs numpy form may_descend had before issue 15 (an n x n matrix a tick)."""
+    n = len(pos)
+    dxy = np.linalg.norm(pos[:, None, :2] - pos[None, :, :2], axis=-1)
+    dz = pos[:, 2][:, None] - pos[:, 2][None, :]
+    idx = np.arange(n)
+    below = (dz > z_margin) | ((np.abs(dz) <= z_margin) & (idx[None, :] < idx[:, None]))
+    blocks = (dxy < r_xy) & below & airborne[None, :] & (idx[None, :] != idx[:, None])
+    return waiting & ~blocks.any(axis=1)
+
+
+def _dense_flock(rng, n):
+    """A landing queue of n drones: a 3-D blob at about flock density, with NaN rows, twins and equal heights."""
+    side = 0.45 * n ** (1 / 3)
+    pos = rng.uniform([-side, -side, 0.3], [side, side, 0.3 + side], size=(n, 3))
+    pos[rng.random(n) < 0.02] = np.nan
+    pos[1] = pos[0]
+    pos[3, 2] = pos[2, 2] + 0.05  # on the margin of "equal height"
+    pos[5, :2] = pos[4, :2] + [0.6, 0.0]  # on the column radius
+    return pos
+
+
+@pytest.mark.parametrize("n", [8, 60, 129, 300, 1000])
+def test_large_flock_column_and_keep_apart_are_the_all_pairs_answers(n, monkeypatch):
+    import cfflock.landing as landing
+
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        pos = _dense_flock(rng, n)
+        waiting, airborne = rng.random(n) < 0.5, rng.random(n) < 0.8
+        got = may_descend(pos, waiting, airborne)
+        assert got.tolist() == _ref_may_descend(pos, waiting, airborne).tolist()
+        hold = pos + rng.normal(0, 0.2, size=(n, 3))
+        fast = keep_apart(pos, hold, waiting, airborne)
+        with monkeypatch.context() as mp:
+            mp.setattr(landing, "DENSE_MAX", 10**9)  # the all-pairs loop at any size
+            dense = keep_apart(pos, hold, waiting, airborne)
+            assert may_descend(pos, waiting, airborne).tolist() == got.tolist()
+        np.testing.assert_array_equal(fast, dense)
+        assert 0 < got.sum() < waiting.sum() or n < 10
+
+
+@pytest.mark.parametrize("n", [9, 30, 200, 1000])
+def test_the_grid_spot_search_is_the_all_pairs_search(n):
+    from landing_reference import landing_spots_all_pairs
+
+    rng = np.random.default_rng(100 + n)
+    searched = 0
+    for trial in range(6 if n < 1000 else 3):
+        pos = _dense_flock(rng, n)
+        state = rng.choice(4, size=n, p=[0.5, 0.2, 0.1, 0.2])  # waiting, descending, lost, landed
+        waiting, desc, lost = state == 0, state == 1, state == 2
+        grounded = np.concatenate([pos[state == 3, :2] + rng.normal(0, 0.2, ((state == 3).sum(), 2)),
+                                   pos[desc | lost, :2]])
+        airborne = state != 3
+        prefer = np.where((rng.random(n) < 0.3)[:, None], pos[:, :2] + rng.normal(0, 0.6, (n, 2)), np.nan)
+        side = np.nanmax(np.abs(pos[:, :2]))
+        bounds = None if trial % 2 else (np.array([-side, -side]), np.array([side, side]) * 0.9)
+        args = (pos, waiting, grounded, airborne)
+        kw = dict(descending=desc, bounds=bounds, prefer=prefer, everywhere=lost)
+        got, want = landing_spots(*args, **kw), landing_spots_all_pairs(*args, **kw)
+        np.testing.assert_array_equal(got, want)
+        moved = np.isfinite(got).all(axis=1) & (np.abs(got - pos[:, :2]) > 0).any(axis=1)
+        searched += int(moved.sum() + (~np.isfinite(got[waiting])).any(axis=1).sum())
+    assert searched > 0  # side-steps were searched, not only own spots kept

@@ -69,3 +69,43 @@ def test_thresholds():
     r = Thresholds.from_radii(r_drone=0.1, r_obstacle=0.25, r_safety=0.05, comp_thr=3.0)
     assert (r.dist_thr, r.clear_thr, r.comp_thr) == (pytest.approx(0.25), pytest.approx(0.40), 3.0)
     assert [round(comp_thr_size_aware(n), 1) for n in (4, 9, 15, 30)] == [1.2, 1.8, 2.3, 3.3]
+
+
+def _closest_pair_reference(p: np.ndarray, air: np.ndarray) -> tuple[float, int, int]:
+    """The all-pairs version flight/truth.py used until issue 15: the n x n distance matrix and its argmin."""
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+    d[np.eye(len(p), dtype=bool) | ~(air[:, None] | air[None, :])] = np.inf
+    k = int(np.argmin(d))
+    if not np.isfinite(d.flat[k]):
+        return math.inf, -1, -1
+    i, j = divmod(k, len(p))
+    return float(d.flat[k]), i, j
+
+
+@pytest.mark.parametrize("n", [2, 3, 9, 30, 100, 200, 201, 300, 1000])
+def test_closest_pair_is_the_all_pairs_answer_bit_for_bit(n):
+    from cfflock.metrics import closest_pair
+
+    rng = np.random.default_rng(n)
+    for trial in range(12):
+        side = max(1.0, n ** (1 / 3) * 0.5)
+        p = rng.uniform(-side, side, (n, 3))
+        if trial % 3 == 1:  # a lattice: many exact ties
+            g = np.arange(n)
+            p = np.stack([g % 7, (g // 7) % 7, g // 49], axis=1) * 0.5
+        if trial % 4 == 2 and n > 3:  # coincident drones, one of them airborne
+            p[n - 1] = p[1]
+        air = rng.random(n) < (0.0 if trial == 5 else 0.2 if trial % 2 else 1.0)
+        got, want = closest_pair(p, air), _closest_pair_reference(p, air)
+        assert got == want, (trial, got, want)
+        if not air.any():
+            assert got == (math.inf, -1, -1)
+
+
+def test_closest_pair_leaves_out_unknown_positions_and_pairs_on_the_ground():
+    from cfflock.metrics import closest_pair
+
+    p = np.array([[0, 0, 0], [0.1, 0, 0], [5, 0, 2], [5, 0.3, 2], [np.nan, 0, 2]], float)
+    assert closest_pair(p, p[:, 2] > 0.3) == (pytest.approx(0.3), 2, 3)  # the 0.1 m pair is on the ground
+    assert closest_pair(p) == (pytest.approx(0.1), 0, 1)
+    assert closest_pair(p[:1]) == (math.inf, -1, -1)

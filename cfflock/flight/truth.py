@@ -4,7 +4,8 @@ The metric window (`MetricsWindow`) judges the flock while it flocks, as the pap
 those numbers. A user asking "did two drones ever come close, did one ever leave the fence" needs the whole
 flight, take-off and landing included, and all drones, flock members or not. `FlightTruth` keeps that on
 ground truth where the radio has it (simulation) and on the accepted estimates otherwise (hardware),
-saying which (`flight_truth`). Its figures are new keys of `RunResult.to_json()` and so of `sim --json` and
+saying which (`flight_truth`). A drone without a finite position (no estimate yet) is left out of the
+closest pair (the all-pairs version it replaced skipped the whole tick then). Its figures are new keys of `RunResult.to_json()` and so of `sim --json` and
 the log's closing `/summary`.
 """
 
@@ -16,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from cfflock.flight.observers import Observer, TickRecord
+from cfflock.metrics import closest_pair
 from cfflock.mission import Mission
 
 AIRBORNE_Z_M = 0.3  # a pair counts when one of the two is above this (take-off, touchdown and the ground excepted)
@@ -34,7 +36,6 @@ class FlightTruth(Observer):
         self.min_pair_ids: list[str] = []
         self.max_fence, self.max_fence_t, self.max_fence_id = 0.0, math.nan, ""
         self.min_clear, self.max_obstacle, self.max_obstacle_t = math.inf, 0.0, math.nan
-        self._eye = np.eye(mission.n, dtype=bool)
 
     def on_tick(self, rec: TickRecord) -> None:
         if rec.truth is not None:
@@ -47,12 +48,9 @@ class FlightTruth(Observer):
     def see(self, p: np.ndarray, t: float = math.nan) -> None:
         air = p[:, 2] > AIRBORNE_Z_M
         if air.any():
-            d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
-            d[self._eye | ~(air[:, None] | air[None, :])] = np.inf
-            k = int(np.argmin(d))
-            if d.flat[k] < self.min_pair:
-                i, j = divmod(k, len(p))
-                self.min_pair, self.min_pair_t, self.min_pair_ids = float(d.flat[k]), t, [self.ids[i], self.ids[j]]
+            d, i, j = closest_pair(p, air)  # O(n log n): a KD-tree above a few hundred drones
+            if d < self.min_pair:
+                self.min_pair, self.min_pair_t, self.min_pair_ids = d, t, [self.ids[i], self.ids[j]]
             if len(self.obstacles):
                 q = p[air]
                 c = np.linalg.norm(q[:, None, :2] - self.obstacles[None, :, :2], axis=-1)
