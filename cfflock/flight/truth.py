@@ -4,9 +4,9 @@ The metric window (`MetricsWindow`) judges the flock while it flocks, as the pap
 those numbers. A user asking "did two drones ever come close, did one ever leave the fence" needs the whole
 flight, take-off and landing included, and all drones, flock members or not. `FlightTruth` keeps that on
 ground truth where the radio has it (simulation) and on the accepted estimates otherwise (hardware),
-saying which (`flight_truth`). A drone without a finite position (no estimate yet) is left out of the
-closest pair (the all-pairs version it replaced skipped the whole tick then). Its figures are new keys of `RunResult.to_json()` and so of `sim --json` and
-the log's closing `/summary`.
+saying which (`flight_truth`). Its figures are new keys of `RunResult.to_json()` and so of `sim --json` and
+the log's closing `/summary`. The closest pair is `metrics.closest_pair` (a KD-tree for large flocks); a
+drone without a finite position is left out of it (the all-pairs matrix it replaced skipped the tick).
 """
 
 from __future__ import annotations
