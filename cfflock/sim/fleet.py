@@ -281,6 +281,11 @@ class SimFleet(HLPlanner):
 
     def position_setpoints(self, idx, xyz) -> None:
         """``position_setpoint(i, xyz[k])`` for every ``i = idx[k]`` (distinct drones) in one call."""
+        self.position_setpoints_at(idx, xyz, None)
+
+    def position_setpoints_at(self, idx, xyz, t: np.ndarray | None) -> None:
+        """`position_setpoints`, each set-point received at its own time `t[k]` within the current substep
+        (None: now), as the mock's batched commands deliver them (cfflock.sim.batches)."""
         idx = np.asarray(idx, dtype=np.intp).reshape(-1)
         xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
         acc = (self.mode[idx] != _LOCKED) & ~self._doomed[idx] & self._armed[idx]
@@ -288,9 +293,11 @@ class SimFleet(HLPlanner):
         if j.size == 0:
             return
         if self._any_hidden:
-            self._forget_hidden(j[self._hl_hidden[j]])
+            hidden = j[self._hl_hidden[j]]
+            if t is None or hidden.size:  # as `position_setpoint` one by one: only a hidden plan is forgotten
+                self._forget_hidden(hidden)
         self._ref[j] = xyz[acc]
-        self.last_setpoint_t[j] = self.t
+        self.last_setpoint_t[j] = self.t if t is None else np.asarray(t, float)[acc]
         sw = j[(self.mode[j] != _STREAM) | ~self._crtp[j]]
         if sw.size:
             self._crtp[sw] = True
@@ -356,6 +363,17 @@ class SimFleet(HLPlanner):
             self._wd_armed[i] = True
             self._next_event = -math.inf
         self._wd_last[i] = self.t
+
+    def estop_watchdogs(self, idx, t: np.ndarray) -> None:
+        """`estop_watchdog(i)` for every `i = idx[k]` (distinct drones), each received at `t[k]` in the current
+        substep (cfflock.sim.batches)."""
+        idx = np.asarray(idx, dtype=np.intp)
+        ok = (self.mode[idx] != _LOCKED) & ~self._estop[idx]
+        j = idx[ok]
+        if not self._wd_armed[j].all():
+            self._wd_armed[j] = True
+            self._next_event = -math.inf
+        self._wd_last[j] = np.asarray(t, float)[ok]
 
     def reboot(self, i: int) -> None:
         """Power cycle: LANDED at the current xy on the ground, every latch and timer cleared."""

@@ -10,7 +10,6 @@ firmware rules (level-out, motor cut, lock) apply inside it.
 from __future__ import annotations
 
 import heapq
-import itertools
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -18,6 +17,7 @@ import numpy as np
 
 from cfflock.clock import Clock
 from cfflock.radio.base import Estimate, EstimateBatch, LinkInfo, LinkState
+from cfflock.sim.batches import KEEPALIVE, OTHER, POSITION, Commands, Packets
 from cfflock.sim.fleet import SimFleet
 from cfflock.sim.llc import LLC_MODELS, LLCModel
 from cfflock.sim.noise import LpsNoise
@@ -63,13 +63,16 @@ class MockRadio:
         self.fleet = build_fleet(mission, np.random.default_rng(fleet_ss), llc)
         self.n = mission.n
         self._rng = np.random.default_rng(link_ss)
+        self._buf = np.empty(0)  # the link rng's doubles, drawn ahead (see `_doubles`)
+        self._bufpos = 0
         lat = mission.spec.sim.latency
         self._obs_lat, self._sp_lat, self._jitter = lat.observation_s, lat.setpoint_s, lat.jitter_s
         self._loss = mission.spec.sim.loss
         self._log_period = 1.0 / mission.spec.radio.log_rate_hz
-        self._events: list[tuple[float, int, Callable[[], None]]] = []
-        self._seq = itertools.count()
-        self._inbox: list[tuple[float, int, Estimate]] = []
+        self._events: list[tuple[float, int, Callable[[], None] | Commands]] = []
+        self._seq = 0  # heap order among entries of equal time (cfflock.sim.batches)
+        self._open: Commands | None = None  # the entry this tick's commands join
+        self._inbox: list[tuple[float, int, Estimate | EstimateBatch | Packets]] = []
         self._last_cmd_t = np.full(self.n, -np.inf)
         self._last_obs_t = np.full(self.n, -np.inf)
         self._links = [LinkInfo(LinkState.CLOSED)] * self.n
@@ -81,17 +84,49 @@ class MockRadio:
         self.sent = {"position": 0, "hl": 0, "keepalive": 0, "lost": 0}
 
     # ------------------------------------------------------------------ simulation plumbing
+    def _doubles(self, k: int) -> np.ndarray:
+        """The link rng's next k uniform doubles. Every link draw (loss: `random()`, jitter: `uniform(0, j)`,
+        which is 0 + j·random()) takes doubles from this one stream in the order the calls were made, so
+        drawing them ahead in blocks gives the draws one call at a time would, at a fraction of the cost."""
+        if self._bufpos + k > len(self._buf):
+            self._buf = np.concatenate([self._buf[self._bufpos:], self._rng.random(max(4096, k))])
+            self._bufpos = 0
+        out = self._buf[self._bufpos:self._bufpos + k]
+        self._bufpos += k
+        return out
+
+    def _double(self) -> float:
+        if self._bufpos >= len(self._buf):
+            self._buf, self._bufpos = self._rng.random(4096), 0
+        v = float(self._buf[self._bufpos])
+        self._bufpos += 1
+        return v
+
+    def _next_seq(self, m: int = 1) -> int:
+        """The first of `m` consecutive sequence numbers."""
+        s = self._seq
+        self._seq += m
+        return s
+
     def _advance(self) -> None:
         now = self.clock.now()
+        events = self._events
         while True:
-            t_ev = self._events[0][0] if self._events else np.inf
+            t_ev = events[0][0] if events else np.inf
             t_next = min(t_ev, self._next_log)
             if t_next > now:
                 break
             self.fleet.advance_to(t_next)
             if t_ev <= self._next_log:
-                _, _, fn = heapq.heappop(self._events)
-                fn()
+                _, _, fn = heapq.heappop(events)
+                if isinstance(fn, Commands):
+                    if fn is self._open:
+                        self._open = None
+                    key = fn.run(self.fleet, min(now, self._next_log), (events[0][0], events[0][1]) if events else None)
+                    if key is not None:
+                        heapq.heappush(events, (key[0], key[1], fn))
+                else:
+                    fn()
             else:
                 self._sample_logs(self._next_log)
                 self._next_log += self._log_period
@@ -110,7 +145,7 @@ class MockRadio:
                 if self._last_obs_t.max() <= t_recv:
                     self._last_obs_t[:] = t_recv
                     b = EstimateBatch(np.arange(n), np.full(n, t_recv), np.full(n, t), est, vb, sp)
-                    heapq.heappush(self._inbox, (t_recv, next(self._seq), b))
+                    heapq.heappush(self._inbox, (t_recv, self._next_seq(), b))
                     return
             else:
                 idx = np.flatnonzero(up)
@@ -118,11 +153,23 @@ class MockRadio:
                     self._last_obs_t[idx] = t_recv
                     m = len(idx)
                     b = EstimateBatch(idx, np.full(m, t_recv), np.full(m, t), est[idx], vb[idx], sp[idx])
-                    heapq.heappush(self._inbox, (t_recv, next(self._seq), b))
+                    heapq.heappush(self._inbox, (t_recv, self._next_seq(), b))
                     return
-        lost = (self._rng.random(n) < self._loss).tolist() if self._loss else None
-        delay = self._obs_lat + self._rng.uniform(0.0, self._jitter, n) if self._jitter else np.full(n, self._obs_lat)
+        lost = (self._doubles(n) < self._loss).tolist() if self._loss else None
+        delay = self._obs_lat + (0.0 + self._jitter * self._doubles(n)) if self._jitter else np.full(n, self._obs_lat)
         t_recv_all = np.maximum(t + delay, self._last_obs_t)  # a link delivers in order
+        if self.faults is None:  # each packet with its own arrival time, all in one entry
+            keep = self._up_mask() & ~np.array(lost, bool) if lost is not None else self._up_mask().copy()
+            if lost is not None:
+                self.sent["lost"] += int((self._up_mask() & np.array(lost, bool)).sum())
+            idx = np.flatnonzero(keep)
+            if len(idx):
+                self._last_obs_t[idx] = t_recv_all[idx]
+                m = len(idx)
+                seq = self._next_seq(m) + np.arange(m)
+                p = Packets(EstimateBatch(idx, t_recv_all[idx], np.full(m, t), est[idx], vb[idx], sp[idx]), seq)
+                heapq.heappush(self._inbox, (*p.key(), p))
+            return
         up = LinkState.UP
         vbat, sup = vb.tolist(), sp.tolist()
         for i in range(n):
@@ -141,7 +188,7 @@ class MockRadio:
                 continue
             self._last_obs_t[i] = t_recv
             e = Estimate(i, float(t_recv), t, pos, 0.0, vbat[i], sup[i])
-            heapq.heappush(self._inbox, (t_recv, next(self._seq), e))
+            heapq.heappush(self._inbox, (t_recv, self._next_seq(), e))
 
     def _up_mask(self) -> np.ndarray:
         key = tuple(self._links)
@@ -151,7 +198,10 @@ class MockRadio:
             self._all_up = bool(self._up.all())
         return self._up
 
-    def _schedule(self, i: int, fn: Callable[[], None], lossy: bool = False) -> None:
+    def _schedule(self, i: int, fn: Callable[[], None] | None, lossy: bool = False, kind: int = OTHER,
+                  xyz: np.ndarray | None = None) -> None:
+        """Queue a command to drone i (its arrival: latency, jitter, a fault's spike, in send order per link);
+        `kind` POSITION (set-point `xyz`) or KEEPALIVE lets the batch apply it vectorised, else `fn` runs."""
         if self._links[i].state is not LinkState.UP:
             return
         now = self.clock.now()
@@ -160,13 +210,63 @@ class MockRadio:
             extra, drop = self.faults.on_command(i, now)
             if drop:
                 return
-        if lossy and self._rng.random() < self._loss:
+        if lossy and self._double() < self._loss:
             self.sent["lost"] += 1
             return
-        jitter = self._rng.uniform(0.0, self._jitter) if self._jitter else 0.0
+        jitter = 0.0 + self._jitter * self._double() if self._jitter else 0.0
         t = max(now + self._sp_lat + jitter + extra, self._last_cmd_t[i])  # commands arrive in send order
         self._last_cmd_t[i] = t
-        heapq.heappush(self._events, (t, next(self._seq), fn))
+        self._entry(now, t).add(t, self._next_seq(), kind, i, xyz, fn)
+
+    def _entry(self, now: float, t_min: float) -> Commands:
+        """The open heap entry for commands arriving no earlier than t_min (a new one if needed)."""
+        b = self._open
+        if b is not None and t_min >= b.t_lb:
+            return b
+        b = Commands(now + self._sp_lat)
+        if not t_min >= b.t_lb:  # (a negative fault delay) keyed by itself, never joined
+            b.t_lb = t_min
+        else:
+            self._open = b
+        heapq.heappush(self._events, (b.t_lb, self._seq, b))
+        return b
+
+    def _send_drawn(self, idx: np.ndarray, xyz: np.ndarray) -> None:
+        """`send_position` for distinct drones idx without faults, vectorised: the same draws in the same order
+        (per drone: loss, then jitter if not lost), the same arrival times and sequence numbers."""
+        self.sent["position"] += len(idx)
+        up = self._up_mask()[idx]
+        ids, sp = idx[up], xyz[up]
+        m = len(ids)
+        if not m:
+            return
+        if self._loss:  # whether drone k draws a jitter depends on its loss draw: walk the stream
+            if self._bufpos + 2 * m > len(self._buf):
+                self._buf = np.concatenate([self._buf[self._bufpos:], self._rng.random(max(4096, 2 * m))])
+                self._bufpos = 0
+            v = self._buf[self._bufpos:self._bufpos + 2 * m].tolist()
+            lost, u, c = np.zeros(m, bool), np.zeros(m), 0
+            for k in range(m):
+                lost[k] = v[c] < self._loss
+                c += 1
+                if not lost[k] and self._jitter:
+                    u[k] = 0.0 + self._jitter * v[c]
+                    c += 1
+            self._bufpos += c
+            self.sent["lost"] += int(lost.sum())
+            ids, sp, u = ids[~lost], sp[~lost], u[~lost]
+            if not len(ids):
+                return
+        elif self._jitter:
+            u = 0.0 + self._jitter * self._doubles(2 * m)[1::2]  # each drone: a loss draw (unused), a jitter
+        else:
+            self._doubles(m)
+            u = np.zeros(m)
+        now = self.clock.now()
+        t = np.maximum(((now + self._sp_lat) + u) + 0.0, self._last_cmd_t[ids])
+        self._last_cmd_t[ids] = t
+        seq = self._next_seq(len(ids))
+        self._entry(now, float(t.min())).add_many(t, seq, POSITION, ids, sp)
 
     # ------------------------------------------------------------------ Radio interface
     def open(self, deadline_s: float) -> dict[int, LinkInfo]:
@@ -181,9 +281,18 @@ class MockRadio:
         if self.faults is not None:
             self.faults.update_links(self, self.clock.now())
         now = self.clock.now()
-        out = []
-        while self._inbox and self._inbox[0][0] <= now:
-            out.append(heapq.heappop(self._inbox)[2])
+        out: list[Estimate | EstimateBatch] = []
+        inbox = self._inbox
+        while inbox and inbox[0][0] <= now:
+            item = heapq.heappop(inbox)[2]
+            if isinstance(item, Packets):
+                got = item.take(now, (inbox[0][0], inbox[0][1]) if inbox else None)
+                if len(got):
+                    out.append(got)
+                if not item.done():
+                    heapq.heappush(inbox, (*item.key(), item))
+            else:
+                out.append(item)
         return out
 
     def poll(self) -> list[Estimate]:
@@ -212,13 +321,15 @@ class MockRadio:
 
     def send_position(self, i: int, xyz: np.ndarray, yaw_deg: float = 0.0) -> None:
         self.sent["position"] += 1
-        p = np.array(xyz, float)
-        self._schedule(i, lambda: self.fleet.position_setpoint(i, p, yaw_deg), lossy=True)
+        self._schedule(i, None, lossy=True, kind=POSITION, xyz=np.array(xyz, float))  # yaw: the fleet ignores it
 
     def send_positions(self, idx: np.ndarray, xyz: np.ndarray) -> None:
         """With no jitter, loss or faults every set-point of a tick arrives together: one event, not n."""
         idx = np.asarray(idx, dtype=np.intp)
         if self._jitter or self._loss or self.faults is not None or not len(idx):
+            if self.faults is None and len(idx) and len(np.unique(idx)) == len(idx):
+                self._send_drawn(idx, np.asarray(xyz, float).reshape(-1, 3))
+                return
             for k, i in enumerate(idx):
                 self.send_position(int(i), xyz[k], 0.0)
             return
@@ -229,7 +340,7 @@ class MockRadio:
         self.sent["position"] += len(idx)
         t = max(self.clock.now() + self._sp_lat, float(self._last_cmd_t[idx].max()))
         self._last_cmd_t[idx] = t
-        heapq.heappush(self._events, (t, next(self._seq), lambda: self.fleet.position_setpoints(idx, sp)))
+        heapq.heappush(self._events, (t, self._next_seq(), lambda: self.fleet.position_setpoints(idx, sp)))
 
     def takeoff(self, i: int, height: float, duration_s: float) -> None:
         self.sent["hl"] += 1
@@ -252,7 +363,7 @@ class MockRadio:
 
     def keepalive(self, i: int) -> None:
         self.sent["keepalive"] += 1
-        self._schedule(i, lambda: self.fleet.estop_watchdog(i), lossy=True)
+        self._schedule(i, None, lossy=True, kind=KEEPALIVE)
 
     def link(self, i: int) -> LinkInfo:
         return self._links[i]
