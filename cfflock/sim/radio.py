@@ -167,8 +167,7 @@ class MockRadio:
                 self._last_obs_t[idx] = t_recv_all[idx]
                 m = len(idx)
                 seq = self._next_seq(m) + np.arange(m)
-                p = Packets(EstimateBatch(idx, t_recv_all[idx], np.full(m, t), est[idx], vb[idx], sp[idx]), seq)
-                heapq.heappush(self._inbox, (*p.key(), p))
+                self._push_packets(EstimateBatch(idx, t_recv_all[idx], np.full(m, t), est[idx], vb[idx], sp[idx]), seq)
             return
         up = LinkState.UP
         vbat, sup = vb.tolist(), sp.tolist()
@@ -189,6 +188,10 @@ class MockRadio:
             self._last_obs_t[i] = t_recv
             e = Estimate(i, float(t_recv), t, pos, 0.0, vbat[i], sup[i])
             heapq.heappush(self._inbox, (t_recv, self._next_seq(), e))
+
+    def _push_packets(self, b: EstimateBatch, seq: np.ndarray) -> None:
+        p = Packets(b, seq)
+        heapq.heappush(self._inbox, (*p.key(), p))
 
     def _up_mask(self) -> np.ndarray:
         key = tuple(self._links)
