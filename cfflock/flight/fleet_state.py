@@ -85,6 +85,8 @@ class FleetState(LandingQueue):
         self.land_duration = mission.spec.safety.land_duration_s  # the timeline's land event may set it
         self._members_key: tuple[DroneState, ...] = ()
         self._members = np.zeros(n, bool)
+        self._masks_key: tuple[DroneState, ...] | None = None  # LandingQueue._masks
+        self._masks_val: dict[str, np.ndarray] = {}
         self._spot = np.full((n, 2), np.nan)  # side-step targets of queued drones, kept while they stay free
         self._moved_t = np.full(n, -np.inf)  # when a queued drone's held set-point last moved in xy
         self._speed_ref_t = np.full(n, -np.inf)
@@ -156,9 +158,12 @@ class FleetState(LandingQueue):
             self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
             self.est_smooth[fresh] = self.est[fresh]
         st = self.state
-        if TAKEOFF not in st and LANDING not in st and LOST not in st and not (self.sup & SUP_LOCKED).any():
+        locked = (self.sup & SUP_LOCKED) != 0
+        if TAKEOFF not in st and LANDING not in st and LOST not in st and not locked.any():
             return  # nothing below can change (the usual flocking tick)
-        for i in range(self.n):
+        mk = self._masks()
+        # only these drones can change below (the others' branches are all false): in index order, as before
+        for i in np.flatnonzero(mk["moving"] | (mk["airborne"] & locked)).tolist():
             s = st[i]
             sup = int(self.sup[i])
             heard = self.est_t[i] > self.t_start

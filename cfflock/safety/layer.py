@@ -251,8 +251,13 @@ class SafetyLayer:
         period = 1.0 / self.cfg.keepalive_hz  # a fixed schedule: no drift from float steps or late ticks
         self._next_keepalive = max(self._next_keepalive + period, t + 0.5 * period)
         # landed drones too: once armed, the firmware watchdog would lock them on the ground 1 s after landing
-        return [i for i, st in enumerate(states)
-                if st in AIRBORNE_STATES or st == LANDED or (also is not None and also[i] and st == GROUND)]
+        _, _, air, _ = self._state_masks(states)
+        key = self._states_key
+        landed = np.fromiter((st == LANDED for st in key), bool, len(key)) if LANDED in key else False
+        due = air | landed
+        if also is not None and GROUND in key:
+            due = due | (np.asarray(also, bool) & np.fromiter((st == GROUND for st in key), bool, len(key)))
+        return np.flatnonzero(due).tolist()
 
     def obstacles_with_gaps(self, obstacles: np.ndarray, states: list[DroneState], est: np.ndarray) -> np.ndarray:
         gone = [i for i, st in enumerate(states) if st in (LANDING, LOST)]
