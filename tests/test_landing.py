@@ -300,3 +300,26 @@ def test_the_grid_spot_search_is_the_all_pairs_search(n):
         moved = np.isfinite(got).all(axis=1) & (np.abs(got - pos[:, :2]) > 0).any(axis=1)
         searched += int(moved.sum() + (~np.isfinite(got[waiting])).any(axis=1).sum())
     assert searched > 0  # side-steps were searched, not only own spots kept
+
+
+def test_a_queued_flock_drone_holds_where_it_is_not_at_its_last_set_point():
+    """Two drones 0.6 m apart whose last SPC set-points lie 0.1 m apart must not fly there when the flock
+    queues to land (missions/swarm.yaml, 300 drones: two such drones crossed at 0.062 m in ground truth)."""
+    from pathlib import Path
+
+    from cfflock.clock import SimClock
+    from cfflock.flight.session import RunOptions, wire
+    from cfflock.mission import load_mission
+    from cfflock.vocab import FLOCK
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "paper_obs3.yaml", drones=4)
+    run = wire(m, RunOptions(log_dir=None, clock=SimClock()))
+    f = run.loop.fleet
+    f.state[:] = [FLOCK] * 4
+    f.est_smooth[:] = [[0.0, 0.0, 2.0], [0.6, 0.0, 2.0], [3.0, 0.0, 2.0], [3.0, 3.0, 2.0]]
+    f.last_sent[:] = [[0.25, 0.0, 2.0], [0.35, 0.0, 2.0], [3.1, 0.0, 2.0], [3.0, 3.0, 2.1]]
+    f.queue_landing("timeline", "timeline")
+    assert all(s != FLOCK for s in f.state)
+    held = f.last_sent.copy()
+    np.testing.assert_array_equal(held[[0, 1]], [[0.0, 0.0, 2.0], [0.6, 0.0, 2.0]])
+    assert np.linalg.norm(held[0] - held[1]) == pytest.approx(0.6)
