@@ -1,15 +1,19 @@
 """The live dashboard: one frame (a plain dict) rendered with rich, shared by `fly` and `replay --watch`.
 
 A frame is {t, phase, mission, controller, drones: [/drone/state payloads], metrics, thresholds, target,
-events}. Building frames is the loop's (or the replayer's) job; this module only draws them.
+events}. Building frames is the loop's (or the replayer's) job; this module only draws them. A live frame of a
+large flock (`FrameSink`) carries only the drones it shows plus `counts` (drones per state) and `n_drones`:
+building 1000 payloads four times a second cost more than drawing them.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from rich.console import Group
 from rich.panel import Panel
 from rich.table import Table
@@ -41,9 +45,9 @@ def _metric(rule: MetricRule, value: float | None, thr: float) -> Text:
                 style="bold red" if bad else "green")
 
 
-def state_counts(drones: list[dict[str, Any]]) -> Text:
+def state_counts(drones: list[dict[str, Any]], counts: dict[str, int] | None = None) -> Text:
     """One line for a large flock: how many drones are in each state, in the vocabulary's order."""
-    counts = Counter(str(d.get("state")) for d in drones)
+    counts = Counter(str(d.get("state")) for d in drones) if counts is None else Counter(counts)
     return Text("  ").join(Text(f"{s.value} {counts[s.value]}", style=STATE_STYLE[s] if counts[s.value] else "dim")
                            for s in DroneState)
 
@@ -60,6 +64,19 @@ def worst_drones(drones: list[dict[str, Any]], k: int) -> list[dict[str, Any]]:
     """The k drones that most need the operator's eyes, in mission order (a 1000-row table helps nobody)."""
     order = {id(d): i for i, d in enumerate(drones)}
     return sorted(sorted(drones, key=_urgency)[:k], key=lambda d: order[id(d)])
+
+
+def worst_indices(states: Sequence[str], age: np.ndarray, vbat: np.ndarray, ids: Sequence[str], k: int) -> np.ndarray:
+    """`worst_drones` on arrays (ages and batteries NaN where unknown): the indices, ascending."""
+    known_age = np.isfinite(age)
+    urgent = np.fromiter((s in URGENT_STATES for s in states), bool, len(states))
+    flock = np.fromiter((s == DroneState.FLOCK for s in states), bool, len(states))
+    fresh = known_age & ~(age > STALE_S)
+    neg_age = np.where(known_age, -np.where(known_age, age, 0.0), 0.0)
+    vb = np.where(np.isfinite(vbat), vbat, 0.0)
+    name_rank = np.argsort(np.argsort(np.array(ids, dtype=object), kind="stable"), kind="stable")
+    order = np.lexsort((name_rank, flock, vb, neg_age, fresh, ~urgent))  # last key sorts first
+    return np.sort(order[:k])
 
 
 def render_frame(frame: dict[str, Any], max_rows: int = MAX_ROWS) -> Group:
@@ -79,9 +96,12 @@ def render_frame(frame: dict[str, Any], max_rows: int = MAX_ROWS) -> Group:
     )
     metrics = Text("  ").join([_metric(r, m.get(r.metric), thr.get(r.threshold, r.default)) for r in METRIC_RULES])
     drones = list(frame.get("drones", []))
+    counts = frame.get("counts")  # a live frame of a large flock: its drones are already the ones to show
+    n_all = int(frame.get("n_drones", len(drones)))
     shown = drones if len(drones) <= max_rows else worst_drones(drones, max_rows)
+    summary = shown is not drones or n_all > len(drones)
     table = Table(expand=False, box=None, header_style="bold", pad_edge=False,
-                  title=None if shown is drones else f"the {len(shown)} drones that most need a look, of {len(drones)}")
+                  title=f"the {len(shown)} drones that most need a look, of {n_all}" if summary else None)
     for col, just in (("drone", "left"), ("state", "left"), ("position", "right"), ("set-point", "right"),
                       ("speed", "right"), ("battery", "right"), ("age", "right"), ("link", "left")):
         table.add_column(col, justify=just)  # type: ignore[arg-type]
@@ -101,5 +121,5 @@ def render_frame(frame: dict[str, Any], max_rows: int = MAX_ROWS) -> Group:
         Text(f"{e['t']:7.2f} s  {e.get('drone') or 'flock'}: {e['kind']} → {e['action']}: {e['reason']}",
              style="yellow") for e in events[-5:]
     ) if events else Text("no safety events", style="dim")
-    parts = [head, metrics] + ([state_counts(drones)] if shown is not drones else [])
+    parts = [head, metrics] + ([state_counts(drones, counts)] if summary else [])
     return Group(Panel(Group(*parts), padding=(0, 1)), table, Panel(ev_text, title="events", padding=(0, 1)))

@@ -43,3 +43,43 @@ def test_worst_drones_orders_by_urgency() -> None:
     drones = [_drone(0), _drone(1, age=None), _drone(2, "lost"), _drone(3, vbat=3.0), _drone(4, "landing")]
     assert [d["drone"] for d in worst_drones(drones, 3)] == ["cf0001", "cf0002", "cf0003"]
     assert str(state_counts(drones)).startswith("ground 0")
+
+
+def test_worst_indices_are_worst_drones_on_arrays() -> None:
+    import numpy as np
+
+    from cfflock.dashboard import worst_indices
+
+    rng = np.random.default_rng(3)
+    states = ["ground", "takeoff", "hover", "flock", "queued", "landing", "landed", "lost", "estop"]
+    for _ in range(50):
+        n = int(rng.integers(1, 300))
+        st = [str(s) for s in rng.choice(states, n, p=[0.02, 0.02, 0.02, 0.8, 0.05, 0.04, 0.02, 0.02, 0.01])]
+        age = np.where(rng.random(n) < 0.1, np.nan, rng.choice([0.05, 0.2, 0.31, 0.31, 1.5], n))
+        vb = np.where(rng.random(n) < 0.05, np.nan, rng.choice([3.1, 3.5, 3.9, 3.9], n))
+        drones = [_drone(i, st[i], None if np.isnan(age[i]) else float(age[i]), None if np.isnan(vb[i]) else
+                         float(vb[i])) for i in range(n)]
+        k = int(rng.integers(1, 30))
+        want = [int(d["drone"][2:]) for d in worst_drones(drones, k)]
+        assert worst_indices(st, age, vb, [d["drone"] for d in drones], k).tolist() == want
+
+
+def test_the_live_frame_of_a_large_flock_carries_only_its_shown_drones() -> None:
+    from pathlib import Path
+
+    from cfflock.flight.observers import FrameSink
+    from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission import load_mission
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "swarm.yaml", drones=60, overrides={
+        "timeline": [{"t": 0.0, "action": "takeoff", "height": 2.0, "duration": 3.0},
+                     {"t": 4.0, "action": "land", "duration": 3.0}]})
+    frames: list[dict] = []
+    run_mission(m, RunOptions(log_dir=None, on_frame=frames.append))
+    big = [f for f in frames if f.get("n_drones") == 60]
+    assert big and all(len(f["drones"]) == MAX_ROWS and sum(f["counts"].values()) == 60 for f in big)
+    out = _text(big[-1])
+    assert "of 60" in out and len([ln for ln in out.splitlines() if ln.strip().startswith("cf")]) == MAX_ROWS
+    frames.clear()
+    run_mission(m, RunOptions(log_dir=None, observers=[FrameSink(frames.append, m, max_rows=100)]))
+    assert frames and all(len(f["drones"]) == 60 and "counts" not in f for f in frames)

@@ -7,6 +7,8 @@ watches a flight by passing one more observer (`RunOptions.observers`), never by
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -15,6 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from cfflock import metrics as flock_metrics
+from cfflock.dashboard import MAX_ROWS, worst_indices
 from cfflock.log import foxglove
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, LinkState
@@ -183,13 +186,17 @@ class RecorderSink(Observer):
 
 
 class FrameSink(Observer):
-    """Dashboard frames (cfflock.dashboard) to `on_frame`, one every `every_s` of mission time."""
+    """Dashboard frames (cfflock.dashboard) to `on_frame`, one every `every_s` of mission time. A flock larger
+    than the dashboard's table gets the payloads of the drones it shows only, chosen on arrays
+    (`dashboard.worst_indices`), with `counts` per state and `n_drones`."""
 
-    def __init__(self, on_frame: Callable[[dict[str, Any]], None], mission: Mission, every_s: float = 0.25) -> None:
+    def __init__(self, on_frame: Callable[[dict[str, Any]], None], mission: Mission, every_s: float = 0.25,
+                 max_rows: int | None = None) -> None:
         self.on_frame = on_frame
         self.m = mission
         self.ids = [d.id for d in mission.drones]
         self.every_s = every_s
+        self.max_rows = MAX_ROWS if max_rows is None else max_rows
         self._next = 0.0
         self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
 
@@ -197,8 +204,29 @@ class FrameSink(Observer):
         if r.t < self._next:
             return
         self._next = r.t + self.every_s
-        self.on_frame({
+        frame = {
             "t": r.t, "phase": r.phase, "mission": self.m.name, "controller": self.m.controller,
-            "drones": drone_payloads(r, self.ids), "metrics": r.metrics, "thresholds": dict(self._thresholds),
+            "metrics": r.metrics, "thresholds": dict(self._thresholds),
             "target": None if r.target is None else r.target.tolist(), "events": r.events[-6:],
-        })
+        }
+        n = len(self.ids)
+        if n <= self.max_rows:
+            frame["drones"] = drone_payloads(r, self.ids)
+        else:
+            states = [str(s) for s in r.states]
+            idx = worst_indices(states, r.t + r.t_start - r.est_t, r.vbat, self.ids, self.max_rows)
+            frame["drones"] = self._payloads(r, idx)
+            frame["counts"] = dict(collections.Counter(states))
+            frame["n_drones"] = n
+        self.on_frame(frame)
+
+    def _payloads(self, r: TickRecord, idx: np.ndarray) -> list[dict[str, Any]]:
+        """`drone_payloads` of drones `idx` only (the same fields and values)."""
+        sub = dataclasses.replace(
+            r, states=tuple(r.states[i] for i in idx), links=[r.links[i] for i in idx], est=r.est[idx],
+            est_t=r.est_t[idx], vbat=r.vbat[idx], speed=r.speed[idx], sent=r.sent[idx],
+            truth=None if r.truth is None else r.truth[idx])
+        out = drone_payloads(sub, [self.ids[i] for i in idx])
+        for p, i in zip(out, idx.tolist(), strict=True):
+            p["index"] = i
+        return out
