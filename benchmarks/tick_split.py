@@ -40,7 +40,7 @@ from cfflock.flight.session import RunOptions, wire  # noqa: E402
 from cfflock.mission import load_mission  # noqa: E402
 from cfflock.sim.radio import MockRadio  # noqa: E402
 
-RADIO_CALLS = ("poll_batch", "send_positions", "send_position", "truth", "keepalive", "link")
+RADIO_CALLS = ("poll_batch", "send_positions", "send_position", "truth", "keepalive", "keepalives", "link")
 
 
 class StepTimes(Observer):

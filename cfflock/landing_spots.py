@@ -62,6 +62,12 @@ def _any_taken_near(x, y, taken, thead, tnext, tlo, tcell, tnx, tny, clearance):
     return False
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _near(i, j, pos, airborne, every, desc, use_desc, layer):  # pragma: no cover - compiled
+    """Does drone j count for drone i's side-step: at its height (or lost: at any height), or descending?"""
+    return (airborne[j] and abs(pos[j, 2] - pos[i, 2]) < layer) or every[j] or (use_desc and desc[j])
+
+
 @njit(cache=True, nogil=True)
 def _free(cx, cy, i, pos, airborne, desc, use_desc, every, has_bounds, lo, hi, clearance, sep, layer, paths, npth,
           taken, thead, tnext, tlo, tcell, tnx, tny, dhead, dnext, dlo, dcell, dnx, dny):  # pragma: no cover
@@ -72,16 +78,30 @@ def _free(cx, cy, i, pos, airborne, desc, use_desc, every, has_bounds, lo, hi, c
         return False
     px, py = pos[i, 0], pos[i, 1]
     r = sep + SLACK  # a drone further than sep from the whole way there passes both tests below
-    x0, y0 = grid_cell(min(px, cx) - r, min(py, cy) - r, dlo, dcell, dnx, dny)
-    x1, y1 = grid_cell(max(px, cx) + r, max(py, cy) + r, dlo, dcell, dnx, dny)
+    # first the drones near the point itself (the usual reason a point is not free: a cheap, early no)
+    x0, y0 = grid_cell(cx - r, cy - r, dlo, dcell, dnx, dny)
+    x1, y1 = grid_cell(cx + r, cy + r, dlo, dcell, dnx, dny)
     for gy in range(y0, y1 + 1):
         for gx in range(x0, x1 + 1):
             j = dhead[gy * dnx + gx]
             while j >= 0:
+                if j != i and _near(i, j, pos, airborne, every, desc, use_desc, layer):
+                    dx, dy = cx - pos[j, 0], cy - pos[j, 1]
+                    if not (math.sqrt(dx * dx + dy * dy) >= sep):
+                        return False
+                j = dnext[j]
+    # then the way there: only the cells a drone within sep of the segment can be in
+    x0, y0 = grid_cell(min(px, cx) - r, min(py, cy) - r, dlo, dcell, dnx, dny)
+    x1, y1 = grid_cell(max(px, cx) + r, max(py, cy) + r, dlo, dcell, dnx, dny)
+    reach = r + dcell * 0.7072  # a cell's centre to its farthest point, rounded up
+    for gy in range(y0, y1 + 1):
+        for gx in range(x0, x1 + 1):
+            if _pt_seg(dlo[0] + (gx + 0.5) * dcell, dlo[1] + (gy + 0.5) * dcell, px, py, cx, cy) > reach:
+                continue
+            j = dhead[gy * dnx + gx]
+            while j >= 0:
                 if j != i:
-                    # at its height (or lost: at any height), or descending through it
-                    near = (airborne[j] and abs(pos[j, 2] - pos[i, 2]) < layer) or every[j] or (use_desc and desc[j])
-                    if near:
+                    if _near(i, j, pos, airborne, every, desc, use_desc, layer):
                         dx, dy = cx - pos[j, 0], cy - pos[j, 1]
                         if not (math.sqrt(dx * dx + dy * dy) >= sep):
                             return False

@@ -14,7 +14,7 @@ from cfflock.clock import SimClock
 from cfflock.flight.session import RunOptions, run_mission
 from cfflock.mission import load_mission
 from cfflock.radio.base import EstimateBatch
-from cfflock.sim.batches import Commands, Packets
+from cfflock.sim.batches import POSITION, Commands, Packets
 from cfflock.sim.faults import parse_fault_option
 from cfflock.sim.radio import MockRadio
 
@@ -36,9 +36,12 @@ class OneByOne(MockRadio):
         _SCHEDULE(self, i, fn, lossy, kind, xyz)
         self._open = None
 
-    def _send_drawn(self, idx: np.ndarray, xyz: np.ndarray) -> None:
+    def _send_drawn(self, idx: np.ndarray, xyz: np.ndarray | None, kind: int = POSITION) -> None:
         for k, i in enumerate(idx):
-            self.send_position(int(i), xyz[k], 0.0)
+            if kind == POSITION:
+                self.send_position(int(i), xyz[k], 0.0)
+            else:
+                self.keepalive(int(i))
 
     def _push_packets(self, b: EstimateBatch, seq: np.ndarray) -> None:
         for k in range(len(b)):

@@ -61,6 +61,7 @@ class FlightLoop:
         self.fleet = FleetState(mission, radio, self.safety, self.journal)
         self.controller = controller or mission_controller(mission)
         self.views = views or SharedViews()
+        self._keepalives = getattr(radio, "keepalives", None) or (lambda due: [radio.keepalive(i) for i in due])
         self.window = mission.metrics_window()
         self.metrics = MetricsWindow(mission)
         self.truth = FlightTruth(mission)
@@ -73,8 +74,7 @@ class FlightLoop:
         self.abort_reason: str | None = None  # the first request's, for the verdict
         self.land_event_run = False  # the timeline's land event came (else an end is early)
         self.observer_errors: list[str] = []
-        self._abort_source = "Ctrl-C"
-        self.t_start = 0.0
+        self._abort_source, self.t_start = "Ctrl-C", 0.0
         self._timeline: deque[Any] = deque()
         self._batch = _NO_ESTIMATES
         self._truth: np.ndarray | None = None
@@ -184,9 +184,9 @@ class FlightLoop:
         f.last_sent[idx] = sent
         self.radio.send_positions(idx, sent)
 
-    def _keepalive(self, t: float) -> None:
-        for i in self.safety.keepalives_due(t, self.fleet.state, self.fleet.flown):
-            self.radio.keepalive(i)
+    def _keepalive(self, t: float) -> None:  # the mock takes a whole fleet's keep-alives in one call
+        if due := self.safety.keepalives_due(t, self.fleet.state, self.fleet.flown):
+            self._keepalives(due)
 
     def _measure(self, t: float) -> None:
         self._truth = self.radio.truth()  # None on real hardware

@@ -234,12 +234,14 @@ class MockRadio:
         heapq.heappush(self._events, (b.t_lb, self._seq, b))
         return b
 
-    def _send_drawn(self, idx: np.ndarray, xyz: np.ndarray) -> None:
-        """`send_position` for distinct drones idx without faults, vectorised: the same draws in the same order
-        (per drone: loss, then jitter if not lost), the same arrival times and sequence numbers."""
-        self.sent["position"] += len(idx)
+    def _send_drawn(self, idx: np.ndarray, xyz: np.ndarray | None, kind: int = POSITION) -> None:
+        """`send_position` (or `keepalive`, `xyz` None) for distinct drones idx without faults, vectorised: the
+        same draws in the same order (per drone: loss, then jitter if not lost), the same arrival times and
+        sequence numbers."""
+        self.sent["position" if kind == POSITION else "keepalive"] += len(idx)
         up = self._up_mask()[idx]
-        ids, sp = idx[up], xyz[up]
+        ids = idx[up]
+        sp = None if xyz is None else xyz[up]
         m = len(ids)
         if not m:
             return
@@ -257,7 +259,8 @@ class MockRadio:
                     c += 1
             self._bufpos += c
             self.sent["lost"] += int(lost.sum())
-            ids, sp, u = ids[~lost], sp[~lost], u[~lost]
+            ids, u = ids[~lost], u[~lost]
+            sp = None if sp is None else sp[~lost]
             if not len(ids):
                 return
         elif self._jitter:
@@ -269,7 +272,7 @@ class MockRadio:
         t = np.maximum(((now + self._sp_lat) + u) + 0.0, self._last_cmd_t[ids])
         self._last_cmd_t[ids] = t
         seq = self._next_seq(len(ids))
-        self._entry(now, float(t.min())).add_many(t, seq, POSITION, ids, sp)
+        self._entry(now, float(t.min())).add_many(t, seq, kind, ids, sp)
 
     # ------------------------------------------------------------------ Radio interface
     def open(self, deadline_s: float) -> dict[int, LinkInfo]:
@@ -367,6 +370,16 @@ class MockRadio:
     def keepalive(self, i: int) -> None:
         self.sent["keepalive"] += 1
         self._schedule(i, None, lossy=True, kind=KEEPALIVE)
+
+    def keepalives(self, idx: list[int] | np.ndarray) -> None:
+        """`keepalive(i)` for every i of idx, in that order: one call for the fleet (FlightLoop uses it when the
+        radio has it). Distinct drones without faults are queued vectorised, with the same draws."""
+        idx = np.asarray(idx, dtype=np.intp)
+        if self.faults is None and len(idx) and len(np.unique(idx)) == len(idx):
+            self._send_drawn(idx, None, KEEPALIVE)
+            return
+        for i in idx.tolist():
+            self.keepalive(i)
 
     def link(self, i: int) -> LinkInfo:
         return self._links[i]
