@@ -9,6 +9,7 @@ name, the outcome or the log state. Cell text is never read as rich markup (a fi
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,8 @@ from cfflock.log.schema import REPORT_RULES, num
 from cfflock.log.summary import RunInfo
 
 MAX_LINES = 8  # damage lines shown in a summary before "... and N more"
+MAX_EVENTS = 50  # safety-event rows; a longer list gets a count per kind and action below the table
+MAX_DRONE_ROWS = 24  # drone rows; a larger flock shows its worst drones (--json lists all)
 
 
 def _f(v: Any, fmt: str = ".2f") -> str:
@@ -121,6 +124,24 @@ def _damage_lines(s: dict) -> list[str]:
     return lines
 
 
+def _worst_drones(stats: dict[str, dict], k: int) -> dict[str, dict]:
+    """At most k drones of `stats`, in their order: by turns the lowest battery, the lowest estimate rate and
+    the oldest estimate, so a 1000-drone table is the drones worth a look."""
+    if len(stats) <= k:
+        return stats
+    inf = float("inf")
+    keys = (lambda d: d.get("vbat_min") if d.get("vbat_min") is not None else inf,
+            lambda d: d.get("estimate_rate_hz") if d.get("estimate_rate_hz") is not None else inf,
+            lambda d: -(d.get("age_max_s") or 0.0))
+    ranked = [sorted(stats, key=lambda did, f=f: f(stats[did])) for f in keys]
+    chosen: set[str] = set()
+    for r in range(len(stats)):
+        for order in ranked:
+            if len(chosen) < k:
+                chosen.add(order[r])
+    return {did: d for did, d in stats.items() if did in chosen}
+
+
 def render_summary(s: dict):
     """rich renderable for one run summary (``cfflock replay FILE``)."""
     from rich.console import Group
@@ -151,10 +172,15 @@ def render_summary(s: dict):
         ph.add_row(_f(p.get("t")), Text(str(p.get("phase"))), _f(p.get("duration_s")),
                    Text(str(p.get("detail") or "")))
     parts.append(ph)
-    ev = _table(f"safety events ({len(s.get('events', []))})", "t [s]", "drone", "kind", "action", "reason")
-    for e in s.get("events", [])[:50]:
+    events = s.get("events", [])
+    ev = _table(f"safety events ({len(events)}" + (f", the first {MAX_EVENTS}" if len(events) > MAX_EVENTS else "")
+                + ")", "t [s]", "drone", "kind", "action", "reason")
+    for e in events[:MAX_EVENTS]:
         ev.add_row(_f(num(e.get("t"))), *(Text(str(v)) for v in (e.get("drone") or "–", e.get("kind"),
                                                                    e.get("action"), e.get("reason"))))
+    if len(events) > MAX_EVENTS:
+        counts = Counter(f"{e.get('kind')} {e.get('action')}" for e in events)
+        ev.caption = "all: " + ", ".join(f"{k} {v}" for k, v in counts.most_common())
     parts.append(ev)
     mt = _table("metrics (evaluation window)", "metric", "min", "max", "threshold", "violations")
     for k, m in s.get("metrics", {}).items():
@@ -164,8 +190,12 @@ def render_summary(s: dict):
                    ("< " if m["violated_when"] == "below" else "> ") + _f(m["threshold"], ".3f"),
                    Text(iv, style="red") if iv else "none")
     parts.append(mt)
-    dt = _table("drones", "drone", "vbat min", "vbat mean", "est. rate [Hz]", "max age [s]")
-    for did, d in (s.get("drone_stats") or {}).items():
+    stats = s.get("drone_stats") or {}
+    shown = _worst_drones(stats, MAX_DRONE_ROWS)
+    dt = _table("drones" if len(shown) == len(stats) else f"drones: the {len(shown)} of {len(stats)} with the lowest "
+                "battery, the lowest estimate rate or the oldest estimate (--json lists all)",
+                "drone", "vbat min", "vbat mean", "est. rate [Hz]", "max age [s]")
+    for did, d in shown.items():
         dt.add_row(Text(did), _f(d.get("vbat_min")), _f(d.get("vbat_mean")), _f(d.get("estimate_rate_hz"), ".1f"),
                    _f(d.get("age_max_s"), ".3f"))
     parts.append(dt)
