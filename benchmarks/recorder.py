@@ -1,20 +1,25 @@
-"""Recorder figures: CPU at 9 drones / 50 Hz, `log()` latency on a fast, stuck and full disk, the data a
-SIGKILL loses, and `summarize` time for a 10-minute log.
+"""Recorder figures, each against a baseline measured in the same run:
 
-    python benchmarks/recorder.py [--sections cpu,latency,kill,long] [--mission-s 60] [--long-s 600]
+    python benchmarks/recorder.py [--sections sim,scale,fly,kill,latency,long] [--reps 3]
 
-* cpu: time.process_time() (all threads, so the writer thread counts) for a synthetic run fed as fast as
-  possible with the real Recorder (all topics, scene + tf at 10 Hz), minus the same loop with a recorder that
-  does nothing and no scene building; divided by the mission time it is the fraction of one core the recorder
-  would use in real time.
-* latency: per-call wall time of `Recorder.log()` (perf_counter around each call) while the writer thread
-  writes to a real file, is stuck in a write that never returns (until released), or hits ENOSPC; a bare
-  method appending the same tuple to a deque, in the same timing loop, is the floor. The unit tests assert only the
-  behaviour (drops counted, queue bounded, log() returns while the disk is stuck); these are the figures,
-  set against the 50 ms tick of a 20 Hz loop.
-* kill: a subprocess logs /metrics at ~500 Hz with wall-clock mission time and is SIGKILLed at a random
-  moment; the loss is the kill time minus the last recovered message time, set against flush_interval_s.
-* long: `summarize` of a finished 10-minute log and of the same file without footer (linear scan).
+* sim: the whole `cfflock sim missions/paper_obs3.yaml --json` command (a subprocess, the log closed and
+  renamed included) recorded and with `--no-log`, side by side (alternating, median of --reps), at 9 and
+  30 drones; the ratio of the command's wall time and of the loop's `wall_time_s`. Goals: <= 1.3x at 9,
+  <= 1.5x at 30. `--sim-drones 9,30,100` adds sizes (100: missions/swarm.yaml, 20 Hz).
+* scale: the recorder's own cost per tick at 9, 30, 100 and 1000 drones (`--scale-drones`): the real
+  RecorderSink and Recorder (every topic, the scene at 10 Hz) fed 20 Hz ticks of synthetic fleet arrays as
+  fast as possible, CPU of all threads (time.process_time, the writer thread included, close included) minus the
+  same loop without a recorder, per tick, per drone, and as a share of the 50 ms tick of a 20 Hz loop (what a
+  flock at >= 1x real time can spend).
+* fly: a real-time `cfflock fly missions/hover9.yaml --mock --no-dashboard` (9 drones, 20 Hz), recorded and with
+  `--no-log`: the child's CPU time (user + sys) difference over the flight's wall time = the share of one core
+  the recorder costs in a real-time flight. Goal: <= 2 %.
+* kill: the data a SIGKILL loses. (a) a real `fly --mock` flight killed at a random moment: the newest record's
+  log time in the .part against the wall clock at the kill; (b) a bare Recorder child logging /metrics at 500
+  Hz. Goal: <= 0.5 s.
+* latency: per-call wall time of `Recorder.log()` on a real file, a stuck disk and a full disk, against a bare
+  deque append in the same timing loop.
+* long: `summarize` of a finished 10-minute 9-drone log and of the same file without footer (linear scan).
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ import argparse
 import collections
 import errno
 import io
+import json
 import os
 import random
+import resource
 import shutil
 import signal
 import statistics
@@ -36,6 +43,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -44,48 +53,213 @@ from cfflock.log.reader import load  # noqa: E402
 from cfflock.log.summary import summarize  # noqa: E402
 from cfflock.log.writer import Recorder  # noqa: E402
 
-TICK_20HZ = 0.05  # s: the budget a log() call must stay far below (the old test's bound)
+TICK_20HZ = 0.05  # s
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
 
 
-class NullRecorder:
-    """Same interface, records nothing: the baseline loop."""
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "cfflock.cli", *args]
 
-    def __init__(self, mission_name: str) -> None:
-        self.mission_name = mission_name
-        self.start_unix_ns = time.time_ns()
 
-    def log(self, topic, t, payload) -> None:
+# --------------------------------------------------------------------------------------------- sim
+
+
+def _sim_once(mission: str, drones: int | None, log_dir: Path | None) -> tuple[float, float]:
+    """(whole command wall s, loop wall_time_s) of one `cfflock sim`."""
+    args = [mission, "--json"] + (["--drones", str(drones)] if drones else [])
+    args += ["--log-dir", str(log_dir)] if log_dir else ["--no-log"]
+    t0 = time.perf_counter()
+    p = subprocess.run(_cli("sim", *args), capture_output=True, text=True, env=ENV, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    if p.returncode not in (0, 1):
+        raise SystemExit(f"cfflock sim failed ({p.returncode}): {p.stderr[-500:]}")
+    out = json.loads(p.stdout)
+    if log_dir and not out.get("log_complete", False):
+        raise SystemExit(f"incomplete log: {out.get('log')}")
+    return wall, out["wall_time_s"]
+
+
+def sim_section(tmp: Path, sizes: list[int], reps: int) -> None:
+    goals = {9: 1.3, 30: 1.5}
+    print(f"whole `cfflock sim` command, recorded vs --no-log (alternating, median of {reps}):")
+    for n in sizes:
+        mission = "missions/swarm.yaml" if n not in (4, 9, 15, 30) else "missions/paper_obs3.yaml"
+        _sim_once(mission, n, None)  # warm the disk cache and numba's
+        rec, bare = [], []
+        for k in range(reps):
+            d = tmp / f"sim{n}_{k}"
+            rec.append(_sim_once(mission, n, d))
+            bare.append(_sim_once(mission, n, None))
+            shutil.rmtree(d, ignore_errors=True)
+        cw, cl = statistics.median(w for w, _ in rec), statistics.median(lp for _, lp in rec)
+        bw, bl = statistics.median(w for w, _ in bare), statistics.median(lp for _, lp in bare)
+        goal = f" (goal <= {goals[n]}x)" if n in goals else ""
+        print(f"  {n:4d} drones {Path(mission).name}: command {cw:6.2f} s vs {bw:6.2f} s = {cw / bw:.2f}x{goal}; "
+              f"loop {cl:6.2f} s vs {bl:6.2f} s = {cl / bl:.2f}x")
+
+
+# --------------------------------------------------------------------------------------------- scale
+
+
+class _Null:
+    """What RecorderSink writes to, doing nothing: the baseline of the scale section."""
+
+    start_unix_ns = 0
+
+    def log(self, topic, t, payload, data=None) -> None:
         pass
 
-    def close(self, summary=None):
-        return None
+    def start(self, start_unix_ns=None) -> None:
+        pass
 
 
-def cpu_of(fn) -> tuple[float, float]:
-    c0, w0 = time.process_time(), time.perf_counter()
-    fn()
-    return time.process_time() - c0, time.perf_counter() - w0
+def _ticks(n: int, ticks: int):
+    """TickRecords of a flock of n drones at 20 Hz, the arrays moving a little each tick."""
+    from cfflock.flight.observers import TickRecord
+    from cfflock.radio.base import EstimateBatch, LinkState
+    from cfflock.vocab import FLOCK, Phase
+
+    rng = np.random.default_rng(n)
+    pos = rng.uniform(-10, 10, (n, 3)) + [0, 0, 12]
+    states, links, members = tuple([FLOCK] * n), [LinkState.UP] * n, np.ones(n, bool)
+    idx = np.arange(n)
+    metrics = {"t": 0.0, "dist_min": 0.5, "comp_max": 2.0, "clear_obj": 1.0, "in_window": True, "n_members": n}
+    for k in range(ticks):
+        t = k * TICK_20HZ
+        pos = pos + rng.normal(0, 0.01, (n, 3))
+        est = pos + 0.001
+        batch = EstimateBatch(idx, np.full(n, t), np.full(n, t - 0.004), est, np.full(n, 3.9), np.full(n, 3))
+        yield TickRecord(tick=k + 1, t=t, t_start=0.0, lag=1e-4, duration=1e-3, missed=0, late=0, phase=Phase.FLOCK,
+                         target=np.zeros(3), states=states, links=links, members=members, est=est,
+                         est_t=np.full(n, t - 0.01), vbat=np.full(n, 3.9), speed=np.full(n, 0.3), raw=pos + 0.1,
+                         sent=pos + 0.1, truth=pos, metrics=metrics, estimates=batch, events=[], step_s=None)
 
 
-def cpu_section(tmp: Path, T: float) -> None:
-    base = min(cpu_of(lambda: synthetic_run(NullRecorder("bench"), T, 9, 50.0, scene_hz=0))[0] for _ in range(2))
-    recs = []
+def _feed(mission, n: int, ticks: int, out) -> float:
+    from cfflock.flight.observers import RecorderSink
 
-    def with_rec():
-        rec = Recorder(tmp, "bench", queue_max=10**7)
-        info = synthetic_run(rec, T, 9, 50.0, scene_hz=10.0)
-        recs.append((rec, info))
+    sink = RecorderSink(out, mission)
+    sink.log_mission("sim")
+    sink.on_start(0.0)
+    recs = list(_ticks(n, ticks))  # built before the clock starts: only the recorder is timed
+    c0 = time.process_time()
+    for r in recs:
+        sink.on_tick(r)
+    if isinstance(out, Recorder):
+        out.close({"outcome": "completed"})
+        assert out.complete, out.dropped
+    return time.process_time() - c0
 
-    cpu, wall = cpu_of(with_rec)
-    rec, info = recs[-1]
-    n = sum(info["counts"].values())
-    size = info["path"].stat().st_size
-    assert rec.complete, rec.dropped
-    frac = (cpu - base) / T
-    print(f"recorder: {T:g} s mission, 9 drones, 50 Hz, scene+tf 10 Hz: {n} messages ({n / T:.0f} msg/s), "
-          f"{size / 1e6:.2f} MB ({size / n:.1f} B/msg, {size / T / 1e3:.0f} kB/s)")
-    print(f"  CPU with recorder {cpu:.2f} s (wall {wall:.2f} s), without {base:.2f} s -> recorder "
-          f"{cpu - base:.2f} s = {100 * frac:.1f} % of one core in real time")
+
+def scale_section(tmp: Path, sizes: list[int], seconds: float) -> None:
+    from cfflock.mission import load_mission
+
+    print(f"recorder cost per tick (20 Hz ticks, {seconds:g} s of mission, scene 10 Hz, close included):")
+    for n in sizes:
+        m = load_mission(ROOT / "missions" / "swarm.yaml", drones=n)
+        ticks = int(seconds / TICK_20HZ)
+        base = min(_feed(m, n, ticks, _Null()) for _ in range(2))
+        rec = Recorder(tmp, f"scale{n}", queue_max=10**7)
+        cpu = _feed(m, n, ticks, rec) - base
+        size = rec.path.stat().st_size
+        per = cpu / ticks
+        print(f"  {n:5d} drones: {1e6 * per:8.1f} µs/tick ({1e9 * per / n:6.0f} ns/drone), "
+              f"{100 * per / TICK_20HZ:5.2f} % of a 20 Hz tick = {100 * per * 20:5.2f} % of a core in real time; "
+              f"log {size / 1e6 / seconds:.2f} MB/s")
+
+
+# --------------------------------------------------------------------------------------------- fly
+
+
+def _fly_cpu(log_dir: Path | None) -> tuple[float, float]:
+    """(child CPU s, wall s) of one real-time `cfflock fly missions/hover9.yaml --mock`."""
+    args = ["missions/hover9.yaml", "--mock", "--no-dashboard"]
+    args += ["--log-dir", str(log_dir)] if log_dir else ["--no-log"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run(_cli("fly", *args), capture_output=True, text=True, env=ENV, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if p.returncode not in (0, 1):
+        raise SystemExit(f"cfflock fly failed ({p.returncode}): {p.stderr[-500:]}")
+    return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime), wall
+
+
+def fly_section(tmp: Path, reps: int) -> None:
+    rec, bare = [], []
+    for k in range(reps):
+        rec.append(_fly_cpu(tmp / f"fly{k}"))
+        bare.append(_fly_cpu(None))
+    cr, wr = statistics.median(c for c, _ in rec), statistics.median(w for _, w in rec)
+    cb, wb = statistics.median(c for c, _ in bare), statistics.median(w for _, w in bare)
+    print(f"real-time `fly missions/hover9.yaml --mock` (9 drones, 20 Hz; median of {reps}): CPU {cr:.2f} s in "
+          f"{wr:.1f} s recorded, {cb:.2f} s in {wb:.1f} s with --no-log -> recorder {cr - cb:+.2f} s = "
+          f"{100 * (cr - cb) / wr:.2f} % of one core (goal <= 2 %); the flight itself {100 * cb / wb:.1f} %")
+
+
+# --------------------------------------------------------------------------------------------- kill
+
+KILL_CHILD = textwrap.dedent("""
+    import sys, time
+    from cfflock.log.writer import Recorder
+    rec = Recorder(sys.argv[1], "killme")
+    t0 = time.monotonic()
+    print(t0, rec.path, flush=True)
+    while True:
+        t = time.monotonic() - t0
+        rec.log("/metrics", t, {"t": t, "dist_min": 0.5, "comp_max": 1.0, "clear_obj": 1.0,
+                                "in_window": True, "n_members": 9})
+        time.sleep(0.002)
+""")
+
+
+def _newest_ns(path: Path) -> int | None:
+    data = load(path, None)
+    times = [lt for lst in data.messages.values() for lt, _ in lst]
+    return max(times) if times else None
+
+
+def kill_section(tmp: Path, runs: int) -> None:
+    rng = random.Random(1)
+    losses = []
+    for k in range(runs):  # a real flight: the newest record against the wall clock at the kill
+        d = tmp / f"killfly{k}"
+        p = subprocess.Popen(_cli("fly", "missions/hover9.yaml", "--mock", "--log-dir", str(d)),
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV, cwd=ROOT)
+        try:
+            for line in p.stdout:  # not a terminal: one status line a second once the loop runs
+                if line.startswith("t="):
+                    break
+            time.sleep(rng.uniform(2.0, 6.0))
+            os.kill(p.pid, signal.SIGKILL)
+            t_kill = time.time_ns()
+            p.wait(10)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        (part,) = list(d.glob("*.mcap.part"))
+        newest = _newest_ns(part)
+        losses.append((t_kill - newest) / 1e9 if newest else float("inf"))
+    print(f"SIGKILL of a real `fly --mock` flight, {runs} kills: newest record {statistics.mean(losses):.3f} s "
+          f"(mean), {max(losses):.3f} s (max) older than the kill (goal <= 0.5 s; flush every 0.25 s)")
+    losses = []
+    for k in range(runs):
+        d = tmp / f"kill{k}"
+        p = subprocess.Popen([sys.executable, "-c", KILL_CHILD, str(d)], stdout=subprocess.PIPE, text=True,
+                             env=ENV, cwd=ROOT)
+        try:
+            t0_s, path_s = p.stdout.readline().split()
+            time.sleep(rng.uniform(1.5, 3.0))
+            t_kill = time.monotonic() - float(t0_s)
+            os.kill(p.pid, signal.SIGKILL)
+            p.wait(10)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        ts = [m["t"] for m in load(path_s, ("/metrics",)).payloads("/metrics")]
+        losses.append(t_kill - max(ts) if ts else t_kill)
+    print(f"SIGKILL of a bare Recorder at 500 msg/s, {runs} kills: mean {statistics.mean(losses):.3f} s, "
+          f"max {max(losses):.3f} s lost")
 
 
 # --------------------------------------------------------------------------------------------- latency
@@ -114,8 +288,7 @@ class FullDisk(io.BytesIO):
         return super().write(b)
 
 
-STATE = {"t": 0.0, "drone": "cf1", "index": 0, "pos": [0.0, 0.0, 1.0], "truth": None, "setpoint": None,
-         "speed": 0.0, "vbat": 4.0, "state": "flock", "link": "up", "age_s": 0.0, "member": True}
+METRICS = {"t": 0.0, "dist_min": 0.5, "comp_max": 1.0, "clear_obj": 1.0, "in_window": True, "n_members": 9}
 
 
 class BareQueue:
@@ -133,7 +306,7 @@ def _timed(call, n: int) -> list[float]:
     pc = time.perf_counter
     for k in range(n):
         t0 = pc()
-        call("/drone/state", k * 0.001, STATE)
+        call("/metrics", k * 0.001, METRICS)
         out.append(pc() - t0)
     return out
 
@@ -147,11 +320,9 @@ def latency_section(tmp: Path, n: int) -> None:
     print(f"log() latency, {n} calls each (queue_max 20000; a stuck or full disk makes it drop):")
     floor = _timed(BareQueue().log, n)
     rows = {"bare append": floor}
-
     rec = Recorder(tmp, "fast", flush_interval_s=0.05)
     rows["real file"] = _timed(rec.log, n)
     rec.close({})
-
     files: list[StuckFile] = []
     rec = Recorder(tmp, "stuck", flush_interval_s=0.05, opener=lambda p: files.append(StuckFile()) or files[-1])
     files[0].gate.clear()
@@ -161,11 +332,9 @@ def latency_section(tmp: Path, n: int) -> None:
     dropped = sum(rec.dropped.values())
     files[0].gate.set()
     rec.close({})
-
     rec = Recorder(tmp, "full", flush_interval_s=0.05, chunk_size=4096, opener=lambda p: FullDisk())
     rows["full disk"] = _timed(rec.log, n)
     rec.close({})
-
     again = _timed(BareQueue().log, n)  # the floor once more, warm: keep the lower of the two
     if statistics.quantiles(again, n=100)[98] < statistics.quantiles(floor, n=100)[98]:
         rows["bare append"] = floor = again
@@ -178,93 +347,64 @@ def latency_section(tmp: Path, n: int) -> None:
         print(f"  {name}: p99 = {p99 / fp99:.1f}x a bare append, worst = {100 * max(ts) / TICK_20HZ:.2f} % of a "
               f"20 Hz tick")
     print(f"  stuck disk: {dropped} of {n} dropped and counted while the writer was stuck")
-    print(f"  (the max of every row, the bare append's too, is the GIL switch interval "
-          f"({1e3 * sys.getswitchinterval():g} ms: the writer thread's JSON encoding) and the machine, not the disk)")
-
-
-# --------------------------------------------------------------------------------------------- kill
-
-KILL_CHILD = textwrap.dedent("""
-    import sys, time
-    from cfflock.log.writer import Recorder
-    rec = Recorder(sys.argv[1], "killme")
-    t0 = time.monotonic()
-    print(t0, rec.path, flush=True)
-    while True:
-        t = time.monotonic() - t0
-        rec.log("/metrics", t, {"t": t, "dist_min": 0.5, "comp_max": 1.0, "clear_obj": 1.0,
-                                "in_window": True, "n_members": 9})
-        time.sleep(0.002)
-""")
-
-
-def kill_section(tmp: Path, runs: int) -> None:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
-    rng = random.Random(1)
-    losses = []
-    for k in range(runs):
-        d = tmp / f"kill{k}"
-        p = subprocess.Popen([sys.executable, "-c", KILL_CHILD, str(d)], stdout=subprocess.PIPE, text=True,
-                             env=env, cwd=ROOT)
-        try:
-            t0_s, path_s = p.stdout.readline().split()
-            time.sleep(rng.uniform(1.5, 3.0))
-            t_kill = time.monotonic() - float(t0_s)
-            os.kill(p.pid, signal.SIGKILL)
-            p.wait(10)
-        finally:
-            if p.poll() is None:
-                p.kill()
-        ts = [m["t"] for m in load(path_s, ("/metrics",)).payloads("/metrics")]
-        losses.append(t_kill - max(ts) if ts else t_kill)
-    flush = 0.5
-    print(f"SIGKILL loss over {runs} kills (flush_interval_s {flush}): mean {statistics.mean(losses):.3f} s, "
-          f"max {max(losses):.3f} s = {max(losses) / flush:.2f}x the flush interval "
-          f"(docs/logging.md promises <= 1 s)")
 
 
 # --------------------------------------------------------------------------------------------- long
 
 
-def long_section(tmp: Path, L: float, keep: Path | None) -> None:
+def long_section(tmp: Path, seconds: float) -> None:
     rec = Recorder(tmp, "long", queue_max=10**8)
     t0 = time.perf_counter()
-    info = synthetic_run(rec, L, 9, 50.0, scene_hz=10.0)
+    info = synthetic_run(rec, seconds, 9, 50.0, scene_hz=10.0)
     gen = time.perf_counter() - t0
     p = info["path"]
     n = sum(info["counts"].values())
-    print(f"long log: {L:g} s, {n} messages, {p.stat().st_size / 1e6:.1f} MB (written in {gen:.1f} s)")
-    best = min(cpu_of(lambda: summarize(p))[1] for _ in range(3))
+    print(f"long log: {seconds:g} s, 9 drones at 50 Hz, {n} messages, {p.stat().st_size / 1e6:.1f} MB "
+          f"(written in {gen:.1f} s)")
+    best = min(_wall(lambda: summarize(p)) for _ in range(3))
     print(f"  summarize (finished file): {best:.2f} s")
     part = tmp / "cut.mcap.part"
     data = p.read_bytes()
     part.write_bytes(data[: int(len(data) * 0.999)])  # no footer/summary: linear-scan path
-    w = cpu_of(lambda: summarize(part))[1]
+    w = _wall(lambda: summarize(part))
     print(f"  summarize (unfinished copy, linear scan of all messages): {w:.2f} s = {w / best:.1f}x the finished file")
-    if keep:
-        shutil.copy(p, keep)
+
+
+def _wall(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sections", default="cpu,latency,kill,long")
-    ap.add_argument("--mission-s", type=float, default=60.0)
-    ap.add_argument("--long-s", type=float, default=600.0)
+    ap.add_argument("--sections", default="sim,scale,fly,kill,latency,long")
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--sim-drones", default="9,30")
+    ap.add_argument("--scale-drones", default="9,30,100,1000")
+    ap.add_argument("--scale-s", type=float, default=30.0, help="mission seconds fed per size")
     ap.add_argument("--calls", type=int, default=100_000, help="log() calls per latency case")
     ap.add_argument("--kills", type=int, default=5)
-    ap.add_argument("--keep", type=Path, default=None, help="copy the long log here")
+    ap.add_argument("--long-s", type=float, default=600.0)
     a = ap.parse_args()
-    sections = set(a.sections.split(","))
+    sections = a.sections.split(",")
     tmp = Path(tempfile.mkdtemp(prefix="cfflock-bench-"))
     try:
-        if "cpu" in sections:
-            cpu_section(tmp, a.mission_s)
-        if "latency" in sections:
-            latency_section(tmp, a.calls)
-        if "kill" in sections:
-            kill_section(tmp, a.kills)
-        if "long" in sections:
-            long_section(tmp, a.long_s, a.keep)
+        for s in sections:
+            if s == "sim":
+                sim_section(tmp, [int(x) for x in a.sim_drones.split(",")], a.reps)
+            elif s == "scale":
+                scale_section(tmp, [int(x) for x in a.scale_drones.split(",")], a.scale_s)
+            elif s == "fly":
+                fly_section(tmp, max(1, a.reps - 1))
+            elif s == "kill":
+                kill_section(tmp, a.kills)
+            elif s == "latency":
+                latency_section(tmp, a.calls)
+            elif s == "long":
+                long_section(tmp, a.long_s)
+            else:
+                raise SystemExit(f"unknown section {s!r}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

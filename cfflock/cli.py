@@ -147,9 +147,17 @@ def _run(args: argparse.Namespace, mode: str) -> int:
                              + (" ..." if len(ids) > 12 else ""))
     if not args.no_log:
         _check_log_dir(args.log_dir)
+    address = None
+    if args.live is not None:
+        from cfflock.log.live import parse_address
+
+        address = parse_address(args.live)
+        print(f"live view: ws://{address[0]}:{address[1]} (Foxglove: Open connection, Foxglove WebSocket; "
+              "layout docs/foxglove-layout.json)" + (", paced to real time" if mode == "sim" else ""),
+              file=sys.stderr, flush=True)
     live = None
     opts = RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
-                      handle_sigint=mode != "sim")
+                      handle_sigint=mode != "sim", live=address)
     if mode != "sim":
         from rich.console import Console
 
@@ -247,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--fault", action="append", metavar="SPEC",
                         help="inject a fault, e.g. link_drop@20:cf03:duration=2 (simulated drones only)")
         sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a mission key (dotted path)")
+        sp.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
+                        help="serve the run to Foxglove over WebSocket (default 127.0.0.1:8765; sim: paced to "
+                             "real time); docs/logging.md")
 
     f = sub.add_parser("fly", help="fly a mission in real time (real Crazyflies, or --mock)")
     common(f)

@@ -8,6 +8,7 @@ watches a flight by passing one more observer (`RunOptions.observers`), never by
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -16,6 +17,7 @@ import numpy as np
 
 from cfflock import metrics as flock_metrics
 from cfflock.log import foxglove
+from cfflock.log.fleet import estimates_payload, fleet_payload
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, LinkState
 from cfflock.vocab import FLOCK, METRIC_RULES, DroneState, Phase
@@ -127,59 +129,55 @@ def drone_payloads(rec: TickRecord, ids: list[str]) -> list[dict[str, Any]]:
     return out
 
 
-def _rows(a: np.ndarray) -> list[Any]:
-    ok = np.all(np.isfinite(a), axis=1)
-    return [r if k else None for r, k in zip(np.round(a, 4).tolist(), ok.tolist(), strict=True)]
-
-
 class RecorderSink(Observer):
-    """The per-tick MCAP payloads: every estimate each tick; drone states, truth, set-points, metrics and
-    timing every `record_every` ticks; the 3D scene at SCENE_HZ. `rec` is a `cfflock.log.writer.Recorder`."""
+    """The per-tick payloads of the log (format 2, `cfflock.log.fleet`): one columnar `/estimates` message of
+    the tick's packets every tick; `/fleet` (every drone), `/metrics` and `/loop/timing` every `record_every`
+    ticks; the 3D scene at SCENE_HZ. O(n) numpy per tick with a small constant and no per-drone Python dict
+    (the scene's few per drone aside). `out` is a `cfflock.log.writer.Recorder`, a `cfflock.log.live.LiveServer`
+    or a `Tee` of both: `log(topic, t, payload)`, `start(unix_ns)`, `start_unix_ns`."""
 
-    def __init__(self, rec: Any, mission: Mission, record_every: int = 1) -> None:
-        self.rec = rec
+    def __init__(self, out: Any, mission: Mission, record_every: int = 1) -> None:
+        self.out = out
         self.m = mission
         self.ids = [d.id for d in mission.drones]
         self.every = max(1, record_every)
         self._next_scene = -math.inf
+        self._scene = foxglove.Scene(self.ids, mission.obstacles, mission.fence_min, mission.fence_max,
+                                     z_top=float(mission.fence_max[2]))
+        self._tf = len(self.ids) <= foxglove.LABEL_MAX  # a frame per drone to follow; clutter for a big flock
 
     def log_mission(self, mode: str) -> None:
         """The `/mission` record, first in the file (before preflight, so a no-go run has it too)."""
-        self.rec.log("/mission", 0.0, {**self.m.summary_dict(), "yaml": self.m.text, "mode": mode})
+        self.out.log("/mission", 0.0, {**self.m.summary_dict(), "yaml": self.m.text, "mode": mode})
+
+    def on_start(self, t_start: float) -> None:
+        """Mission time 0 is now: log times are wall clock from here (the start of the run, after preflight)."""
+        self.out.start(time.time_ns())
 
     def on_tick(self, r: TickRecord) -> None:
-        rec, ids = self.rec, self.ids
+        out, t = self.out, r.t
         b = r.estimates
-        for k, i in enumerate(b.drone.tolist()):
-            tr = float(b.t_recv[k]) - r.t_start
-            rec.log("/estimate", tr, {
-                "t_recv": round(tr, 4), "drone": ids[i], "index": i,
-                "t_drone": round(float(b.t_drone[k]), 4), "pos": [round(float(v), 4) for v in b.pos[k]],
-                "vbat": round(float(b.vbat[k]), 3), "supervisor": int(b.supervisor[k])})
+        if len(b):
+            out.log("/estimates", t, estimates_payload(t, b.drone, b.t_recv - r.t_start, b.t_drone, b.pos, b.vbat,
+                                                       b.supervisor))
         if r.tick % self.every:
             return
-        t = r.t
-        for p in drone_payloads(r, ids):
-            rec.log("/drone/state", t, p)
-        if r.truth is not None:
-            rec.log("/truth", t, {"t": round(t, 4), "pos": np.round(r.truth, 4).tolist()})
-        rec.log("/setpoint/raw", t, {"t": round(t, 4), "setpoints": _rows(r.raw)})
-        rec.log("/setpoint/sent", t, {"t": round(t, 4), "setpoints": _rows(r.sent)})
+        out.log("/fleet", t, fleet_payload(t, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat,
+                                           r.t + r.t_start - r.est_t, r.states, r.links, r.members))
         m = dict(r.metrics)
         for rule in METRIC_RULES:
             m[rule.metric] = _finite(m[rule.metric])
-        rec.log("/metrics", t, m)
-        rec.log("/loop/timing", t, {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag,
+        out.log("/metrics", t, m)
+        out.log("/loop/timing", t, {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag,
                                     "missed_total": r.missed, "late_total": r.late})
         if t >= self._next_scene:  # the 3D scene at SCENE_HZ is plenty for viewing and keeps logs small
             self._next_scene = t + 1.0 / SCENE_HZ
-            t_ns = rec.start_unix_ns + round(t * 1e9)
+            t_ns = out.start_unix_ns + round(t * 1e9)
             shown = r.truth if r.truth is not None else r.est
-            mm = self.m
-            rec.log("/scene", t, foxglove.scene_update(
-                t_ns, shown, ids, mm.obstacles, mm.fence_min, mm.fence_max, r.target,
-                np.where(r.members[:, None], r.sent, np.nan), z_top=float(mm.fence_max[2])))
-            rec.log("/tf", t, foxglove.frame_transforms(t_ns, shown, ids))
+            out.log("/scene", t, self._scene.update(t_ns, shown, r.target,
+                                                    np.where(r.members[:, None], r.sent, np.nan)))
+            if self._tf:
+                out.log("/tf", t, foxglove.frame_transforms(t_ns, shown, self.ids))
 
 
 class FrameSink(Observer):

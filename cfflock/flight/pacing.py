@@ -1,4 +1,5 @@
-"""In simulated time the loop waits for the recorder, so a seeded run always writes the same complete log.
+"""Pacing a simulated flight: it waits for the recorder, so a seeded run always writes the same complete log
+(RecorderPacing), and, with a live viewer, for the wall clock (RealTimePacing).
 
 A simulated flight runs ~100× faster than real time; the recorder's writer thread (JSON, MCAP chunks) on a
 shared machine does not always keep up, its bounded queue overflows and records are dropped, and `cfflock
@@ -34,3 +35,22 @@ class RecorderPacing(Observer):
         while rec.queued > LOW * rec.queue_max and time.perf_counter() - t0 < MAX_WAIT_S:
             time.sleep(POLL_S)
         self.waited_s += time.perf_counter() - t0
+
+
+class RealTimePacing(Observer):
+    """`sim --live`: each tick waits until as much wall time as mission time has passed since the start, so a
+    live viewer sees the flight at real speed. Only the waiting changes: simulated time and every number of
+    the flight are those of a run without it (wired on a `SimClock` only)."""
+
+    def __init__(self) -> None:
+        self._wall0: float | None = None
+
+    def on_start(self, t_start: float) -> None:
+        self._wall0 = time.monotonic()
+
+    def on_tick(self, r: TickRecord) -> None:
+        if self._wall0 is None:
+            self._wall0 = time.monotonic() - r.t
+        ahead = r.t - (time.monotonic() - self._wall0)
+        if ahead > 0:
+            time.sleep(ahead)

@@ -41,6 +41,7 @@ class RunOptions:
     controller: Controller | None = None  # default: the mission's SPC/PFC batch call
     observers: list[Observer] = field(default_factory=list)  # after the run's own, in this order
     llc_model: LLCModel | None = None  # the simulated drones' LLC instead of the mission's `sim.llc` entry
+    live: tuple[str, int] | None = None  # (host, port): serve the run over the Foxglove WebSocket protocol
     time_steps: bool = False  # each step's wall time in TickRecord.step_s (benchmarks/tick_split.py)
 
 
@@ -66,6 +67,7 @@ class Run:
     clock: Clock
     injector: Any = None  # the FaultInjector, if the run has faults
     recorder: Any = None
+    live: Any = None  # the cfflock.log.live.LiveServer of --live
 
 
 def wire(mission: Mission, opts: RunOptions) -> Run:
@@ -86,24 +88,37 @@ def wire(mission: Mission, opts: RunOptions) -> Run:
     radio = opts.radio or make_radio(mission, opts.mode, clock, injector, opts.llc_model)
     views = PaperViews(mission, mission.seed) if (
         mission.spec.sim.noise.mode == "paper" and opts.mode != "real") else None
-    rec = None
+    rec = live = out = None
+    if opts.live is not None:  # first: a port that is taken must fail before a log file exists
+        from cfflock.log.live import LiveServer
+
+        live = out = LiveServer(*opts.live, name=f"cfflock {mission.name}")
     if opts.log_dir is not None:
         from cfflock.log.writer import Recorder
 
-        rec = Recorder(opts.log_dir, mission.name)
-        sink = RecorderSink(rec, mission, opts.record_every)
+        # log time is wall clock from the run's start, after preflight (RecorderSink.on_start)
+        rec = out = Recorder(opts.log_dir, mission.name, defer_start=True)
+    if rec is not None and live is not None:
+        from cfflock.log.live import Tee
+
+        out = Tee(rec, live)
+    if out is not None:
+        sink = RecorderSink(out, mission, opts.record_every)
         sink.log_mission(opts.mode)
         observers.append(sink)
-        if isinstance(clock, SimClock):
-            from cfflock.flight.pacing import RecorderPacing
+    if isinstance(clock, SimClock):
+        from cfflock.flight.pacing import RealTimePacing, RecorderPacing
 
+        if rec is not None:
             observers.append(RecorderPacing(rec))
+        if live is not None:  # sim --live: the viewer sees the flight at its own speed
+            observers.append(RealTimePacing())
     if opts.on_frame is not None:
         observers.append(FrameSink(opts.on_frame, mission))
     loop = FlightLoop(mission, radio, clock, controller=controller, views=views,
-                      observers=[*observers, *opts.observers], log=None if rec is None else rec.log,
+                      observers=[*observers, *opts.observers], log=None if out is None else out.log,
                       extra_steps=steps, time_steps=opts.time_steps, on_preflight=opts.on_preflight)
-    return Run(loop, radio, clock, injector, rec)
+    return Run(loop, radio, clock, injector, rec, live)
 
 
 #: the signals that land the flock: Ctrl-C (a second one emergency-stops the airborne), and the ways a ground
@@ -154,3 +169,5 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
             if result is not None:
                 result.log_path = str(path)
                 result.log_complete = bool(rec.complete)
+        if run.live is not None:
+            run.live.close()

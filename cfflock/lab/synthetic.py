@@ -15,7 +15,8 @@ from typing import Protocol
 import numpy as np
 
 from cfflock import __version__
-from cfflock.log.foxglove import frame_transforms, log_message, scene_update
+from cfflock.log.fleet import estimates_payload, fleet_payload
+from cfflock.log.foxglove import Scene, frame_transforms, log_message
 from cfflock.log.schema import REPORT_THRESHOLDS
 from cfflock.vocab import FLOCK
 
@@ -47,7 +48,8 @@ def synthetic_run(rec: RecorderLike, duration_s: float = 4.0, n: int = 9, rate_h
     base = np.c_[0.8 * np.cos(ang), 0.8 * np.sin(ang), np.zeros(n)]
     rec.log("/mission", 0.0, {
         "name": rec.mission_name, "path": "missions/synthetic.yaml", "yaml": "name: synthetic\n",
-        "mode": "sim", "controller": "spc", "llc": "A", "seed": seed,
+        "mode": "sim", "controller": "spc", "controller_preset": "A", "controller_source": "builtin",
+        "controller_params": {"eps": 0.06}, "llc": "A", "seed": seed,
         "drones": [{"id": nm, "uri": f"radio://0/80/2M/E7E7E7E7{i:02X}"} for i, nm in enumerate(names)],
         "fence": {"min": fmin.tolist(), "max": fmax.tolist()}, "obstacles": obstacles.tolist(),
         "thresholds": thr, "rate_hz": rate_hz, "cfflock_version": __version__})
@@ -66,6 +68,9 @@ def synthetic_run(rec: RecorderLike, duration_s: float = 4.0, n: int = 9, rate_h
         rec.log(topic, t, p)
 
     counts["/mission"] = 1
+    scene = Scene(names, obstacles, fmin, fmax, z_top=float(fmax[2]))
+    idx = np.arange(n)
+    states, links, members = [FLOCK] * n, ["up"] * n, np.ones(n, bool)
     for k in range(ticks):
         t = k * dt
         if k in phase_at:
@@ -76,17 +81,13 @@ def synthetic_run(rec: RecorderLike, duration_s: float = 4.0, n: int = 9, rate_h
         truth = base * (1 + 0.1 * np.sin(0.5 * t)) + np.array([0.2 * np.sin(0.3 * t), 0.0, z])
         est = truth + rng.normal(0, 0.01, (n, 3))
         sp = truth + 0.05
-        for i, nm in enumerate(names):
-            log("/estimate", t, {"t_recv": t, "drone": nm, "index": i, "t_drone": t - 0.004,
-                                 "pos": est[i].tolist(), "vbat": 4.1 - 0.05 * t / T - 0.01 * i,
-                                 "supervisor": 3})
-            log("/drone/state", t, {
-                "t": t, "drone": nm, "index": i, "pos": est[i].tolist(), "truth": truth[i].tolist(),
-                "setpoint": sp[i].tolist(), "speed": 0.1, "vbat": 4.1 - 0.05 * t / duration_s - 0.01 * i,
-                "state": FLOCK.value, "link": "up", "age_s": 0.004 + 0.001 * i, "member": True})
-        log("/truth", t, {"t": t, "pos": truth.tolist()})
-        log("/setpoint/raw", t, {"t": t, "setpoints": sp.tolist()})
-        log("/setpoint/sent", t, {"t": t, "setpoints": [None] + sp[1:].tolist()})
+        vbat = 4.1 - 0.05 * t / T - 0.01 * idx
+        log("/estimates", t, estimates_payload(t, idx, np.full(n, t), np.full(n, t - 0.004), est, vbat,
+                                               np.full(n, 3)))
+        sent = sp.copy()
+        sent[0] = np.nan
+        log("/fleet", t, fleet_payload(t, est, truth, sent, sp, np.full(n, 0.1), vbat, 0.004 + 0.001 * idx, states,
+                                       links, members))
         in_win = 0.25 * duration_s <= t < 0.85 * duration_s
         dmin = 0.15 if viol["dist_min"][0] <= t < viol["dist_min"][1] else 0.35
         clr = 0.25 if viol["clear_obj"][0] <= t < viol["clear_obj"][1] else 0.6
@@ -104,8 +105,7 @@ def synthetic_run(rec: RecorderLike, duration_s: float = 4.0, n: int = 9, rate_h
                                      "reason": "clear_obj 0.25 < 0.28"})
         if scene_every and k % scene_every == 0:
             t_ns = rec.start_unix_ns + round(t * 1e9)
-            log("/scene", t, scene_update(t_ns, truth, names, obstacles, fmin, fmax, np.array([0, 0, 1.0]),
-                                          sp))
+            log("/scene", t, scene.update(t_ns, truth, np.array([0, 0, 1.0]), sp))
             log("/tf", t, frame_transforms(t_ns, truth, names))
     info = {"counts": counts, "ticks": ticks, "violations": viol, "names": names, "thresholds": thr}
     if close:

@@ -280,86 +280,95 @@ def _entity(ts: dict, eid: str, frame_id: str = "world", **prims) -> dict:
     return e
 
 
-def _quat_from_x(d: np.ndarray) -> dict:
-    """Rotation taking +x onto direction d (arrows point along +x)."""
-    n = float(np.linalg.norm(d))
-    if n < 1e-12:
-        return dict(_IDENTITY)
-    u = d / n
-    w = 1.0 + u[0]
-    if w < 1e-9:  # opposite to +x: half turn about z
-        return {"x": 0.0, "y": 0.0, "z": 1.0, "w": 0.0}
-    q = np.array([0.0, -u[2], u[1], w])
-    q /= np.linalg.norm(q)
-    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
+#: drone labels and per-drone /tf frames only up to this flock size: above it they are clutter in the 3D panel
+#: and most of the scene's bytes (docs/logging.md, "Big flocks")
+LABEL_MAX = 50
+_DRONE_SIZE = {"x": 0.1, "y": 0.1, "z": 0.1}
+_DRONE_COLOR = {"r": 0.1, "g": 0.5, "b": 1.0, "a": 1.0}
+_LABEL_COLOR = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
+_SETPOINT_COLOR = {"r": 1.0, "g": 0.6, "b": 0.0, "a": 1.0}
 
 
-def _finite(p) -> bool:
-    return p is not None and bool(np.all(np.isfinite(np.asarray(p, dtype=float))))
+def _rows(a) -> tuple[list, np.ndarray]:
+    """(n, 3) as Python rows and the mask of the all-finite ones."""
+    a = np.asarray(a, dtype=float).reshape(-1, 3)
+    ok = np.isfinite(a).all(axis=1)
+    return a.tolist(), ok
+
+
+class Scene:
+    """The ``/scene`` messages of one mission, one entity per kind whatever the flock size: ``drones`` (a sphere
+    per drone, plus a label each when ``labels``, default: up to LABEL_MAX drones), ``setpoints`` (one LINE_LIST
+    primitive: a segment from each drone to its set-point), ``obstacles`` (cylinders from z = 0 to z_top),
+    ``fence`` (wireframe + translucent box) and ``target``. The static entities are built once; per drone a
+    message costs a few small dicts and no numpy call. Drones or set-points that are not finite are left out."""
+
+    def __init__(self, names, obstacles, fence_min, fence_max, z_top: float = 4.0, labels: bool | None = None):
+        self.names = [str(n) for n in names]
+        self.labels = len(self.names) <= LABEL_MAX if labels is None else labels
+        obs = np.asarray(obstacles if obstacles is not None else np.zeros((0, 3)), dtype=float).reshape(-1, 3)
+        cyl = [{"pose": _pose_msg((o[0], o[1], z_top / 2.0)), "size": _v3((2 * o[2], 2 * o[2], z_top)),
+                "bottom_scale": 1.0, "top_scale": 1.0, "color": _rgba(0.8, 0.2, 0.2, 0.6)} for o in obs]
+        lo = np.asarray(fence_min, dtype=float)
+        hi = np.asarray(fence_max, dtype=float)
+        corners = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        edges = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
+        pts = [_v3(corners[k]) for e in edges for k in e]
+        self._static = [_entity(None, "obstacles", cylinders=cyl), _entity(
+            None, "fence",
+            lines=[{"type": 2, "pose": _pose_msg((0, 0, 0)), "thickness": 0.02, "scale_invariant": False,
+                    "points": pts, "color": _rgba(1.0, 1.0, 0.0, 0.8), "colors": [], "indices": []}],
+            cubes=[{"pose": _pose_msg((lo + hi) / 2.0), "size": _v3(hi - lo),
+                    "color": _rgba(1.0, 1.0, 0.0, 0.05)}])]
+
+    def update(self, t_ns: int, positions, target=None, setpoints=None) -> dict:
+        """One complete foxglove.SceneUpdate at ``t_ns`` (shares the static entities' primitives: encode it,
+        never mutate it)."""
+        ts = time_msg(t_ns)
+        pos, ok = _rows(positions)
+        spheres, texts, labels = [], [], self.labels
+        for p, good, name in zip(pos, ok.tolist(), self.names, strict=False):
+            if not good:
+                continue
+            spheres.append({"pose": {"position": {"x": p[0], "y": p[1], "z": p[2]}, "orientation": _IDENTITY},
+                            "size": _DRONE_SIZE, "color": _DRONE_COLOR})
+            if labels:
+                texts.append({"pose": {"position": {"x": p[0], "y": p[1], "z": p[2] + 0.12},
+                                       "orientation": _IDENTITY}, "billboard": True, "font_size": 14.0,
+                              "scale_invariant": True, "color": _LABEL_COLOR, "text": name})
+        seg: list[dict] = []
+        if setpoints is not None:
+            sp, sok = _rows(setpoints)
+            for p, q, good in zip(pos, sp, (ok & sok[:len(ok)]).tolist(), strict=False):
+                if good:
+                    seg.append({"x": p[0], "y": p[1], "z": p[2]})
+                    seg.append({"x": q[0], "y": q[1], "z": q[2]})
+        tgt = []
+        if target is not None and np.isfinite(np.asarray(target, dtype=float)).all():
+            tgt = [{"pose": _pose_msg(np.asarray(target, dtype=float)), "size": _v3((0.15, 0.15, 0.15)),
+                    "color": _rgba(0.1, 0.9, 0.2, 0.8)}]
+        return {"deletions": [], "entities": [
+            _entity(ts, "drones", spheres=spheres, texts=texts),
+            _entity(ts, "setpoints", lines=[
+                {"type": 2, "pose": _pose_msg((0, 0, 0)), "thickness": 0.015, "scale_invariant": False,
+                 "points": seg, "color": _SETPOINT_COLOR, "colors": [], "indices": []}] if seg else []),
+            *({**e, "timestamp": ts} for e in self._static),
+            _entity(ts, "target", spheres=tgt)]}
 
 
 def scene_update(t_ns: int, positions, names, obstacles, fence_min, fence_max, target=None,
-                 setpoints=None, z_top: float = 4.0) -> dict:
-    """One complete foxglove.SceneUpdate: drones (spheres + labels), set-point arrows, obstacle
-    cylinders (from z = 0 to z_top), the geofence (wireframe + translucent box) and the target."""
-    ts = time_msg(t_ns)
-    pos = np.asarray(positions, dtype=float).reshape(-1, 3)
-    ents: list[dict] = []
-    for i, name in enumerate(names):
-        p = pos[i]
-        if not _finite(p):
-            continue
-        ents.append(_entity(ts, f"drone/{name}",
-                            spheres=[{"pose": _pose_msg(p), "size": _v3((0.1, 0.1, 0.1)),
-                                      "color": _rgba(0.1, 0.5, 1.0, 1.0)}],
-                            texts=[{"pose": _pose_msg(p + np.array([0.0, 0.0, 0.12])), "billboard": True,
-                                    "font_size": 14.0, "scale_invariant": True,
-                                    "color": _rgba(1.0, 1.0, 1.0, 1.0), "text": str(name)}]))
-        if setpoints is not None:
-            sp = np.asarray(setpoints, dtype=float).reshape(-1, 3)[i]
-            if _finite(sp):
-                d = sp - p
-                length = float(np.linalg.norm(d))
-                head = min(0.05, 0.5 * length)
-                ents.append(_entity(ts, f"setpoint/{name}", arrows=[{
-                    "pose": _pose_msg(p, _quat_from_x(d)),
-                    "shaft_length": max(length - head, 0.0), "shaft_diameter": 0.01,
-                    "head_length": head, "head_diameter": 0.03,
-                    "color": _rgba(1.0, 0.6, 0.0, 1.0)}]))
-    obs = np.asarray(obstacles if obstacles is not None else np.zeros((0, 3)), dtype=float).reshape(-1, 3)
-    cyl = [{"pose": _pose_msg((o[0], o[1], z_top / 2.0)), "size": _v3((2 * o[2], 2 * o[2], z_top)),
-            "bottom_scale": 1.0, "top_scale": 1.0, "color": _rgba(0.8, 0.2, 0.2, 0.6)} for o in obs]
-    ents.append(_entity(ts, "obstacles", cylinders=cyl))
-    lo = np.asarray(fence_min, dtype=float)
-    hi = np.asarray(fence_max, dtype=float)
-    corners = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-    edges = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
-    pts = [_v3(corners[k]) for e in edges for k in e]
-    ents.append(_entity(
-        ts, "fence",
-        lines=[{"type": 2, "pose": _pose_msg((0, 0, 0)), "thickness": 0.02, "scale_invariant": False,
-                "points": pts, "color": _rgba(1.0, 1.0, 0.0, 0.8), "colors": [], "indices": []}],
-        cubes=[{"pose": _pose_msg((lo + hi) / 2.0), "size": _v3(hi - lo),
-                "color": _rgba(1.0, 1.0, 0.0, 0.05)}]))
-    tgt = []
-    if target is not None and _finite(target):
-        tgt = [{"pose": _pose_msg(np.asarray(target, dtype=float)), "size": _v3((0.15, 0.15, 0.15)),
-                "color": _rgba(0.1, 0.9, 0.2, 0.8)}]
-    ents.append(_entity(ts, "target", spheres=tgt))
-    return {"deletions": [], "entities": ents}
+                 setpoints=None, z_top: float = 4.0, labels: bool | None = None) -> dict:
+    """One complete foxglove.SceneUpdate (:class:`Scene` for a single message)."""
+    return Scene(names, obstacles, fence_min, fence_max, z_top, labels).update(t_ns, positions, target, setpoints)
 
 
 def frame_transforms(t_ns: int, positions, names) -> dict:
     """foxglove.FrameTransforms world -> <name> per drone (lets the 3D panel follow a drone)."""
     ts = time_msg(t_ns)
-    pos = np.asarray(positions, dtype=float).reshape(-1, 3)
-    out = []
-    for i, name in enumerate(names):
-        if not _finite(pos[i]):
-            continue
-        out.append({"timestamp": ts, "parent_frame_id": "world", "child_frame_id": str(name),
-                    "translation": _v3(pos[i]), "rotation": dict(_IDENTITY)})
-    return {"transforms": out}
+    pos, ok = _rows(positions)
+    return {"transforms": [{"timestamp": ts, "parent_frame_id": "world", "child_frame_id": str(name),
+                            "translation": {"x": p[0], "y": p[1], "z": p[2]}, "rotation": _IDENTITY}
+                           for p, good, name in zip(pos, ok.tolist(), names, strict=False) if good]}
 
 
 def log_message(t_ns: int, level: int | str, text: str, name: str) -> dict:
@@ -372,5 +381,5 @@ def log_message(t_ns: int, level: int | str, text: str, name: str) -> dict:
             "file": "", "line": 0}
 
 
-__all__ = ["FOXGLOVE_SCHEMAS", "SCENE_UPDATE_SCHEMA", "FRAME_TRANSFORMS_SCHEMA", "LOG_SCHEMA",
-           "scene_update", "frame_transforms", "log_message", "time_msg"]
+__all__ = ["FOXGLOVE_SCHEMAS", "SCENE_UPDATE_SCHEMA", "FRAME_TRANSFORMS_SCHEMA", "LOG_SCHEMA", "LABEL_MAX",
+           "Scene", "scene_update", "frame_transforms", "log_message", "time_msg"]

@@ -1,8 +1,9 @@
 """Dashboard frames from a log, one per logged tick: what ``cfflock replay FILE --watch`` plays back.
 
 A frame is the dashboard's input, ``{t, phase, mission, drones, metrics, thresholds, events}``, rebuilt from
-``/drone/state``, ``/metrics``, ``/phase`` and ``/safety/event`` in log-time order. Damage mid-file ends the
-playback there instead of raising: a crashed run is worth watching up to the crash.
+``/fleet`` (format 2; ``/drone/state`` of 1.x), ``/metrics``, ``/phase`` and ``/safety/event`` in log-time
+order. Damage mid-file ends the playback there instead of raising: a crashed run is worth watching up to the
+crash.
 """
 
 from __future__ import annotations
@@ -10,12 +11,12 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+from cfflock.log.fleet import drone_rows
 from cfflock.log.reader import LogData, guard, load, stream
 from cfflock.log.schema import REPORT_THRESHOLDS
 from cfflock.vocab import Phase
 
-FRAME_TOPICS = ("/mission", "/phase", "/drone/state", "/metrics", "/safety/event")
-
+FRAME_TOPICS = ("/mission", "/phase", "/fleet", "/drone/state", "/metrics", "/safety/event")
 
 
 @guard
@@ -49,7 +50,11 @@ def _frames(path: Path, head: LogData) -> Iterator[dict]:
                 yield frame(cur)
                 dirty = False
             cur = lt
-            if topic == "/drone/state":
+            if topic == "/fleet":
+                for row in drone_rows(p, order):
+                    drones[row["drone"]] = row
+                dirty = True
+            elif topic == "/drone/state":
                 drones[str(p.get("drone"))] = p
                 dirty = True
             elif topic == "/metrics":

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from cfflock.errors import LogError
+from cfflock.log.fleet import drone_rows
 from cfflock.log.reader import guard, load
 from cfflock.log.schema import REPORT_RULES, REPORT_THRESHOLDS, num
 
@@ -25,11 +26,11 @@ def plot(path: str | Path, out_png: str | Path) -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
-    data = load(path, ("/metrics", "/phase", "/truth", "/drone/state"))
+    data = load(path, ("/metrics", "/phase", "/fleet", "/truth", "/drone/state"))
     mission = (data.payloads("/mission") or [{}])[0]
     thr = {**REPORT_THRESHOLDS, **(mission.get("thresholds") or {})}
     met = data.payloads("/metrics")
-    if not met and not data.payloads("/drone/state"):
+    if not met and not data.payloads("/drone/state") and not data.payloads("/fleet"):
         raise LogError(f"{path}: nothing to plot (no metrics, no drone states)")
 
     fig = plt.figure(figsize=(13, 6.5))
@@ -58,8 +59,15 @@ def plot(path: str | Path, out_png: str | Path) -> Path:
 
     names = [str(d.get("id")) for d in mission.get("drones") or [] if isinstance(d, dict)]
     truth = data.payloads("/truth")
+    fleet = data.payloads("/fleet")
     tracks: dict[str, list] = {}
-    if truth:
+    if fleet:  # format 2: columns, ground truth when the run had it
+        key = "truth" if any(isinstance(f.get("truth"), dict) for f in fleet) else "est"
+        for f in fleet:
+            for row in drone_rows(f, names):
+                tracks.setdefault(row["drone"], []).append(row["truth" if key == "truth" else "pos"])
+        title = "top view (ground truth)" if key == "truth" else "top view (estimates)"
+    elif truth:
         for m in truth:
             for i, p in enumerate(m.get("pos") or []):
                 tracks.setdefault(names[i] if i < len(names) else f"#{i}", []).append(p)

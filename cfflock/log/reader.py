@@ -121,7 +121,7 @@ def decode(data: bytes) -> dict | None:
 # trusting what no CRC protects
 
 
-WITNESSES = ("/phase", "/metrics", "/loop/timing", "/drone/state", "/truth")  # topics whose payload ``t`` is
+WITNESSES = ("/phase", "/metrics", "/loop/timing", "/fleet", "/drone/state", "/truth")  # topics whose payload ``t`` is
 # their log time minus the start: the start time's check, decoded (the first 20 each) whatever was asked for
 
 

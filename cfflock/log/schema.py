@@ -8,20 +8,25 @@ the same :class:`DroneStats` code the writer ran while recording.
 
 from __future__ import annotations
 
-import json
+import enum
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
-from cfflock.log.foxglove import FOXGLOVE_SCHEMAS
+from cfflock import __version__
+from cfflock.log.foxglove import FOXGLOVE_SCHEMAS, log_message
 from cfflock.vocab import RULE_OF, MetricRule
 
 #: ``cfflock_log_version`` in the file's ``cfflock`` Metadata and in ``/mission``: bump the major on
-#: incompatible payload changes (the reader refuses a newer major)
-LOG_VERSION = "1.0"
+#: incompatible payload changes (the reader refuses a newer major). 2.0: the per-drone topics of 1.x
+#: (``/drone/state``, ``/estimate``, ``/truth``, ``/setpoint/raw``, ``/setpoint/sent``) became one columnar
+#: ``/fleet`` and one ``/estimates`` message per tick; ``/mission`` names the controller's preset, source and
+#: params. The reader reads both (it goes by the topics a file has, not by the version).
+LOG_VERSION = "2.0"
 SUPPORTED_MAJOR = int(LOG_VERSION.split(".")[0])
 
 # --------------------------------------------------------------------------------------------- schemas
@@ -34,6 +39,14 @@ _NSTR = {"type": ["string", "null"]}
 _BOOL = {"type": "boolean"}
 _INT = {"type": "integer"}
 _VEC3 = {"type": "array", "items": _NNUM, "minItems": 3, "maxItems": 3}
+_NUMS = {"type": "array", "items": _NNUM}
+_INTS = {"type": "array", "items": _INT}
+
+
+def _xyz(desc: str, nullable: bool = False) -> dict:
+    """Columns x, y, z (element i: drone i of /mission.drones; null: none or not finite)."""
+    return {"type": ["object", "null"] if nullable else "object", "description": desc,
+            "properties": {"x": _NUMS, "y": _NUMS, "z": _NUMS}, "required": ["x", "y", "z"]}
 _NVEC3 = {"type": ["array", "null"], "items": _NNUM, "minItems": 3, "maxItems": 3}
 
 
@@ -45,7 +58,8 @@ def _schema(name: str, desc: str, props: dict[str, Any], required: list[str] | N
 CUSTOM_SCHEMAS: dict[str, dict] = {
     "cfflock.Mission": _schema("cfflock.Mission", "The mission as loaded, once per run", {
         "name": _STR, "path": _NSTR, "yaml": _STR, "mode": {"enum": ["sim", "mock", "real"]},
-        "controller": {"enum": ["spc", "pfc"]}, "llc": _NSTR, "seed": {"type": ["integer", "null"]},
+        "controller": _STR, "controller_preset": _NSTR, "controller_source": _NSTR,
+        "controller_params": {"type": "object"}, "llc": _NSTR, "seed": {"type": ["integer", "null"]},
         "drones": {"type": "array", "items": {"type": "object", "properties": {"id": _STR, "uri": _STR},
                                               "required": ["id"]}},
         "fence": {"type": "object", "properties": {"min": _VEC3, "max": _VEC3}, "required": ["min", "max"]},
@@ -55,7 +69,20 @@ CUSTOM_SCHEMAS: dict[str, dict] = {
                                                         "comp_thr": _NNUM}},
         "rate_hz": _NUM, "cfflock_version": _STR, "cfflock_log_version": _STR,
     }, required=["name", "drones", "cfflock_log_version"]),
-    "cfflock.DroneState": _schema("cfflock.DroneState", "One drone, one loop tick", {
+    "cfflock.Fleet": _schema("cfflock.Fleet", (
+        "Every drone at one loop tick, columnar: element i of each array is drone i of /mission.drones"), {
+        "t": _NUM, "est": _xyz("last accepted state estimates [m]"),
+        "truth": _xyz("ground truth [m] (simulation only, else null)", nullable=True),
+        "sent": _xyz("set-points streamed after the safety filter [m]"), "raw": _xyz("controller output [m]"),
+        "speed": _NUMS, "vbat": _NUMS, "age_s": _NUMS, "state": {"type": "array", "items": _STR},
+        "link": {"type": "array", "items": _STR}, "member": {"type": "array", "items": _BOOL},
+    }),
+    "cfflock.Estimates": _schema("cfflock.Estimates", (
+        "The state estimates the radio delivered in one tick, columnar, one element per packet"), {
+        "t": _NUM, "index": _INTS, "t_recv": _NUMS, "t_drone": _NUMS, "pos": _xyz("estimated position [m]"),
+        "vbat": _NUMS, "supervisor": _INTS,
+    }),
+    "cfflock.DroneState": _schema("cfflock.DroneState", "One drone, one loop tick (format 1.x)", {
         "t": _NUM, "drone": _STR, "index": _INT, "pos": _VEC3, "truth": _NVEC3, "setpoint": _NVEC3,
         "speed": _NNUM, "vbat": _NNUM, "state": _STR, "link": _STR, "age_s": _NNUM, "member": _BOOL,
     }),
@@ -88,11 +115,15 @@ CUSTOM_SCHEMAS: dict[str, dict] = {
     "cfflock.Any": {"title": "cfflock.Any", "description": "Untyped cfflock topic", "type": "object"},
 }
 
+#: the per-drone topics of format 1.x, read but no longer written
+V1_TOPIC_SCHEMAS: dict[str, str] = {
+    "/drone/state": "cfflock.DroneState", "/estimate": "cfflock.Estimate", "/truth": "cfflock.Truth",
+    "/setpoint/raw": "cfflock.Setpoints", "/setpoint/sent": "cfflock.Setpoints"}
 #: topic -> schema name (a topic not listed here is written with ``cfflock.Any``)
 TOPIC_SCHEMAS: dict[str, str] = {
-    "/mission": "cfflock.Mission", "/drone/state": "cfflock.DroneState", "/estimate": "cfflock.Estimate",
-    "/truth": "cfflock.Truth", "/setpoint/raw": "cfflock.Setpoints", "/setpoint/sent": "cfflock.Setpoints",
-    "/phase": "cfflock.Phase", "/safety/event": "cfflock.SafetyEvent", "/metrics": "cfflock.Metrics",
+    "/mission": "cfflock.Mission", "/fleet": "cfflock.Fleet", "/estimates": "cfflock.Estimates",
+    **V1_TOPIC_SCHEMAS, "/phase": "cfflock.Phase", "/safety/event": "cfflock.SafetyEvent",
+    "/metrics": "cfflock.Metrics",
     "/loop/timing": "cfflock.LoopTiming", "/summary": "cfflock.Summary", "/scene": "foxglove.SceneUpdate",
     "/tf": "foxglove.FrameTransforms", "/log": "foxglove.Log",
 }
@@ -111,14 +142,16 @@ REPORT_THRESHOLDS: dict[str, float] = {r.threshold: r.default for r in REPORT_RU
 
 
 def _default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
+    if isinstance(o, np.ndarray):  # not C-contiguous (orjson takes the others as they are)
+        return np.ascontiguousarray(o)
     if isinstance(o, np.generic):
         return o.item()
-    if isinstance(o, (set, tuple)):
+    if isinstance(o, (set, frozenset)):
         return list(o)
     if isinstance(o, Path):
         return str(o)
+    if isinstance(o, enum.Enum):
+        return o.value
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
@@ -137,15 +170,33 @@ def finite_json(o: Any) -> Any:
     return o
 
 
-_dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_default).encode
+_OPT = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
 def encode_json(payload: dict) -> bytes:
-    """Compact JSON; non-finite floats become null (fast path first, sanitise only on failure)."""
+    """Compact JSON straight from numpy arrays (orjson): non-finite floats, numpy's too, become null."""
+    return orjson.dumps(payload, default=_default, option=_OPT)
+
+
+def complete_payload(topic: str, log_time_ns: int, payload: dict) -> dict:
+    """What is written for ``payload``: ``/mission`` gets the log format version, a short ``/log``
+    ``{level, message}`` becomes a full ``foxglove.Log`` (the live view sends the same)."""
+    if topic == "/mission":
+        payload = {**payload, "cfflock_log_version": LOG_VERSION}
+        payload.setdefault("cfflock_version", __version__)
+    elif topic == "/log" and len(payload) < 6:
+        payload = log_message(log_time_ns, payload.get("level", 2), payload.get("message", ""),
+                              payload.get("name", "cfflock")) | {
+            k: v for k, v in payload.items() if k in ("file", "line", "timestamp")}
+    return payload
+
+
+def log_time(start_unix_ns: int, t: float) -> int:
+    """The log time (Unix ns) of mission time ``t``; a value that is no time gives the start."""
     try:
-        return _dumps(payload).encode()
-    except ValueError:
-        return _dumps(finite_json(payload)).encode()
+        return max(start_unix_ns + round(float(t) * 1e9), 0)
+    except (TypeError, ValueError, OverflowError):
+        return start_unix_ns
 
 
 def num(v: Any) -> float | None:
@@ -218,7 +269,8 @@ class DroneStats:
 
     @staticmethod
     def of_messages(states: list[dict], estimates: list[dict]) -> dict[str, dict]:
-        """``/summary.drone_stats`` recomputed from a log's messages, drones in id order."""
+        """``/summary.drone_stats`` recomputed from a 1.x log's messages, drones in id order (a 2.x log:
+        :func:`cfflock.log.fleet.drone_stats`)."""
         stats: dict[str, DroneStats] = {}
         for p in states:
             DroneStats.add(stats, "/drone/state", p)
@@ -234,3 +286,4 @@ class DroneStats:
         ok = n > 1 and t0 is not None and t1 is not None and t1 > t0
         out["estimate_rate_hz"] = (n - 1) / (t1 - t0) if ok else None
         return out
+

@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 
 from cfflock.errors import LogError
+from cfflock.log.fleet import drone_stats
 from cfflock.log.reader import LogData, guard, load
 from cfflock.log.schema import REPORT_RULES, REPORT_THRESHOLDS, DroneStats, num
 
 LIGHT_TOPICS = ("/mission", "/summary", "/phase", "/safety/event", "/metrics", "/loop/timing")
-HEAVY_TOPICS = ("/drone/state", "/estimate")
+HEAVY_TOPICS = ("/drone/state", "/estimate", "/fleet", "/estimates")  # 1.x and 2.x per-drone topics
 
 
 def _intervals(ts: list[float], bad: list[bool]) -> list[list[float]]:
@@ -126,7 +127,8 @@ def analyse(data: LogData, light: bool = False) -> dict:
     if not light:
         raw = (summ or {}).get("drone_stats") if data.finished else None
         if not isinstance(raw, dict):
-            raw = DroneStats.of_messages(data.payloads("/drone/state"), data.payloads("/estimate"))
+            raw = drone_stats(data.payloads("/drone/state"), data.payloads("/estimate"), data.payloads("/fleet"),
+                              data.payloads("/estimates"), drones)
         out["drone_stats"] = {did: DroneStats.report(s) for did, s in raw.items()}
         if not out["drones"]:  # no /mission: the drones the log has messages of
             out["drones"] = sorted(out["drone_stats"])

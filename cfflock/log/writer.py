@@ -3,9 +3,14 @@
 Why it looks like this:
 * ``log()`` only appends to a bounded deque (no lock, no I/O, no JSON), so a slow or full disk can
   never stall the loop; when the deque is full the message is dropped and counted per topic.
-* One writer thread owns the (not thread-safe) ``mcap`` Writer, encodes JSON, and calls
-  ``writer.flush()`` + ``os.fsync()`` every ``flush_interval_s`` so a SIGKILL loses at most that much
-  (the Python writer otherwise keeps up to 1 MiB in memory and the header in an 8 KiB buffer).
+* One writer thread owns the (not thread-safe) ``mcap`` Writer, encodes JSON (orjson, numpy arrays as they
+  are: the per-tick ``/fleet`` payload is columnar, ``cfflock.log.fleet``), and calls ``writer.flush()`` +
+  ``os.fsync()`` every ``flush_interval_s`` (0.25 s) so a SIGKILL loses at most about that much (the Python
+  writer otherwise keeps up to 1 MiB in memory and the header in an 8 KiB buffer).
+* Log time = the wall-clock time of the event: ``start_unix_ns`` + mission time. A flight's recorder is
+  created before preflight with ``defer_start=True`` and started by ``start()`` when the run starts (after
+  preflight); what is logged before that is stamped with the wall clock at ``log()``. In simulation the
+  mission time is simulated, so log time = start + simulated time.
 * The file is ``*.mcap.part`` until ``finish()`` succeeded, then renamed to ``*.mcap``: an unfinished
   log is obvious from its name, and ``cfflock.log.reader`` recovers it by a linear scan. A rename that fails
   (the directory made read-only mid-flight, the name taken) loses nothing: the log is finished and complete
@@ -15,8 +20,8 @@ Why it looks like this:
   figures of ``/summary``) is defined in ``cfflock.log.schema``, which the reader shares.
 
 Memory: the deque is bounded (``queue_max`` messages); the mcap Writer keeps one ChunkIndex and the
-message indexes of the open chunk, i.e. ~100 bytes per closed chunk (one per flush, so about
-0.7 MB per hour at 2 flushes/s) — slow, bounded by run length, and noted here on purpose.
+message indexes of the open chunk, i.e. ~100-150 bytes per closed chunk (one per flush, so about
+2 MB per hour at 4 flushes/s) — slow, bounded by run length, and noted here on purpose.
 """
 
 from __future__ import annotations
@@ -36,8 +41,16 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from cfflock import __version__
-from cfflock.log.foxglove import log_message
-from cfflock.log.schema import ALL_SCHEMAS, LOG_VERSION, TOPIC_SCHEMAS, DroneStats, encode_json
+from cfflock.log.fleet import FleetStats
+from cfflock.log.schema import (
+    ALL_SCHEMAS,
+    LOG_VERSION,
+    TOPIC_SCHEMAS,
+    DroneStats,
+    complete_payload,
+    encode_json,
+    log_time,
+)
 
 _log = logging.getLogger("cfflock.log")
 
@@ -68,18 +81,21 @@ class Recorder:
     """MCAP flight recorder; see module docstring. Not reusable after ``close()``."""
 
     def __init__(self, directory: str | Path, mission_name: str, start_unix_ns: int | None = None,
-                 flush_interval_s: float = 0.5, queue_max: int = 20_000,
+                 flush_interval_s: float = 0.25, queue_max: int = 20_000,
                  opener: Callable[[Path], IO[bytes]] | None = None, chunk_size: int = 1024 * 1024,
-                 close_timeout_s: float = 30.0) -> None:
-        """``opener(path) -> binary stream`` is injectable (tests simulate slow/full disks)."""
-        self.start_unix_ns = int(time.time_ns() if start_unix_ns is None else start_unix_ns)
+                 close_timeout_s: float = 30.0, defer_start: bool = False) -> None:
+        """``opener(path) -> binary stream`` is injectable (tests simulate slow/full disks). ``start_unix_ns``
+        (default: now) is mission time 0; ``defer_start`` leaves it to :meth:`start`."""
+        self.created_unix_ns = time.time_ns()
+        self.start_unix_ns: int | None = None
         self.mission_name = mission_name
         self.flush_interval_s = float(flush_interval_s)
         self.queue_max = int(queue_max)
         self.close_timeout_s = float(close_timeout_s)
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        stamp = datetime.fromtimestamp(self.start_unix_ns / 1e9).strftime("%Y%m%d-%H%M%S")
+        stamp_ns = start_unix_ns if start_unix_ns is not None else self.created_unix_ns
+        stamp = datetime.fromtimestamp(stamp_ns / 1e9).strftime("%Y%m%d-%H%M%S")
         self._final, self._part = _claim_path(directory, f"{stamp}_{_safe_name(mission_name)}")
         self.path: Path = self._part
         self._q: collections.deque = collections.deque()
@@ -92,13 +108,15 @@ class Recorder:
         self._closed = False
         self._summary: dict = {}
         self._broken = False
-        self._stats: dict[str, DroneStats] = {}  # drone id -> figures for /summary
+        self._meta_written = False
+        self._stats: dict[str, DroneStats] = {}  # drone id -> figures for /summary (1.x per-drone topics)
+        self._fleet_stats: FleetStats | None = None  # the same from /fleet and /estimates, set up by /mission
         self._stream = opener(self._part) if opener else open(self._part, "wb")  # noqa: SIM115
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"cfflock/{__version__}")
-        self._writer.add_metadata("cfflock", {
-            "cfflock_log_version": LOG_VERSION, "cfflock_version": __version__,
-            "mission": mission_name, "start_unix_ns": str(self.start_unix_ns)})
+        if not defer_start:
+            self.start(start_unix_ns)
+            self._write_metadata()
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
@@ -106,13 +124,20 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="cfflock-recorder", daemon=True)
         self._thread.start()
 
+    def start(self, start_unix_ns: int | None = None) -> None:
+        """Mission time 0 is now (or ``start_unix_ns``): call it when the run starts, after preflight. Once."""
+        if self.start_unix_ns is None:
+            self.start_unix_ns = int(time.time_ns() if start_unix_ns is None else start_unix_ns)
+
     # ---- hot path ---------------------------------------------------------------------------
-    def log(self, topic: str, t: float, payload: dict) -> None:
-        """Enqueue one message; never blocks. Do not mutate ``payload`` afterwards."""
+    def log(self, topic: str, t: float, payload: dict, data: bytes | None = None) -> None:
+        """Enqueue one message at mission time ``t``; never blocks. Do not mutate ``payload`` afterwards.
+        ``data``: the payload already encoded (the live view's bytes), written as it is. Before :meth:`start`
+        the message is stamped with the wall clock now."""
         if self._closing or len(self._q) >= self.queue_max:
             self._dropped_loop[topic] = self._dropped_loop.get(topic, 0) + 1
             return
-        self._q.append((topic, t, payload))
+        self._q.append((topic, t, payload, data, None if self.start_unix_ns is not None else time.time_ns()))
 
     # ---- status -----------------------------------------------------------------------------
     @property
@@ -137,6 +162,7 @@ class Recorder:
         if self._closed:
             return self.path
         self._summary = dict(summary or {})
+        self.start(self.created_unix_ns)  # a run that never started (a no-go preflight): from the creation
         self._closing = True
         self._thread.join(self.close_timeout_s)
         if self._thread.is_alive():
@@ -178,21 +204,26 @@ class Recorder:
             cid = self._channels[topic] = self._writer.register_channel(topic, "json", sid)
         return cid
 
-    def _write(self, topic: str, t: float, payload: dict) -> None:
-        if topic == "/mission":
-            payload = {**payload, "cfflock_log_version": LOG_VERSION}
-            payload.setdefault("cfflock_version", __version__)
-        elif topic == "/log" and len(payload) < 6:  # complete short {level, message} into foxglove.Log
-            payload = log_message(self.start_unix_ns + round(float(t) * 1e9), payload.get("level", 2),
-                                  payload.get("message", ""), payload.get("name", "cfflock")) | {
-                k: v for k, v in payload.items() if k in ("file", "line", "timestamp")}
-        DroneStats.add(self._stats, topic, payload)
-        data = encode_json(payload)
-        try:
-            lt = self.start_unix_ns + round(float(t) * 1e9)
-        except (TypeError, ValueError, OverflowError):
-            lt = self.start_unix_ns
-        lt = max(lt, 0)
+    def _write_metadata(self) -> None:
+        self._writer.add_metadata("cfflock", {
+            "cfflock_log_version": LOG_VERSION, "cfflock_version": __version__,
+            "mission": self.mission_name, "start_unix_ns": str(self.start_unix_ns)})
+        self._meta_written = True
+
+    def _write(self, topic: str, t: float, payload: dict, data: bytes | None = None,
+               abs_ns: int | None = None) -> None:
+        lt = abs_ns if abs_ns is not None else log_time(self.start_unix_ns, t)
+        if data is None:
+            payload = complete_payload(topic, lt, payload)
+            data = encode_json(payload)
+        if topic in ("/fleet", "/estimates"):
+            if self._fleet_stats is not None:
+                self._fleet_stats.add(topic, payload)
+        elif topic == "/mission":
+            self._fleet_stats = FleetStats([str(d.get("id")) for d in payload.get("drones") or []
+                                            if isinstance(d, dict)])
+        else:
+            DroneStats.add(self._stats, topic, payload)
         seq = self._seq.get(topic, 0)
         self._seq[topic] = seq + 1
         self._writer.add_message(self._channel(topic), lt, data, lt, seq)
@@ -201,12 +232,17 @@ class Recorder:
     def _drain(self) -> None:
         q = self._q
         while q:
-            topic, t, payload = q.popleft()
+            topic, t, payload, data, abs_ns = q.popleft()
+            if abs_ns is None and not self._meta_written and not self._broken:
+                try:
+                    self._write_metadata()  # the start is known from here on
+                except OSError as e:
+                    self._fail("write", e)
             if self._broken:
                 self._dropped_writer[topic] = self._dropped_writer.get(topic, 0) + 1
                 continue
             try:
-                self._write(topic, t, payload)
+                self._write(topic, t, payload, data, abs_ns)
             except OSError as e:
                 self._fail("write", e)
                 self._dropped_writer[topic] = self._dropped_writer.get(topic, 0) + 1
@@ -238,9 +274,13 @@ class Recorder:
         s.setdefault("reason", "")
         t_end = s.get("duration_s")
         s["drone_stats"] = {did: st.as_summary() for did, st in self._stats.items()}
+        if self._fleet_stats is not None:
+            s["drone_stats"].update(self._fleet_stats.as_summary())
         finished = False
         if not self._broken:
             try:
+                if not self._meta_written:
+                    self._write_metadata()
                 s["dropped"] = self.dropped
                 s["complete"] = self.complete
                 s["errors"] = list(self.errors)
