@@ -51,46 +51,62 @@ def test_scene_entity_fields_match_foxglove():
                                      "rotation"}
 
 
-def _rotate(q, v):
-    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
-    u = np.array([x, y, z])
-    return 2 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2 * w * np.cross(u, v)
-
-
 def test_scene_update_complete_and_valid():
     rng = np.random.default_rng(1)
     pos = rng.uniform(-1, 1, (9, 3))
     sp = pos + rng.normal(0, 0.3, (9, 3))
-    sp[4] = -pos[4] * 0 + pos[4] + np.array([-1.0, 0, 0])  # exactly opposite to +x
     names = [f"cf{i}" for i in range(9)]
     msg = fx.scene_update(1_700_000_000_999_999_999, pos, names, np.array([[0, 0, 0.2], [1, 1, 0.1]]),
                           [-2, -2, 0], [2, 2, 2], np.array([0, 0, 1.0]), sp)
     _validator(fx.SCENE_UPDATE_SCHEMA).validate(msg)
-    ids = [e["id"] for e in msg["entities"]]
-    assert ids.count("obstacles") == 1 and "fence" in ids and "target" in ids
-    assert sum(i.startswith("drone/") for i in ids) == 9 and sum(i.startswith("setpoint/") for i in ids) == 9
-    ts = msg["entities"][0]["timestamp"]
-    assert ts == {"sec": 1_700_000_000, "nsec": 999_999_999}
-    obs = next(e for e in msg["entities"] if e["id"] == "obstacles")["cylinders"]
+    ents = {e["id"]: e for e in msg["entities"]}
+    assert [e["id"] for e in msg["entities"]] == ["drones", "setpoints", "obstacles", "fence", "target"]
+    assert all(e["timestamp"] == {"sec": 1_700_000_000, "nsec": 999_999_999} for e in msg["entities"])
+    drones = ents["drones"]
+    assert [s["pose"]["position"] for s in drones["spheres"]] == [{"x": x, "y": y, "z": z} for x, y, z in pos.tolist()]
+    assert [t["text"] for t in drones["texts"]] == names  # labels for a small flock
+    assert drones["texts"][2]["pose"]["position"]["z"] == pytest.approx(pos[2, 2] + 0.12)
+    (line,) = ents["setpoints"]["lines"]  # one LINE_LIST: drone i -> set-point i
+    assert line["type"] == 2 and len(line["points"]) == 18
+    for i in range(9):
+        assert [line["points"][2 * i][k] for k in "xyz"] == pos[i].tolist()
+        assert [line["points"][2 * i + 1][k] for k in "xyz"] == sp[i].tolist()
+    obs = ents["obstacles"]["cylinders"]
     assert obs[0]["size"] == {"x": 0.4, "y": 0.4, "z": 4.0} and obs[0]["pose"]["position"]["z"] == 2.0
-    fence = next(e for e in msg["entities"] if e["id"] == "fence")
-    assert len(fence["lines"][0]["points"]) == 24
-    assert fence["cubes"][0]["size"] == {"x": 4.0, "y": 4.0, "z": 2.0}
-    for i, name in enumerate(names):  # arrows point from the drone to its set-point
-        a = next(e for e in msg["entities"] if e["id"] == f"setpoint/{name}")["arrows"][0]
-        d = sp[i] - pos[i]
-        length = a["shaft_length"] + a["head_length"]
-        tip = _rotate(a["pose"]["orientation"], np.array([1.0, 0, 0])) * length
-        np.testing.assert_allclose(tip, d, atol=1e-9)
+    assert len(ents["fence"]["lines"][0]["points"]) == 24
+    assert ents["fence"]["cubes"][0]["size"] == {"x": 4.0, "y": 4.0, "z": 2.0}
+    assert ents["target"]["spheres"][0]["pose"]["position"] == {"x": 0.0, "y": 0.0, "z": 1.0}
 
 
 def test_scene_update_without_target_or_setpoints_and_nan_drone():
     pos = np.array([[0, 0, 1.0], [np.nan, 0, 0]])
     msg = fx.scene_update(5, pos, ["a", "b"], np.zeros((0, 3)), [-1, -1, 0], [1, 1, 1], None, None)
     _validator(fx.SCENE_UPDATE_SCHEMA).validate(msg)
-    ids = [e["id"] for e in msg["entities"]]
-    assert "drone/b" not in ids and not any(i.startswith("setpoint/") for i in ids)
-    assert next(e for e in msg["entities"] if e["id"] == "target")["spheres"] == []
+    ents = {e["id"]: e for e in msg["entities"]}
+    assert len(ents["drones"]["spheres"]) == 1 and [t["text"] for t in ents["drones"]["texts"]] == ["a"]
+    assert ents["setpoints"]["lines"] == [] and ents["target"]["spheres"] == []
+    sp = np.array([[0, 0, 2.0], [np.nan, 0, 0]])  # a NaN set-point or drone has no segment
+    msg = fx.scene_update(5, pos, ["a", "b"], np.zeros((0, 3)), [-1, -1, 0], [1, 1, 1], None, sp)
+    assert len(msg["entities"][1]["lines"][0]["points"]) == 2
+
+
+def test_a_big_flock_is_one_entity_per_kind_without_labels():
+    """1000 drones: still five entities; no labels (above LABEL_MAX); the bytes grow by one sphere and one
+    segment per drone, so the scene stays O(n) with a small constant."""
+    from cfflock.log.schema import encode_json
+
+    rng = np.random.default_rng(2)
+    sizes = {}
+    for n in (100, 1000):
+        pos = rng.uniform(-20, 20, (n, 3))
+        msg = fx.Scene([f"cf{i:04d}" for i in range(n)], np.zeros((0, 3)), [-30, -30, 0], [30, 30, 5]).update(
+            7, pos, None, pos + 0.1)
+        assert [e["id"] for e in msg["entities"]] == ["drones", "setpoints", "obstacles", "fence", "target"]
+        assert len(msg["entities"][0]["spheres"]) == n and msg["entities"][0]["texts"] == []
+        sizes[n] = len(encode_json(msg))
+    per_drone = (sizes[1000] - sizes[100]) / 900
+    assert 100 < per_drone < 400, per_drone
+    _validator(fx.SCENE_UPDATE_SCHEMA).validate(msg)
 
 
 def test_frame_transforms_and_log():

@@ -15,6 +15,7 @@ from conftest import ROOT
 
 from cfflock import vocab
 from cfflock.lab.synthetic import synthetic_run
+from cfflock.log.fleet import FleetStats, drone_stats, estimates_payload, fleet_payload
 from cfflock.log.reader import load
 from cfflock.log.schema import (
     ALL_SCHEMAS,
@@ -35,7 +36,9 @@ FIXTURE = ROOT / "tests" / "data" / "log-v1.0.mcap"
 def _written_and_recomputed(path: Path) -> tuple[dict, dict]:
     data = load(path, None)
     written = data.payloads("/summary")[-1]["drone_stats"]
-    return written, DroneStats.of_messages(data.payloads("/drone/state"), data.payloads("/estimate"))
+    ids = [d["id"] for d in data.payloads("/mission")[0]["drones"]]
+    return written, drone_stats(data.payloads("/drone/state"), data.payloads("/estimate"), data.payloads("/fleet"),
+                                data.payloads("/estimates"), ids)
 
 
 @pytest.mark.parametrize("source", ["synthetic", "v1.0 fixture"])
@@ -70,6 +73,43 @@ def test_drone_stats_by_hand():
     assert DroneStats.report(empty)["estimate_rate_hz"] is None
 
 
+def test_fleet_stats_are_drone_stats_of_the_same_values():
+    """The columnar figures equal the per-drone 1.x ones bit for bit (the battery mean included: the same additions
+    in the same order), over gaps (null), inf, batches of any size and the numpy or decoded-JSON form."""
+    rng = np.random.default_rng(3)
+    ids = ["a", "b", "c", "d"]
+    per_drone: dict[str, DroneStats] = {}
+    fleet, ests = [], []
+    for k in range(300):
+        vbat = np.round(rng.uniform(3.0, 4.2, 4), 3)
+        age = np.round(rng.exponential(0.05, 4), 4)
+        vbat[k % 4] = np.nan if k % 7 == 0 else vbat[k % 4]
+        age[(k + 1) % 4] = np.inf if k % 11 == 0 else age[(k + 1) % 4]
+        p = fleet_payload(k * 0.05, ids, np.zeros((4, 3)), None, np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(4),
+                          vbat, age, ["flock"] * 4, ["up"] * 4, np.ones(4, bool))
+        fleet.append(p)
+        idx = rng.choice(4, size=rng.integers(0, 6))
+        t = np.round(k * 0.05 + rng.uniform(0, 0.05, len(idx)), 4)
+        ests.append(estimates_payload(k * 0.05, idx, t, t, np.zeros((len(idx), 3)), np.full(len(idx), 4.0),
+                                      np.zeros(len(idx))))
+        for i, did in enumerate(ids):
+            DroneStats.add(per_drone, "/drone/state", {"drone": did, "vbat": float(p["vbat"][i]),
+                                                      "age_s": float(p["age_s"][i])})
+        for i, tr in zip(idx.tolist(), ests[-1]["t_recv"].tolist(), strict=True):
+            DroneStats.add(per_drone, "/estimate", {"drone": ids[i], "t_recv": tr})
+    want = {did: per_drone[did].as_summary() for did in ids}
+    for batch in (1, 7, 128, 1000):
+        fs = FleetStats(ids)
+        fs.BATCH = batch
+        for p, e in zip(fleet, ests, strict=True):
+            fs.add("/fleet", p)
+            fs.add("/estimates", e)
+        assert fs.as_summary() == want
+    decoded = [json.loads(encode_json(p)) for p in fleet], [json.loads(encode_json(e)) for e in ests]
+    assert drone_stats([], [], *decoded, ids) == want
+    assert want["a"]["vbat_mean"] is not None and want["b"]["age_max_s"] > 0
+
+
 def test_json_conventions():
     assert [num(v) for v in (1, 2.5, True, None, "3", math.inf, math.nan)] == [1.0, 2.5, None, None, None, None,
                                                                                  None]
@@ -91,8 +131,8 @@ def test_rules_and_schemas_come_from_one_place():
 
 
 # the rooms in layer order: each may import only rooms listed before it
-ROOMS = ["foxglove", "schema", "writer", "records", "salvage", "reader", "summary", "repair", "playback", "render",
-         "plots", "command"]
+ROOMS = ["foxglove", "schema", "fleet", "writer", "live", "records", "salvage", "reader", "summary", "repair",
+         "playback", "render", "plots", "command"]
 
 
 def _log_imports(path: Path) -> set[str]:

@@ -47,7 +47,8 @@ def test_file_name_rename_and_counts(run):
     by_topic = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
     want = dict(info["counts"], **{"/summary": 1})
     assert by_topic == want
-    assert by_topic["/drone/state"] == 9 * 80 and by_topic["/scene"] == 40
+    assert by_topic["/fleet"] == 80 and by_topic["/estimates"] == 80 and by_topic["/scene"] == 40
+    assert not set(by_topic) & {"/drone/state", "/estimate", "/truth", "/setpoint/raw", "/setpoint/sent"}
     assert sum(by_topic.values()) == len(msgs)
 
 
@@ -63,11 +64,13 @@ def test_log_times_and_payloads(run):
     for _, _, m in msgs:  # never NaN / Infinity tokens
         assert b"NaN" not in m.data and b"Infinity" not in m.data
     mission = [json.loads(m.data) for _, c, m in msgs if c.topic == "/mission"][0]
-    assert mission["cfflock_log_version"] == "1.0" and len(mission["drones"]) == 9
+    assert mission["cfflock_log_version"] == "2.0" and len(mission["drones"]) == 9
+    fleet = [json.loads(m.data) for _, c, m in msgs if c.topic == "/fleet"]
+    assert len(fleet[0]["est"]["z"]) == 9 and fleet[0]["sent"]["x"][0] is None  # one column per field, null = NaN
     summ = [json.loads(m.data) for _, c, m in msgs if c.topic == "/summary"][0]
     assert summ["outcome"] == "completed" and summ["complete"] is True and summ["dropped"] == {}
     assert summ["drone_stats"]["cf1"]["states"] == 80 and summ["drone_stats"]["cf9"]["estimates"] == 80
-    assert summ["drone_stats"]["cf9"]["vbat_min"] == pytest.approx(4.1 - 0.05 * 3.95 / 4.0 - 0.08)
+    assert summ["drone_stats"]["cf9"]["vbat_min"] == round(4.1 - 0.05 * 3.95 / 4.0 - 0.08, 3)  # as written: 3 decimals
 
 
 def test_every_message_validates_against_its_embedded_schema(run):
@@ -86,7 +89,8 @@ def test_every_message_validates_against_its_embedded_schema(run):
         validators[schema.id].validate(json.loads(m.data))
         names.add((channel.topic, schema.name))
     assert ("/scene", "foxglove.SceneUpdate") in names and ("/tf", "foxglove.FrameTransforms") in names
-    assert ("/log", "foxglove.Log") in names and ("/drone/state", "cfflock.DroneState") in names
+    assert ("/log", "foxglove.Log") in names and ("/fleet", "cfflock.Fleet") in names
+    assert ("/estimates", "cfflock.Estimates") in names
 
 
 def test_short_log_payload_is_completed_to_foxglove_log(tmp_path):
@@ -260,3 +264,76 @@ def test_failed_rename_mid_flight_keeps_exit_and_result_truthful(tmp_path):
     assert blocked and res.log_path.endswith(".mcap.part") and Path(res.log_path).exists()
     assert res.log_complete is True  # the CLI's "incomplete: records dropped" and exit 3 hang on this
     assert res.outcome == "completed"
+
+
+# ------------------------------------------------------------------------------------------ true timestamps
+def _metadata_start(path: Path) -> int:
+    with open(path, "rb") as f:
+        (meta,) = [m for m in make_reader(f).iter_metadata() if m.name == "cfflock"]
+    return int(meta.metadata["start_unix_ns"])
+
+
+def test_deferred_start_stamps_before_with_the_wall_clock_and_after_with_start_plus_t(tmp_path):
+    rec = Recorder(tmp_path, "later", defer_start=True)
+    rec.log("/mission", 0.0, {"name": "later", "drones": []})
+    rec.log("/log", 0.0, {"level": 2, "message": "preflight: go"})
+    time.sleep(0.05)  # the preflight
+    t_start = time.time_ns()
+    rec.start(t_start)
+    rec.start(t_start + 10**9)  # once only
+    rec.log("/metrics", 0.5, {"t": 0.5, "dist_min": 1.0, "comp_max": 1.0, "clear_obj": 1.0, "in_window": True,
+                              "n_members": 3})
+    path = rec.close({"outcome": "completed", "duration_s": 0.5})
+    _, msgs = _read_all(path)
+    lt = {c.topic: m.log_time for _, c, m in msgs}
+    assert _metadata_start(path) == rec.start_unix_ns == t_start
+    assert rec.created_unix_ns <= lt["/mission"] <= lt["/log"] < t_start - 40_000_000  # stamped when logged
+    assert lt["/metrics"] == t_start + 500_000_000 and lt["/summary"] == t_start + 500_000_000
+    log = json.loads(next(m.data for _, c, m in msgs if c.topic == "/log"))
+    assert log["timestamp"]["sec"] * 10**9 + log["timestamp"]["nsec"] == lt["/log"]
+
+
+def test_a_run_that_never_started_starts_at_its_creation(tmp_path):
+    rec = Recorder(tmp_path, "nogo", defer_start=True)
+    rec.log("/safety/event", 0.0, {"t": 0.0, "drone": None, "kind": "preflight", "action": "no_go", "reason": "x"})
+    path = rec.close({"outcome": "aborted"})
+    _, msgs = _read_all(path)
+    assert _metadata_start(path) == rec.created_unix_ns <= min(m.log_time for _, _, m in msgs)
+
+
+def test_sim_log_time_is_start_plus_simulated_time(tmp_path):
+    from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission import load_mission
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "hover9.yaml")
+    res = run_mission(m, RunOptions(mode="sim", log_dir=str(tmp_path)))
+    path = Path(res.log_path)
+    start = _metadata_start(path)
+    _, msgs = _read_all(path)
+    fleet = [(m.log_time, json.loads(m.data)["t"]) for _, c, m in msgs if c.topic == "/fleet"]
+    assert len(fleet) == res.ticks and fleet[-1][1] > 60.0  # a minute of mission in about a second of wall time
+    assert all(lt == start + round(t * 1e9) for lt, t in fleet)  # simulated time, exactly
+
+
+@pytest.mark.slow
+def test_real_time_log_starts_after_preflight(tmp_path):
+    """Mission time 0 is when the run starts, after the go/no-go and the estimate listening: the first tick's
+    record is stamped after the preflight report came, not a preflight's length early (issue 14)."""
+    from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission import load_mission
+
+    text = (Path(__file__).resolve().parents[1] / "missions" / "hover9.yaml").read_text()
+    head, tail = text.split("timeline:")[0], "geofence:" + text.split("geofence:")[1]
+    p = tmp_path / "quick.yaml"
+    p.write_text(head + "timeline:\n  - {t: 0.0, action: takeoff, height: 0.5, duration: 0.5}\n"
+                 "  - {t: 0.6, action: land, duration: 0.5}\n\n" + tail)
+    seen: list[int] = []
+    res = run_mission(load_mission(p), RunOptions(mode="mock", log_dir=str(tmp_path / "logs"),
+                                                  on_preflight=lambda report: seen.append(time.time_ns())))
+    path = Path(res.log_path)
+    start = _metadata_start(path)
+    _, msgs = _read_all(path)
+    first_fleet = min(m.log_time for _, c, m in msgs if c.topic == "/fleet")
+    mission_lt = next(m.log_time for _, c, m in msgs if c.topic == "/mission")
+    assert mission_lt < seen[0] < start <= first_fleet  # the listening after the report: >= 0.5 s
+    assert start - seen[0] >= 400_000_000

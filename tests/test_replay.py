@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 
 from cfflock.errors import LogError, UsageError
 from cfflock.lab.synthetic import synthetic_run
-from cfflock.log import writer
+from cfflock.log import schema, writer
 from cfflock.log.command import replay_command
 from cfflock.log.playback import frames
 from cfflock.log.reader import load
@@ -59,7 +59,7 @@ def test_summarize_numbers(logs):
     assert cm["violations"] == [] and cm["max"] < 4.0
     assert dm["samples"] == 48  # only in_window samples (1.0 <= t < 3.4)
     cf9 = s["drone_stats"]["cf9"]
-    assert cf9["vbat_min"] == pytest.approx(4.1 - 0.05 * 3.95 / 4 - 0.08)
+    assert cf9["vbat_min"] == round(4.1 - 0.05 * 3.95 / 4 - 0.08, 3)  # as written: 3 decimals
     assert cf9["estimate_rate_hz"] == pytest.approx(20.0) and cf9["age_max_s"] == pytest.approx(0.012)
     tm = s["timing"]
     assert tm["ticks"] == 80 and tm["late"] == 2 and tm["missed"] == 0
@@ -71,8 +71,8 @@ def test_unfinished_log_is_recovered_and_stats_match(logs, tmp_path):
     _, _, small = logs
     data = small["path"].read_bytes()
     part = tmp_path / "cut.mcap.part"
-    part.write_bytes(data[: int(len(data) * 0.6)])
-    s = summarize(part)
+    part.write_bytes(data[: int(len(data) * 0.3)])  # the data is about the first half (the summary section
+    s = summarize(part)  # repeats the schemas)
     assert s["recovered"] and not s["finished"] and s["outcome"] == "unfinished" and not s["log_complete"]
     assert "unfinished log, recovered up to t = " in s["note"]
     assert 0.3 < s["recovered_up_to_s"] < 1.95
@@ -127,7 +127,8 @@ def test_bad_inputs_give_one_line_errors(tmp_path, monkeypatch):
     with pytest.raises(LogError, match="no such file") as ei:
         summarize(tmp_path / "missing.mcap")
     assert isinstance(ei.value, UsageError)  # the CLI's one-line error, exit 2
-    monkeypatch.setattr(writer, "LOG_VERSION", "2.0")  # what a future cfflock writes
+    monkeypatch.setattr(writer, "LOG_VERSION", "3.0")  # what a future cfflock writes
+    monkeypatch.setattr(schema, "LOG_VERSION", "3.0")
     fut = synthetic_run(Recorder(tmp_path / "future", "future", start_unix_ns=START), duration_s=0.5)
     with pytest.raises(LogError, match="newer"):
         summarize(fut["path"])
@@ -357,14 +358,14 @@ def test_flipped_byte_in_a_middle_chunk_costs_that_chunk_only(logs, tmp_path, ca
 def test_damaged_chunk_0_is_not_an_empty_run_with_exit_0(logs, tmp_path, capsys):
     _, _, small = logs
     chunks, _ = _index(small["path"])
-    ci = chunks[0]  # the schemas, /mission and the first /phase, /log and /estimate messages
+    ci = chunks[0]  # the schemas, /mission and the first /phase and /log messages
     bad = _write(tmp_path, "c0.mcap", _flip(small["path"].read_bytes(), ci.chunk_start_offset + 200))
     s = summarize(bad)
     assert s["mission"] == "small" and s["drones"] == ["cf1", "cf2", "cf3"]  # from the metadata and the states
     d = s["damage"]
     assert d["problems"] == [f"chunk 0 (bytes 180-{180 + ci.chunk_length}): CRC mismatch; skipped"]
     assert d["missing_s"] == [[0.0, 0.0]]
-    assert d["missing_messages"] == {"/mission": 1, "/phase": 1, "/log": 1, "/estimate": 1}
+    assert d["missing_messages"] == {"/mission": 1, "/phase": 1, "/log": 1}
     assert [p["phase"] for p in s["phases"]] == ["takeoff", "flock", "land", "landed"]
     assert s["metrics"]["dist_min"]["samples"] == 24 and s["timing"]["ticks"] == 40
     assert replay_command(_ns(target=str(bad))) == 3

@@ -162,7 +162,7 @@ class RecorderSink(Observer):
                                                        b.supervisor))
         if r.tick % self.every:
             return
-        out.log("/fleet", t, fleet_payload(t, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat,
+        out.log("/fleet", t, fleet_payload(t, self.ids, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat,
                                            r.t + r.t_start - r.est_t, r.states, r.links, r.members))
         m = dict(r.metrics)
         for rule in METRIC_RULES:

@@ -86,8 +86,8 @@ def synthetic_run(rec: RecorderLike, duration_s: float = 4.0, n: int = 9, rate_h
                                                np.full(n, 3)))
         sent = sp.copy()
         sent[0] = np.nan
-        log("/fleet", t, fleet_payload(t, est, truth, sent, sp, np.full(n, 0.1), vbat, 0.004 + 0.001 * idx, states,
-                                       links, members))
+        log("/fleet", t, fleet_payload(t, names, est, truth, sent, sp, np.full(n, 0.1), vbat, 0.004 + 0.001 * idx,
+                                       states, links, members))
         in_win = 0.25 * duration_s <= t < 0.85 * duration_s
         dmin = 0.15 if viol["dist_min"][0] <= t < viol["dist_min"][1] else 0.35
         clr = 0.25 if viol["clear_obj"][0] <= t < viol["clear_obj"][1] else 0.6

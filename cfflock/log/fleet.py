@@ -150,12 +150,13 @@ _FLEET_SCALE = {k: np.array([1e4] * (3 * k) + [1e3, 1e3, 1e4])[:, None] for k in
 _EST_SCALE = np.array([1e4] * 5 + [1e3])[:, None]  # t_recv t_drone x y z vbat
 
 
-def fleet_payload(t: float, est: np.ndarray, truth: np.ndarray | None, sent: np.ndarray, raw: np.ndarray,
-                  speed: np.ndarray, vbat: np.ndarray, age: np.ndarray, state: Any, link: Any,
+def fleet_payload(t: float, ids: list[str], est: np.ndarray, truth: np.ndarray | None, sent: np.ndarray,
+                  raw: np.ndarray, speed: np.ndarray, vbat: np.ndarray, age: np.ndarray, state: Any, link: Any,
                   member: np.ndarray) -> dict[str, Any]:
     """One ``/fleet`` payload from the loop's (n, 3) and (n,) arrays: fresh rounded arrays (positions to 0.1 mm,
     speed and battery to 3 decimals, ages to 0.1 ms, as 1.x did), nothing the loop keeps; NaN/inf stay in the
-    arrays and become ``null`` when encoded. ``state`` and ``link`` are sequences of (string) enums."""
+    arrays and become ``null`` when encoded. ``state`` and ``link`` are sequences of (string) enums; ``ids`` (the
+    drone names, the caller's list: never changed afterwards) make each message readable without ``/mission``."""
     k = 3 if truth is None else 4
     buf = np.empty((3 * k + 3, len(est)))  # est, sent, raw[, truth] as x, y, z rows, then speed, vbat, age
     buf[0:3] = est.T
@@ -167,7 +168,7 @@ def fleet_payload(t: float, est: np.ndarray, truth: np.ndarray | None, sent: np.
     buf[j], buf[j + 1], buf[j + 2] = speed, vbat, age
     _round_rows(buf, _FLEET_SCALE[k])
     r = list(buf)
-    return {"t": round(t, 4), "est": {"x": r[0], "y": r[1], "z": r[2]},
+    return {"t": round(t, 4), "ids": ids, "est": {"x": r[0], "y": r[1], "z": r[2]},
             "truth": None if truth is None else {"x": r[9], "y": r[10], "z": r[11]},
             "sent": {"x": r[3], "y": r[4], "z": r[5]}, "raw": {"x": r[6], "y": r[7], "z": r[8]},
             "speed": r[j], "vbat": r[j + 1], "age_s": r[j + 2], "state": list(state), "link": list(link),
@@ -191,7 +192,7 @@ def drone_stats(states: list[dict], estimates: list[dict], fleet: list[dict], es
     of a 1.x log, ``fleet`` (``/fleet``) and ``estimates2`` (``/estimates``) of a 2.x log (drone i = ``ids[i]``)."""
     out = DroneStats.of_messages(states, estimates)
     if fleet or estimates2:
-        fs = FleetStats(ids)
+        fs = FleetStats(fleet_ids(fleet[0], ids) if fleet else ids)
         for p in fleet:
             fs.add("/fleet", p)
         for p in estimates2:
@@ -212,10 +213,17 @@ def _point(xyz: Any, i: int) -> list | None:
     return None if None in p else p
 
 
-def drone_rows(p: dict, ids: list[str]) -> list[dict]:
+def fleet_ids(p: dict, ids: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """The drone names of a ``/fleet`` payload: its own ``ids``, else ``ids`` (``/mission.drones``)."""
+    own = p.get("ids")
+    return [str(i) for i in own] if isinstance(own, list) else list(ids)
+
+
+def drone_rows(p: dict, ids: list[str] | tuple[str, ...] = ()) -> list[dict]:
     """A decoded ``/fleet`` payload as one row per drone, the fields of a 1.x ``/drone/state`` message (the
     dashboard's rows): ``setpoint`` is the sent set-point of a flock member, else None."""
     n = len(p.get("state")) if isinstance(p.get("state"), list) else 0
+    ids = fleet_ids(p, ids)
     out = []
     for i in range(n):
         member = _get(p.get("member"), i) is True
@@ -227,4 +235,4 @@ def drone_rows(p: dict, ids: list[str]) -> list[dict]:
     return out
 
 
-__all__ = ["FleetStats", "drone_rows", "drone_stats", "estimates_payload", "fleet_payload"]
+__all__ = ["FleetStats", "drone_rows", "drone_stats", "estimates_payload", "fleet_ids", "fleet_payload"]

@@ -71,7 +71,7 @@ CUSTOM_SCHEMAS: dict[str, dict] = {
     }, required=["name", "drones", "cfflock_log_version"]),
     "cfflock.Fleet": _schema("cfflock.Fleet", (
         "Every drone at one loop tick, columnar: element i of each array is drone i of /mission.drones"), {
-        "t": _NUM, "est": _xyz("last accepted state estimates [m]"),
+        "t": _NUM, "ids": {"type": "array", "items": _STR}, "est": _xyz("last accepted state estimates [m]"),
         "truth": _xyz("ground truth [m] (simulation only, else null)", nullable=True),
         "sent": _xyz("set-points streamed after the safety filter [m]"), "raw": _xyz("controller output [m]"),
         "speed": _NUMS, "vbat": _NUMS, "age_s": _NUMS, "state": {"type": "array", "items": _STR},

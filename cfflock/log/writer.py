@@ -41,7 +41,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from cfflock import __version__
-from cfflock.log.fleet import FleetStats
+from cfflock.log.fleet import FleetStats, fleet_ids
 from cfflock.log.schema import (
     ALL_SCHEMAS,
     LOG_VERSION,
@@ -217,8 +217,9 @@ class Recorder:
             payload = complete_payload(topic, lt, payload)
             data = encode_json(payload)
         if topic in ("/fleet", "/estimates"):
-            if self._fleet_stats is not None:
-                self._fleet_stats.add(topic, payload)
+            if self._fleet_stats is None:  # no /mission first (a test, a tool): the message's own names
+                self._fleet_stats = FleetStats(fleet_ids(payload))
+            self._fleet_stats.add(topic, payload)
         elif topic == "/mission":
             self._fleet_stats = FleetStats([str(d.get("id")) for d in payload.get("drones") or []
                                             if isinstance(d, dict)])
