@@ -4,13 +4,15 @@
 
 Never edit the generated files by hand: tests/test_log_corpus.py regenerates them and fails if they differ.
 
-The base log is a real Recorder run of ``cfflock.lab.synthetic.synthetic_run`` (3 drones, 2 s at 10 Hz, no
-scene; 2 kB chunks, so 26 chunks, and no timed flush, so the chunk boundaries and every byte are the same on
+The base log is a real Recorder run of ``cfflock.lab.synthetic.synthetic_run`` in log format 2 (3 drones, 2 s at
+10 Hz, no scene; 2 kB chunks, and no timed flush, so the chunk boundaries and every byte are the same on
 each run; the cfflock version written into it is pinned so a version bump does not change the corpus). It is
 ``base.mcap``. Every other file is that log with one kind of damage, made from the byte layout read here with
 a few lines of struct (not with the reader under test): truncations at many offsets, flipped bits in the
 magic, the header, the metadata, chunk 0, a middle chunk, the last chunk, a message index, the data end, the
 summary section and the footer, absurd lengths, zeroed regions, a doubled chunk, spliced and appended garbage.
+
+The corpus of format 1.0 (before the columnar ``/fleet``) is kept in part, frozen, in tests/data/log-v1.0-corpus.
 
 ``index.json`` says what each file must give, decided here from the damage, not from what the reader does:
 ``unreadable`` (exit 2, one line), ``whole`` (every message of the base log recovered, the damage reported,
@@ -117,7 +119,7 @@ def cases(data: bytes) -> dict[str, tuple[bytes, str]]:
         ("metadata-name-length", meta[0] + 9, 2, "whole"),
         ("metadata-name", meta[0] + 15, 0, "whole"),  # "cfflock" -> "cfglock"
         ("metadata-key", data.index(b"cfflock_log_version", meta[0]) + 2, 1, "whole"),
-        ("metadata-version", data.index(b"1.0", meta[0]), 1, "whole"),  # "1.0" -> "3.0": newer than the reader
+        ("metadata-version", data.index(b"2.0", meta[0]), 0, "whole"),  # "2.0" -> "3.0": newer than the reader
         ("metadata-start-digit", meta_value + 4, 0, "whole"),  # start time +1e14 ns
         ("metadata-start-high-digit", meta_value + 1, 1, "whole"),
         ("metadata-map-length", meta[0] + 9 + 4 + 7, 2, "whole"),
