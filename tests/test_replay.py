@@ -455,3 +455,44 @@ def test_every_table_fits_80_columns_with_whole_file_names(logs, tmp_path):
     text = "\n".join(lines)
     assert "unfinished" in text and "unreadable" in text and "dist_min" in text
     _lines_at_80(str(big["path"]))
+
+
+def test_one_flight_in_both_formats_gives_the_same_replay(tmp_path):
+    """The same simulated flight recorded at once in format 2.0 (the run's own recorder) and in 1.0 (the old
+    per-drone payloads, tests/legacy_v1.py, into a second recorder): `cfflock replay` reports the same per-drone
+    figures, metrics and loop timing from both, finished and cut short (recomputed from the messages)."""
+    from legacy_v1 import V1Sink
+
+    from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission import load_mission
+
+    m = load_mission(ROOT / "tests" / "data" / "log-v1.0.yaml", seed=1)
+    old = Recorder(tmp_path / "v1", m.name, defer_start=True, queue_max=10**6)
+    res = run_mission(m, RunOptions(mode="sim", log_dir=str(tmp_path / "v2"), observers=[V1Sink(old, m)],
+                                    faults=None))
+    v1 = old.close({"outcome": res.outcome})
+    s1, s2 = summarize(v1), summarize(res.log_path)
+    assert "/drone/state" in load(v1, ("/drone/state",)).messages
+    assert "/drone/state" not in load(res.log_path, ("/drone/state",)).messages
+    assert s2["drone_stats"] == s1["drone_stats"] and len(s2["drone_stats"]) == 3
+    assert all(d["states"] == res.ticks and d["estimates"] > 0 for d in s2["drone_stats"].values())
+    for key in ("metrics", "timing"):
+        assert s2[key] == s1[key], key
+    for path in (Path(v1), Path(res.log_path)):  # every chunk, no summary section: recomputed from the messages
+        data = path.read_bytes()
+        part = path.with_suffix(".mcap.part")
+        part.write_bytes(data[:_data_end(data)])
+        cut = summarize(part)
+        assert cut["recovered"] and cut["damage"]["unfinished"] and cut["drone_stats"] == s1["drone_stats"]
+
+
+def _data_end(data: bytes) -> int:
+    """The offset of the DataEnd record (opcode 0x0F): what a recorder killed after its last chunk leaves."""
+    import struct
+
+    pos = 8
+    while True:
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        if op == 0x0F:
+            return pos
+        pos += 9 + ln
