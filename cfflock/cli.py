@@ -147,17 +147,17 @@ def _run(args: argparse.Namespace, mode: str) -> int:
                              + (" ..." if len(ids) > 12 else ""))
     if not args.no_log:
         _check_log_dir(args.log_dir)
-    address = None
-    if args.live is not None:
-        from cfflock.log.live import parse_address
+    server = None
+    if args.live is not None:  # serving before take-off: a viewer can connect during preflight
+        from cfflock.log.live import LiveServer, parse_address
 
-        address = parse_address(args.live)
-        print(f"live view: ws://{address[0]}:{address[1]} (Foxglove: Open connection, Foxglove WebSocket; "
-              "layout docs/foxglove-layout.json)" + (", paced to real time" if mode == "sim" else ""),
+        server = LiveServer(*parse_address(args.live), name=f"cfflock {m.name}")
+        print(f"live view: {server.url} (Foxglove: Open connection, Foxglove WebSocket; layout "
+              "docs/foxglove-layout.json)" + (", paced to real time" if mode == "sim" else ""),
               file=sys.stderr, flush=True)
     live = None
     opts = RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
-                      handle_sigint=mode != "sim", live=address)
+                      handle_sigint=mode != "sim", live=server)
     if mode != "sim":
         from rich.console import Console
 

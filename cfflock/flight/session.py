@@ -41,7 +41,7 @@ class RunOptions:
     controller: Controller | None = None  # default: the mission's SPC/PFC batch call
     observers: list[Observer] = field(default_factory=list)  # after the run's own, in this order
     llc_model: LLCModel | None = None  # the simulated drones' LLC instead of the mission's `sim.llc` entry
-    live: tuple[str, int] | None = None  # (host, port): serve the run over the Foxglove WebSocket protocol
+    live: Any = None  # a cfflock.log.live.LiveServer or (host, port): the run over Foxglove WebSocket (--live)
     time_steps: bool = False  # each step's wall time in TickRecord.step_s (benchmarks/tick_split.py)
 
 
@@ -92,7 +92,8 @@ def wire(mission: Mission, opts: RunOptions) -> Run:
     if opts.live is not None:  # first: a port that is taken must fail before a log file exists
         from cfflock.log.live import LiveServer
 
-        live = out = LiveServer(*opts.live, name=f"cfflock {mission.name}")
+        live = out = opts.live if isinstance(opts.live, LiveServer) else LiveServer(
+            *opts.live, name=f"cfflock {mission.name}")
     if opts.log_dir is not None:
         from cfflock.log.writer import Recorder
 
