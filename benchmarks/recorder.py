@@ -1,6 +1,6 @@
 """Recorder figures, each against a baseline measured in the same run:
 
-    python benchmarks/recorder.py [--sections sim,scale,fly,kill,latency,long] [--reps 3]
+    python benchmarks/recorder.py [--sections sim,scale,fly,kill,latency,live,long] [--reps 3]
 
 * sim: the whole `cfflock sim missions/paper_obs3.yaml --json` command (a subprocess, the log closed and
   renamed included) recorded and with `--no-log`, side by side (alternating, median of --reps), at 9 and
@@ -19,6 +19,9 @@
   Hz. Goal: <= 0.5 s.
 * latency: per-call wall time of `Recorder.log()` on a real file, a stuck disk and a full disk, against a bare
   deque append in the same timing loop.
+* live: a LiveServer with one client that subscribed and then never reads (TCP backpressure), fed 100 kB
+  messages as fast as possible: the time per `log()` (the loop never waits on a viewer) and the process's
+  resident memory against the bytes sent (bounded by BACKLOG messages per client, not by the run).
 * long: `summarize` of a finished 10-minute 9-drone log and of the same file without footer (linear scan).
 """
 
@@ -349,6 +352,56 @@ def latency_section(tmp: Path, n: int) -> None:
     print(f"  stuck disk: {dropped} of {n} dropped and counted while the writer was stuck")
 
 
+# --------------------------------------------------------------------------------------------- live
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def live_section(count: int) -> None:
+    import socket
+
+    from cfflock.log.live import BACKLOG, LiveServer
+
+    live = LiveServer("127.0.0.1", 0, name="bench")
+    sock = socket.create_connection(("127.0.0.1", live.port))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a slow viewer: its socket fills at once
+    key = "dGhlIHNhbXBsZSBub25jZQ=="
+    sock.sendall(f"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                 f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                 f"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n".encode())
+    time.sleep(0.3)
+    sock.recv(65536)  # handshake, serverInfo, advertise
+    fleet = next(c for t, c in live._channels.items() if t == "/fleet")
+    sub = json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": fleet.id()}]}).encode()
+    mask = b"\x00\x00\x00\x00"
+    hdr = bytes([0x81, 0x80 | 126]) + len(sub).to_bytes(2, "big") if len(sub) > 125 else bytes([0x81, 0x80 | len(sub)])
+    sock.sendall(hdr + mask + sub)  # a masked text frame (mask 0: the payload as is); then it never reads again
+    deadline = time.monotonic() + 5
+    while not live.wants("/fleet") and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert live.wants("/fleet"), "the client did not subscribe"
+    data = b'{"t":0.0,"x":[' + b",".join(b"1.2345" for _ in range(14_000)) + b"]}"  # ~100 kB
+    rss0 = _rss_mb()
+    t0 = time.perf_counter()
+    worst = 0.0
+    for k in range(count):
+        c0 = time.perf_counter()
+        live.log("/fleet", k * 0.05, {}, data)
+        worst = max(worst, time.perf_counter() - c0)
+    per = (time.perf_counter() - t0) / count
+    rss1 = _rss_mb()
+    sent = count * len(data) / 1e6
+    print(f"live view, one stalled client: {count} messages of {len(data) / 1e3:.0f} kB ({sent:.0f} MB) in "
+          f"{count * per:.2f} s: log() {1e6 * per:.1f} µs each, worst {1e3 * worst:.2f} ms; resident memory "
+          f"{rss0:.0f} -> {rss1:.0f} MB (+{rss1 - rss0:.0f} MB; the bound is {BACKLOG} messages = "
+          f"{BACKLOG * len(data) / 1e6:.0f} MB per client)")
+    sock.close()
+    live.close()
+
+
 # --------------------------------------------------------------------------------------------- long
 
 
@@ -378,7 +431,7 @@ def _wall(fn) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sections", default="sim,scale,fly,kill,latency,long")
+    ap.add_argument("--sections", default="sim,scale,fly,kill,latency,live,long")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--sim-drones", default="9,30")
     ap.add_argument("--scale-drones", default="9,30,100,1000")
@@ -386,6 +439,7 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=100_000, help="log() calls per latency case")
     ap.add_argument("--kills", type=int, default=5)
     ap.add_argument("--long-s", type=float, default=600.0)
+    ap.add_argument("--live-messages", type=int, default=5000)
     a = ap.parse_args()
     sections = a.sections.split(",")
     tmp = Path(tempfile.mkdtemp(prefix="cfflock-bench-"))
@@ -401,6 +455,8 @@ def main() -> None:
                 kill_section(tmp, a.kills)
             elif s == "latency":
                 latency_section(tmp, a.calls)
+            elif s == "live":
+                live_section(a.live_messages)
             elif s == "long":
                 long_section(tmp, a.long_s)
             else:

@@ -16,6 +16,7 @@ Why it looks like this:
 from __future__ import annotations
 
 import json
+import logging
 import re
 import time
 from typing import Any
@@ -38,6 +39,35 @@ def parse_address(text: str) -> tuple[str, int]:
     return m.group(1) or DEFAULT_HOST, int(m.group(2))
 
 
+class _RateLimit(logging.Filter):
+    """The SDK logs every failed send to a viewer that went away (through Python logging, ``foxglove.*``): one
+    line per message and client until it is dropped. A flight's terminal gets at most one such line per
+    ``every_s``; the rest are counted."""
+
+    def __init__(self, every_s: float = 10.0) -> None:
+        super().__init__()
+        self.every_s, self.suppressed, self._last = every_s, 0, -float("inf")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        now = time.monotonic()
+        if now - self._last < self.every_s:
+            self.suppressed += 1
+            return False
+        self._last = now
+        return True
+
+
+def _quiet_sdk_log() -> None:
+    """The SDK's records (``foxglove.*``) go to stderr through one handler with the rate limit, not further up."""
+    sdk = logging.getLogger("foxglove")
+    if not any(isinstance(f, _RateLimit) for h in sdk.handlers for f in h.filters):
+        h = logging.StreamHandler()
+        h.setFormatter(logging.Formatter("cfflock live view: %(message)s (further such lines within 10 s left out)"))
+        h.addFilter(_RateLimit())
+        sdk.addHandler(h)
+        sdk.propagate = False
+
+
 class LiveServer:
     """A Foxglove WebSocket server with one JSON channel per cfflock topic (the log's embedded schemas)."""
 
@@ -48,6 +78,7 @@ class LiveServer:
         except ImportError as exc:  # pragma: no cover - a dependency; only a broken install lacks it
             raise UsageError(f"--live needs foxglove-sdk ({exc}); pip install foxglove-sdk") from None
         self._fg = foxglove
+        _quiet_sdk_log()
         self.context = foxglove.Context()
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
