@@ -118,3 +118,54 @@ def test_frame_transforms_and_log():
         lg = fx.log_message(7, level, "hello", "cfflock")
         _validator(fx.LOG_SCHEMA).validate(lg)
         assert lg["level"] == want
+
+
+def _panels(node):
+    if isinstance(node, dict):
+        if node.get("type") == "panel":
+            yield node
+        for v in node.values():
+            yield from _panels(v)
+    elif isinstance(node, list):
+        for v in node:
+            yield from _panels(v)
+
+
+def _field(schema: dict, path: list[str]) -> dict:
+    """The schema of a message path's field (``a.b[3]`` -> properties a, b, items)."""
+    import re
+
+    for part in path:
+        name, index = re.fullmatch(r"(\w+)(\[\d+\])?", part).groups()
+        schema = schema["properties"][name]
+        if index:
+            schema = schema["items"]
+    return schema
+
+
+def test_the_layout_file_is_the_scripts_and_names_logged_fields():
+    import json
+    import sys
+
+    from conftest import ROOT
+
+    from cfflock.log.schema import ALL_SCHEMAS, TOPIC_SCHEMAS
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import foxglove_layout
+
+    text = (ROOT / "docs" / "foxglove-layout.json").read_text()
+    assert text == foxglove_layout.render(), "run python scripts/foxglove_layout.py"
+    panels = list(_panels(json.loads(text)))
+    kinds = [p["panelType"] for p in panels]
+    assert kinds.count("ThreeDee") == 1 and kinds.count("Plot") == 4 and kinds.count("Log") == 1
+    three_d = next(p for p in panels if p["panelType"] == "ThreeDee")
+    assert three_d["config"]["followTf"] == "world" and "/scene" in three_d["config"]["topics"]
+    assert next(p for p in panels if p["panelType"] == "Log")["config"]["topicToRender"] == "/log"
+    values = [s["value"] for p in panels if p["panelType"] == "Plot" for s in p["config"]["paths"]]
+    assert {"/metrics.dist_min", "/metrics.dist_thr", "/metrics.comp_max", "/metrics.comp_thr",
+            "/metrics.clear_obj", "/metrics.clear_thr", "/fleet.est.z"} == set(values)
+    for v in [*values, "/fleet.est.z[3]", "/fleet.truth.z[3]", "/fleet.vbat[3]"]:  # docs/logging.md's paths too
+        topic, *path = v.split(".")
+        field = _field(ALL_SCHEMAS[TOPIC_SCHEMAS[topic]], path)
+        assert "number" in json.dumps(field.get("type")) or "number" in json.dumps(field.get("items", {})), v

@@ -314,7 +314,7 @@ def test_sim_log_time_is_start_plus_simulated_time(tmp_path):
     assert len(fleet) == res.ticks and fleet[-1][1] > 60.0  # a minute of mission in about a second of wall time
     assert all(lt == start + round(t * 1e9) for lt, t in fleet)  # simulated time, exactly
     validators = {}
-    for schema, channel, msg in msgs:  # a real flight's log is valid against its embedded schemas too
+    for schema, _channel, msg in msgs:  # a real flight's log is valid against its embedded schemas too
         if schema.id not in validators:
             validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
         validators[schema.id].validate(json.loads(msg.data))

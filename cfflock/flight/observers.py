@@ -145,6 +145,7 @@ class RecorderSink(Observer):
         self._scene = foxglove.Scene(self.ids, mission.obstacles, mission.fence_min, mission.fence_max,
                                      z_top=float(mission.fence_max[2]))
         self._tf = len(self.ids) <= foxglove.LABEL_MAX  # a frame per drone to follow; clutter for a big flock
+        self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
 
     def log_mission(self, mode: str) -> None:
         """The `/mission` record, first in the file (before preflight, so a no-go run has it too)."""
@@ -167,7 +168,7 @@ class RecorderSink(Observer):
         m = dict(r.metrics)
         for rule in METRIC_RULES:
             m[rule.metric] = _finite(m[rule.metric])
-        out.log("/metrics", t, m)
+        out.log("/metrics", t, m | self._thresholds)  # the thresholds too: a Foxglove plot draws them
         out.log("/loop/timing", t, {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag,
                                     "missed_total": r.missed, "late_total": r.late})
         if t >= self._next_scene:  # the 3D scene at SCENE_HZ is plenty for viewing and keeps logs small

@@ -92,7 +92,7 @@ def synthetic_run(rec: RecorderLike, duration_s: float = 4.0, n: int = 9, rate_h
         dmin = 0.15 if viol["dist_min"][0] <= t < viol["dist_min"][1] else 0.35
         clr = 0.25 if viol["clear_obj"][0] <= t < viol["clear_obj"][1] else 0.6
         log("/metrics", t, {"t": t, "dist_min": dmin, "comp_max": 1.2 + 0.1 * np.sin(t),
-                            "clear_obj": clr if k else math.inf, "in_window": in_win, "n_members": n})
+                            "clear_obj": clr if k else math.inf, "in_window": in_win, "n_members": n, **thr})
         late = 0.002 if k % 50 == 7 else 0.0002
         late_total += k % 50 == 7
         log("/loop/timing", t, {"t": t, "tick": k, "duration_s": 0.003, "lateness_s": late, "missed_total": 0,

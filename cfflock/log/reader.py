@@ -203,8 +203,8 @@ def _resolve_unknown(walk: Walk, pending: dict, tset: set | None, msgs: dict, do
         first = next((d for d in (decode(b) for _, b in items[:3]) if d is not None), None)
         if topic is None and first is not None:
             keys = set(first)
-            fits = [t for t, s in TOPIC_SCHEMAS.items()
-                    if t not in taken and keys == set(ALL_SCHEMAS[s].get("properties", ()))]
+            fits = [t for t, s in TOPIC_SCHEMAS.items() if t not in taken and keys in (
+                set(ALL_SCHEMAS[s].get("properties", ())), set(ALL_SCHEMAS[s].get("required", ())))]
             if len(fits) == 1:
                 topic = fits[0]
                 doubts.append(f"channel {cid}'s definition is lost; its {len(items)} messages read as {topic} "

@@ -99,9 +99,11 @@ CUSTOM_SCHEMAS: dict[str, dict] = {
         "detail": _NSTR}, required=["t", "phase"]),
     "cfflock.SafetyEvent": _schema("cfflock.SafetyEvent", "A safety-layer decision", {
         "t": _NUM, "drone": _NSTR, "kind": _STR, "action": _STR, "reason": _STR}),
-    "cfflock.Metrics": _schema("cfflock.Metrics", "Flock metrics per tick; null = infinite/undefined", {
+    "cfflock.Metrics": _schema("cfflock.Metrics", (
+        "Flock metrics per tick; null = infinite/undefined; the thresholds repeated (2.0) so a plot draws them"), {
         "t": _NUM, "dist_min": _NNUM, "comp_max": _NNUM, "clear_obj": _NNUM, "in_window": _BOOL,
-        "n_members": _INT}),
+        "n_members": _INT, "dist_thr": _NNUM, "comp_thr": _NNUM, "clear_thr": _NNUM},
+        required=["t", "dist_min", "comp_max", "clear_obj", "in_window", "n_members"]),
     "cfflock.LoopTiming": _schema("cfflock.LoopTiming", "Control loop timing per tick", {
         "t": _NUM, "tick": _INT, "duration_s": _NNUM, "lateness_s": _NNUM, "missed_total": _INT,
         "late_total": _INT}),
