@@ -435,7 +435,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--sim-drones", default="9,30")
     ap.add_argument("--scale-drones", default="9,30,100,1000")
-    ap.add_argument("--scale-s", type=float, default=30.0, help="mission seconds fed per size")
+    ap.add_argument("--scale-s", type=float, default=60.0, help="mission seconds fed per size")
     ap.add_argument("--calls", type=int, default=100_000, help="log() calls per latency case")
     ap.add_argument("--kills", type=int, default=5)
     ap.add_argument("--long-s", type=float, default=600.0)

@@ -63,14 +63,15 @@ def test_scene_update_complete_and_valid():
     assert [e["id"] for e in msg["entities"]] == ["drones", "setpoints", "obstacles", "fence", "target"]
     assert all(e["timestamp"] == {"sec": 1_700_000_000, "nsec": 999_999_999} for e in msg["entities"])
     drones = ents["drones"]
-    assert [s["pose"]["position"] for s in drones["spheres"]] == [{"x": x, "y": y, "z": z} for x, y, z in pos.tolist()]
+    want = [{"x": x, "y": y, "z": z} for x, y, z in pos.round(3).tolist()]  # to the millimetre
+    assert [s["pose"]["position"] for s in drones["spheres"]] == want
     assert [t["text"] for t in drones["texts"]] == names  # labels for a small flock
-    assert drones["texts"][2]["pose"]["position"]["z"] == pytest.approx(pos[2, 2] + 0.12)
+    assert drones["texts"][2]["pose"]["position"]["z"] == pytest.approx(pos[2, 2] + 0.12, abs=1e-3)
     (line,) = ents["setpoints"]["lines"]  # one LINE_LIST: drone i -> set-point i
     assert line["type"] == 2 and len(line["points"]) == 18
     for i in range(9):
-        assert [line["points"][2 * i][k] for k in "xyz"] == pos[i].tolist()
-        assert [line["points"][2 * i + 1][k] for k in "xyz"] == sp[i].tolist()
+        assert [line["points"][2 * i][k] for k in "xyz"] == pos[i].round(3).tolist()
+        assert [line["points"][2 * i + 1][k] for k in "xyz"] == sp[i].round(3).tolist()
     obs = ents["obstacles"]["cylinders"]
     assert obs[0]["size"] == {"x": 0.4, "y": 0.4, "z": 4.0} and obs[0]["pose"]["position"]["z"] == 2.0
     assert len(ents["fence"]["lines"][0]["points"]) == 24

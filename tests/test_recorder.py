@@ -345,3 +345,91 @@ def test_real_time_log_starts_after_preflight(tmp_path):
     mission_lt = next(m.log_time for _, c, m in msgs if c.topic == "/mission")
     assert mission_lt < seen[0] < start <= first_fleet  # the listening after the report: >= 0.5 s
     assert start - seen[0] >= 400_000_000
+
+
+def _tick_records(n: int, ticks: int, dt: float = 0.05):
+    """TickRecords of a flock of n drones (the loop's arrays, moving a little each tick)."""
+    import numpy as np
+
+    from cfflock.flight.observers import TickRecord
+    from cfflock.radio.base import EstimateBatch, LinkState
+    from cfflock.vocab import FLOCK, Phase
+
+    rng = np.random.default_rng(n)
+    pos = rng.uniform(-10, 10, (n, 3)) + [0, 0, 12]
+    idx = np.arange(n)
+    for k in range(ticks):
+        t = k * dt
+        pos = pos + rng.normal(0, 0.01, (n, 3))
+        batch = EstimateBatch(idx, np.full(n, t), np.full(n, t), pos, np.full(n, 3.9), np.full(n, 3))
+        yield TickRecord(tick=k + 1, t=t, t_start=0.0, lag=0.0, duration=1e-3, missed=0, late=0, phase=Phase.FLOCK,
+                         target=np.zeros(3), states=tuple([FLOCK] * n), links=[LinkState.UP] * n,
+                         members=np.ones(n, bool), est=pos, est_t=np.full(n, t), vbat=np.full(n, 3.9),
+                         speed=np.zeros(n), raw=pos + 0.1, sent=pos + 0.1, truth=None,
+                         metrics={"t": t, "dist_min": 0.5, "comp_max": 2.0, "clear_obj": float("inf"),
+                                  "in_window": True, "n_members": n}, estimates=batch, events=[], step_s=None)
+
+
+@pytest.mark.parametrize("n,hz,tf", [(9, 10.0, True), (300, 2500 / 300, False), (1000, 2.5, False)])
+def test_recorder_sink_per_tick_topics_and_the_scene_rate_of_a_big_flock(n, hz, tf):
+    """Every tick one /fleet and one /estimates for the whole flock, whatever its size; the scene at 10 Hz up to 250
+    drones, then 2500 drone updates a second (1000 drones: 2.5 Hz; on a tick, so up to a tick later); per-drone
+    /tf frames only up to 50 drones."""
+    from cfflock.flight.observers import scene_hz
+
+    from collections import Counter
+
+    from cfflock.flight.observers import RecorderSink
+    from cfflock.mission import load_mission
+
+    class Out:
+        start_unix_ns = START
+
+        def __init__(self):
+            self.topics: Counter = Counter()
+            self.fleet = None
+
+        def log(self, topic, t, payload, data=None):
+            self.topics[topic] += 1
+            if topic == "/fleet":
+                self.fleet = payload
+
+        def start(self, ns=None):
+            pass
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "swarm.yaml", drones=n)
+    out = Out()
+    sink = RecorderSink(out, m)
+    for r in _tick_records(n, 40):  # 2 s at 20 Hz
+        sink.on_tick(r)
+    assert out.topics["/fleet"] == out.topics["/estimates"] == out.topics["/metrics"] == 40
+    assert scene_hz(n) == pytest.approx(hz)
+    assert 2.0 * hz / (1 + 0.05 * hz) <= out.topics["/scene"] <= 2.0 * hz + 1  # 2 s, each interval up to a tick late
+    assert out.topics["/tf"] == (out.topics["/scene"] if tf else 0)
+    assert len(out.fleet["est"]["z"]) == n and out.fleet["ids"][-1] == m.drones[-1].id
+
+
+def test_the_quick_add_message_writes_the_writers_bytes():
+    """writer._Writer.add_message does by hand what mcap's Writer does: the same file, byte for byte, over
+    several channels, times out of order and many chunk boundaries."""
+    import random
+
+    from mcap.writer import CompressionType, Writer
+
+    from cfflock.log.writer import _Writer
+
+    rng = random.Random(5)
+    msgs = [(rng.randrange(2), rng.randrange(10**18, 10**18 + 10**12), rng.randbytes(rng.randrange(0, 900)), k)
+            for k in range(3000)]
+    out = []
+    for cls in (Writer, _Writer):
+        buf = io.BytesIO()
+        w = cls(buf, chunk_size=4096, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        chans = [w.register_channel(f"/c{i}", "json", sid) for i in range(2)]
+        for c, lt, data, seq in msgs:
+            w.add_message(chans[c], lt, data, lt + 1, seq)
+        w.finish()
+        out.append(buf.getvalue())
+    assert len(out[0]) > 100_000 and out[0] == out[1]

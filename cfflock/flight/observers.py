@@ -23,6 +23,15 @@ from cfflock.radio.base import EstimateBatch, LinkState
 from cfflock.vocab import FLOCK, METRIC_RULES, DroneState, Phase
 
 SCENE_HZ = 10.0
+#: drone updates per second the 3D scene may cost: a flock above SCENE_DRONE_HZ / SCENE_HZ = 250 drones gets its
+#: scene less often (1000 drones: 2.5 Hz), so the scene never dominates the recorder (docs/logging.md, "Big
+#: flocks"); /fleet still has every drone every tick
+SCENE_DRONE_HZ = 2500.0
+
+
+def scene_hz(n: int) -> float:
+    """The rate of `/scene` for a flock of n drones."""
+    return min(SCENE_HZ, SCENE_DRONE_HZ / max(n, 1))
 
 
 @dataclass(slots=True)
@@ -132,7 +141,7 @@ def drone_payloads(rec: TickRecord, ids: list[str]) -> list[dict[str, Any]]:
 class RecorderSink(Observer):
     """The per-tick payloads of the log (format 2, `cfflock.log.fleet`): one columnar `/estimates` message of
     the tick's packets every tick; `/fleet` (every drone), `/metrics` and `/loop/timing` every `record_every`
-    ticks; the 3D scene at SCENE_HZ. O(n) numpy per tick with a small constant and no per-drone Python dict
+    ticks; the 3D scene at `scene_hz(n)`. O(n) numpy per tick with a small constant and no per-drone Python dict
     (the scene's few per drone aside). `out` is a `cfflock.log.writer.Recorder`, a `cfflock.log.live.LiveServer`
     or a `Tee` of both: `log(topic, t, payload)`, `start(unix_ns)`, `start_unix_ns`."""
 
@@ -142,6 +151,7 @@ class RecorderSink(Observer):
         self.ids = [d.id for d in mission.drones]
         self.every = max(1, record_every)
         self._next_scene = -math.inf
+        self._scene_dt = 1.0 / scene_hz(len(self.ids))
         self._scene = foxglove.Scene(self.ids, mission.obstacles, mission.fence_min, mission.fence_max,
                                      z_top=float(mission.fence_max[2]))
         self._tf = len(self.ids) <= foxglove.LABEL_MAX  # a frame per drone to follow; clutter for a big flock
@@ -172,7 +182,7 @@ class RecorderSink(Observer):
         out.log("/loop/timing", t, {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag,
                                     "missed_total": r.missed, "late_total": r.late})
         if t >= self._next_scene:  # the 3D scene at SCENE_HZ is plenty for viewing and keeps logs small
-            self._next_scene = t + 1.0 / SCENE_HZ
+            self._next_scene = t + self._scene_dt
             t_ns = out.start_unix_ns + round(t * 1e9)
             shown = r.truth if r.truth is not None else r.est
             out.log("/scene", t, self._scene.update(t_ns, shown, r.target,

@@ -290,10 +290,11 @@ _SETPOINT_COLOR = {"r": 1.0, "g": 0.6, "b": 0.0, "a": 1.0}
 
 
 def _rows(a) -> tuple[list, np.ndarray]:
-    """(n, 3) as Python rows and the mask of the all-finite ones."""
+    """(n, 3) rounded to the millimetre (short JSON; the 3D view needs no more) as Python rows, and the mask of
+    the all-finite ones."""
     a = np.asarray(a, dtype=float).reshape(-1, 3)
     ok = np.isfinite(a).all(axis=1)
-    return a.tolist(), ok
+    return a.round(3).tolist(), ok
 
 
 class Scene:
