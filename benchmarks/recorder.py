@@ -139,15 +139,20 @@ def _ticks(n: int, ticks: int):
 
 
 def _feed(mission, n: int, ticks: int, out) -> float:
+    """CPU (all threads) of feeding `ticks` prebuilt TickRecords through a RecorderSink into `out` (None: no sink,
+    the bare loop over the records), the recorder's close included."""
     from cfflock.flight.observers import RecorderSink
 
-    sink = RecorderSink(out, mission)
-    sink.log_mission("sim")
-    sink.on_start(0.0)
     recs = list(_ticks(n, ticks))  # built before the clock starts: only the recorder is timed
+    sink = None
+    if out is not None:
+        sink = RecorderSink(out, mission)
+        sink.log_mission("sim")
+        sink.on_start(0.0)
     c0 = time.process_time()
     for r in recs:
-        sink.on_tick(r)
+        if sink is not None:
+            sink.on_tick(r)
     if isinstance(out, Recorder):
         out.close({"outcome": "completed"})
         assert out.complete, out.dropped
@@ -155,20 +160,24 @@ def _feed(mission, n: int, ticks: int, out) -> float:
 
 
 def scale_section(tmp: Path, sizes: list[int], seconds: float) -> None:
+    from cfflock.flight.observers import scene_hz
     from cfflock.mission import load_mission
 
-    print(f"recorder cost per tick (20 Hz ticks, {seconds:g} s of mission, scene 10 Hz, close included):")
+    print(f"recorder cost per tick (20 Hz ticks, {seconds:g} s of mission, close included; payloads = the "
+          "RecorderSink's building, writer = encoding and writing):")
     for n in sizes:
         m = load_mission(ROOT / "missions" / "swarm.yaml", drones=n)
         ticks = int(seconds / TICK_20HZ)
-        base = min(_feed(m, n, ticks, _Null()) for _ in range(2))
+        base = min(_feed(m, n, ticks, None) for _ in range(2))
+        build = min(_feed(m, n, ticks, _Null()) for _ in range(2)) - base
         rec = Recorder(tmp, f"scale{n}", queue_max=10**7)
         cpu = _feed(m, n, ticks, rec) - base
         size = rec.path.stat().st_size
         per = cpu / ticks
-        print(f"  {n:5d} drones: {1e6 * per:8.1f} µs/tick ({1e9 * per / n:6.0f} ns/drone), "
-              f"{100 * per / TICK_20HZ:5.2f} % of a 20 Hz tick = {100 * per * 20:5.2f} % of a core in real time; "
-              f"log {size / 1e6 / seconds:.2f} MB/s")
+        print(f"  {n:5d} drones (scene {scene_hz(n):4.1f} Hz): {1e6 * per:7.1f} µs/tick = payloads "
+              f"{1e6 * build / ticks:6.1f} + writer {1e6 * (cpu - build) / ticks:6.1f} ({1e9 * per / n:5.0f} ns/drone);"
+              f" {100 * per / TICK_20HZ:5.2f} % of a 20 Hz tick = of a core in real time; log "
+              f"{size / 1e6 / seconds:.2f} MB/s")
 
 
 # --------------------------------------------------------------------------------------------- fly
@@ -433,7 +442,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sections", default="sim,scale,fly,kill,latency,live,long")
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--sim-drones", default="9,30")
+    ap.add_argument("--sim-drones", default="9,30,100")
     ap.add_argument("--scale-drones", default="9,30,100,1000")
     ap.add_argument("--scale-s", type=float, default=60.0, help="mission seconds fed per size")
     ap.add_argument("--calls", type=int, default=100_000, help="log() calls per latency case")

@@ -375,11 +375,9 @@ def test_recorder_sink_per_tick_topics_and_the_scene_rate_of_a_big_flock(n, hz, 
     """Every tick one /fleet and one /estimates for the whole flock, whatever its size; the scene at 10 Hz up to 250
     drones, then 2500 drone updates a second (1000 drones: 2.5 Hz; on a tick, so up to a tick later); per-drone
     /tf frames only up to 50 drones."""
-    from cfflock.flight.observers import scene_hz
-
     from collections import Counter
 
-    from cfflock.flight.observers import RecorderSink
+    from cfflock.flight.observers import RecorderSink, scene_hz
     from cfflock.mission import load_mission
 
     class Out:

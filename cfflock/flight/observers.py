@@ -18,6 +18,7 @@ import numpy as np
 from cfflock import metrics as flock_metrics
 from cfflock.log import foxglove
 from cfflock.log.fleet import estimates_payload, fleet_payload
+from cfflock.log.schema import encode_json
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, LinkState
 from cfflock.vocab import FLOCK, METRIC_RULES, DroneState, Phase
@@ -169,26 +170,29 @@ class RecorderSink(Observer):
         out, t = self.out, r.t
         b = r.estimates
         if len(b):
-            out.log("/estimates", t, estimates_payload(t, b.drone, b.t_recv - r.t_start, b.t_drone, b.pos, b.vbat,
-                                                       b.supervisor))
+            p = estimates_payload(t, b.drone, b.t_recv - r.t_start, b.t_drone, b.pos, b.vbat, b.supervisor)
+            out.log("/estimates", t, p, encode_json(p))  # encoded now: the payload dies young (no GC work)
         if r.tick % self.every:
             return
-        out.log("/fleet", t, fleet_payload(t, self.ids, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat,
-                                           r.t + r.t_start - r.est_t, r.states, r.links, r.members))
+        p = fleet_payload(t, self.ids, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat, r.t + r.t_start - r.est_t,
+                          r.states, r.links, r.members)
+        out.log("/fleet", t, p, encode_json(p))
         m = dict(r.metrics)
         for rule in METRIC_RULES:
             m[rule.metric] = _finite(m[rule.metric])
-        out.log("/metrics", t, m | self._thresholds)  # the thresholds too: a Foxglove plot draws them
-        out.log("/loop/timing", t, {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag,
-                                    "missed_total": r.missed, "late_total": r.late})
+        m |= self._thresholds  # the thresholds too: a Foxglove plot draws them
+        out.log("/metrics", t, m, encode_json(m))
+        p = {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag, "missed_total": r.missed,
+             "late_total": r.late}
+        out.log("/loop/timing", t, p, encode_json(p))
         if t >= self._next_scene:  # the 3D scene at SCENE_HZ is plenty for viewing and keeps logs small
             self._next_scene = t + self._scene_dt
             t_ns = out.start_unix_ns + round(t * 1e9)
             shown = r.truth if r.truth is not None else r.est
-            out.log("/scene", t, self._scene.update(t_ns, shown, r.target,
-                                                    np.where(r.members[:, None], r.sent, np.nan)))
+            out.log("/scene", t, None, encode_json(self._scene.update(
+                t_ns, shown, r.target, np.where(r.members[:, None], r.sent, np.nan))))
             if self._tf:
-                out.log("/tf", t, foxglove.frame_transforms(t_ns, shown, self.ids))
+                out.log("/tf", t, None, encode_json(foxglove.frame_transforms(t_ns, shown, self.ids)))
 
 
 class FrameSink(Observer):

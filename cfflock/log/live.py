@@ -118,7 +118,7 @@ class LiveServer:
         """Someone is subscribed to ``topic``."""
         return self._channel(topic).has_sinks()
 
-    def log(self, topic: str, t: float, payload: dict, data: bytes | None = None) -> None:
+    def log(self, topic: str, t: float, payload: dict | None, data: bytes | None = None) -> None:
         """Send one message to the clients subscribed to ``topic`` (nothing is encoded for no one)."""
         ch = self._channel(topic)
         if not ch.has_sinks():
@@ -146,7 +146,7 @@ class Tee:
         self.rec.start(t0)
         self.live.start(t0)
 
-    def log(self, topic: str, t: float, payload: dict, data: bytes | None = None) -> None:
+    def log(self, topic: str, t: float, payload: dict | None, data: bytes | None = None) -> None:
         live = self.live
         if data is None and live.wants(topic):
             lt = live.log_time(t)

@@ -62,6 +62,7 @@ def _safe_name(mission: str) -> str:
     return s[:64]
 
 
+_FLEET_TOPICS = frozenset(("/mission", "/fleet", "/estimates"))
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode 0x05, record length, channel, sequence, log and publish time
 
 
@@ -169,14 +170,28 @@ class Recorder:
             self.start_unix_ns = int(time.time_ns() if start_unix_ns is None else start_unix_ns)
 
     # ---- hot path ---------------------------------------------------------------------------
-    def log(self, topic: str, t: float, payload: dict, data: bytes | None = None) -> None:
+    def log(self, topic: str, t: float, payload: dict | None, data: bytes | None = None) -> None:
         """Enqueue one message at mission time ``t``; never blocks. Do not mutate ``payload`` afterwards.
-        ``data``: the payload already encoded (the live view's bytes), written as it is. Before :meth:`start`
-        the message is stamped with the wall clock now."""
+        ``data``: the payload already encoded (the RecorderSink encodes its per-tick payloads at once, so they die
+        young and cost the garbage collector nothing), written as it is; the payload then only feeds the
+        per-drone figures. Before :meth:`start` the message is stamped with the wall clock now."""
         if self._closing or len(self._q) >= self.queue_max:
             self._dropped_loop[topic] = self._dropped_loop.get(topic, 0) + 1
             return
-        self._q.append((topic, t, payload, data, None if self.start_unix_ns is not None else time.time_ns()))
+        if topic in _FLEET_TOPICS:
+            self._fleet(topic, payload)
+        self._q.append((topic, t, payload if data is None else None, data,
+                        None if self.start_unix_ns is not None else time.time_ns()))
+
+    def _fleet(self, topic: str, payload: dict) -> None:
+        """The /summary figures of /fleet and /estimates, kept here (only columns are kept: list appends)."""
+        if topic == "/mission":
+            self._fleet_stats = FleetStats([str(d.get("id")) for d in payload.get("drones") or []
+                                            if isinstance(d, dict)])
+            return
+        if self._fleet_stats is None:  # no /mission first (a test, a tool): the message's own names
+            self._fleet_stats = FleetStats(fleet_ids(payload))
+        self._fleet_stats.add(topic, payload)
 
     # ---- status -----------------------------------------------------------------------------
     @property
@@ -249,21 +264,14 @@ class Recorder:
             "mission": self.mission_name, "start_unix_ns": str(self.start_unix_ns)})
         self._meta_written = True
 
-    def _write(self, topic: str, t: float, payload: dict, data: bytes | None = None,
+    def _write(self, topic: str, t: float, payload: dict | None, data: bytes | None = None,
                abs_ns: int | None = None) -> None:
         lt = abs_ns if abs_ns is not None else log_time(self.start_unix_ns, t)
         if data is None:
             payload = complete_payload(topic, lt, payload)
             data = encode_json(payload)
-        if topic in ("/fleet", "/estimates"):
-            if self._fleet_stats is None:  # no /mission first (a test, a tool): the message's own names
-                self._fleet_stats = FleetStats(fleet_ids(payload))
-            self._fleet_stats.add(topic, payload)
-        elif topic == "/mission":
-            self._fleet_stats = FleetStats([str(d.get("id")) for d in payload.get("drones") or []
-                                            if isinstance(d, dict)])
-        else:
-            DroneStats.add(self._stats, topic, payload)
+        if payload is not None:
+            DroneStats.add(self._stats, topic, payload)  # the per-drone topics of a 1.x writer (tests)
         seq = self._seq.get(topic, 0)
         self._seq[topic] = seq + 1
         self._writer.add_message(self._channel(topic), lt, data, lt, seq)
