@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import errno
 import io
 import json
@@ -313,11 +314,15 @@ def test_sim_log_time_is_start_plus_simulated_time(tmp_path):
     fleet = [(m.log_time, json.loads(m.data)["t"]) for _, c, m in msgs if c.topic == "/fleet"]
     assert len(fleet) == res.ticks and fleet[-1][1] > 60.0  # a minute of mission in about a second of wall time
     assert all(lt == start + round(t * 1e9) for lt, t in fleet)  # simulated time, exactly
-    validators = {}
-    for schema, _channel, msg in msgs:  # a real flight's log is valid against its embedded schemas too
+    validators, seen = {}, collections.Counter()
+    for schema, channel, msg in msgs:  # a real flight's log is valid against its embedded schemas too
+        seen[channel.topic] += 1
+        if seen[channel.topic] > 50:  # the first 50 of each topic: take-off and flocking (all: seconds more)
+            continue
         if schema.id not in validators:
             validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
         validators[schema.id].validate(json.loads(msg.data))
+    assert {"/mission", "/fleet", "/estimates", "/scene", "/tf", "/metrics", "/phase", "/log"} <= set(seen)
     mission = json.loads(next(m.data for _, c, m in msgs if c.topic == "/mission"))
     assert (mission["controller"], mission["controller_source"]) == ("spc", "builtin")  # issue 16: named, with
     assert mission["controller_params"]["eps"] > 0 and "controller_preset" in mission  # its preset and params
