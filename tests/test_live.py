@@ -137,3 +137,18 @@ def test_live_view_serves_the_flight_to_a_websocket_client(tmp_path):
     assert times == sorted(times)
     paced = (times[-1] - times[0]) / 1e9  # sim --live runs at real time: log time spans what the wall clock did
     assert paced > 1.0 and abs(times[-1] - time.time_ns()) < 60e9
+
+
+def test_a_taken_port_is_one_line_exit_2_before_any_log(tmp_path, capsys):
+    import socket
+
+    from cfflock.cli import main
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        rc = main(["sim", str(_mission(tmp_path)), "--live", f"127.0.0.1:{port}", "--log-dir", str(tmp_path / "l")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith(f"cfflock: error: --live 127.0.0.1:{port}: cannot serve")
+    assert not list((tmp_path / "l").glob("*.mcap*"))  # refused before a log file was made
