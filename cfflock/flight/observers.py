@@ -144,7 +144,8 @@ class RecorderSink(Observer):
     the tick's packets every tick; `/fleet` (every drone), `/metrics` and `/loop/timing` every `record_every`
     ticks; the 3D scene at `scene_hz(n)`. O(n) numpy per tick with a small constant and no per-drone Python dict
     (the scene's few per drone aside). `out` is a `cfflock.log.writer.Recorder`, a `cfflock.log.live.LiveServer`
-    or a `Tee` of both: `log(topic, t, payload)`, `start(unix_ns)`, `start_unix_ns`."""
+    or a `Tee` of both: `log(topic, t, payload, data)` (data: the payload encoded), `start(unix_ns)`,
+    `start_unix_ns`."""
 
     def __init__(self, out: Any, mission: Mission, record_every: int = 1) -> None:
         self.out = out
@@ -185,7 +186,7 @@ class RecorderSink(Observer):
         p = {"t": round(t, 4), "tick": r.tick, "duration_s": r.duration, "lateness_s": r.lag, "missed_total": r.missed,
              "late_total": r.late}
         out.log("/loop/timing", t, p, encode_json(p))
-        if t >= self._next_scene:  # the 3D scene at SCENE_HZ is plenty for viewing and keeps logs small
+        if t >= self._next_scene:  # the 3D scene at scene_hz(n) is plenty for viewing and keeps logs small
             self._next_scene = t + self._scene_dt
             t_ns = out.start_unix_ns + round(t * 1e9)
             shown = r.truth if r.truth is not None else r.est
