@@ -3,9 +3,9 @@
     python benchmarks/recorder.py [--sections sim,scale,fly,kill,latency,live,long] [--reps 3]
 
 * sim: the whole `cfflock sim missions/paper_obs3.yaml --json` command (a subprocess, the log closed and
-  renamed included) recorded and with `--no-log`, side by side (alternating, median of --reps), at 9 and
-  30 drones; the ratio of the command's wall time and of the loop's `wall_time_s`. Goals: <= 1.3x at 9,
-  <= 1.5x at 30. `--sim-drones 9,30,100` adds sizes (100: missions/swarm.yaml, 20 Hz).
+  renamed included) recorded and with `--no-log`, side by side (alternating, --reps each), at 9, 30 and 100
+  drones (100: missions/swarm.yaml, 20 Hz); the ratio of the command's wall time (of the fastest runs, and of
+  the medians), of the loop's `wall_time_s` and of the child's CPU time. Goals: <= 1.3x at 9, <= 1.5x at 30.
 * scale: the recorder's own cost per tick at 9, 30, 100 and 1000 drones (`--scale-drones`): the real
   RecorderSink and Recorder (every topic, the scene at 10 Hz) fed 20 Hz ticks of synthetic fleet arrays as
   fast as possible, CPU of all threads (time.process_time, the writer thread included, close included) minus the
@@ -67,24 +67,29 @@ def _cli(*args: str) -> list[str]:
 # --------------------------------------------------------------------------------------------- sim
 
 
-def _sim_once(mission: str, drones: int | None, log_dir: Path | None) -> tuple[float, float]:
-    """(whole command wall s, loop wall_time_s) of one `cfflock sim`."""
+def _sim_once(mission: str, drones: int | None, log_dir: Path | None) -> tuple[float, float, float]:
+    """(whole command wall s, loop wall_time_s, the child's CPU s) of one `cfflock sim`."""
     args = [mission, "--json"] + (["--drones", str(drones)] if drones else [])
     args += ["--log-dir", str(log_dir)] if log_dir else ["--no-log"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(_cli("sim", *args), capture_output=True, text=True, env=ENV, cwd=ROOT)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode not in (0, 1):
         raise SystemExit(f"cfflock sim failed ({p.returncode}): {p.stderr[-500:]}")
     out = json.loads(p.stdout)
     if log_dir and not out.get("log_complete", False):
         raise SystemExit(f"incomplete log: {out.get('log')}")
-    return wall, out["wall_time_s"]
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    return wall, out["wall_time_s"], cpu
 
 
 def sim_section(tmp: Path, sizes: list[int], reps: int) -> None:
+    """Alternating runs; the ratios of the fastest of each (the least disturbed by other jobs on a shared
+    machine: another process only ever adds time) and, in brackets, of the medians; and the CPU time ratio."""
     goals = {9: 1.3, 30: 1.5}
-    print(f"whole `cfflock sim` command, recorded vs --no-log (alternating, median of {reps}):")
+    print(f"whole `cfflock sim` command, recorded vs --no-log ({reps} alternating runs each; best [median]):")
     for n in sizes:
         mission = "missions/swarm.yaml" if n not in (4, 9, 15, 30) else "missions/paper_obs3.yaml"
         _sim_once(mission, n, None)  # warm the disk cache and numba's
@@ -94,11 +99,14 @@ def sim_section(tmp: Path, sizes: list[int], reps: int) -> None:
             rec.append(_sim_once(mission, n, d))
             bare.append(_sim_once(mission, n, None))
             shutil.rmtree(d, ignore_errors=True)
-        cw, cl = statistics.median(w for w, _ in rec), statistics.median(lp for _, lp in rec)
-        bw, bl = statistics.median(w for w, _ in bare), statistics.median(lp for _, lp in bare)
+
+        def ratio(i: int, f=min, rec=rec, bare=bare) -> float:
+            return f(r[i] for r in rec) / f(r[i] for r in bare)
         goal = f" (goal <= {goals[n]}x)" if n in goals else ""
-        print(f"  {n:4d} drones {Path(mission).name}: command {cw:6.2f} s vs {bw:6.2f} s = {cw / bw:.2f}x{goal}; "
-              f"loop {cl:6.2f} s vs {bl:6.2f} s = {cl / bl:.2f}x")
+        cw, bw = min(r[0] for r in rec), min(r[0] for r in bare)
+        med = statistics.median
+        print(f"  {n:4d} drones {Path(mission).name}: command {cw:6.2f} s vs {bw:6.2f} s = {cw / bw:.2f}x "
+              f"[{ratio(0, med):.2f}x]{goal}; loop {ratio(1):.2f}x [{ratio(1, med):.2f}x]; CPU {ratio(2):.2f}x")
 
 
 # --------------------------------------------------------------------------------------------- scale
