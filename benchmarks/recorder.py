@@ -472,7 +472,10 @@ def main() -> None:
                 kill_section(tmp, a.kills)
             elif s == "latency":
                 latency_section(tmp, a.calls)
-            elif s == "live":
+            elif s == "live":  # in a fresh process: its resident memory is the server's and the messages'
+                subprocess.run([sys.executable, __file__, "--sections", "live-here", "--live-messages",
+                                str(a.live_messages)], env=ENV, cwd=ROOT, check=True)
+            elif s == "live-here":
                 live_section(a.live_messages)
             elif s == "long":
                 long_section(tmp, a.long_s)
