@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import errno
 import io
 import json
@@ -47,7 +48,8 @@ def test_file_name_rename_and_counts(run):
     by_topic = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
     want = dict(info["counts"], **{"/summary": 1})
     assert by_topic == want
-    assert by_topic["/drone/state"] == 9 * 80 and by_topic["/scene"] == 40
+    assert by_topic["/fleet"] == 80 and by_topic["/estimates"] == 80 and by_topic["/scene"] == 40
+    assert not set(by_topic) & {"/drone/state", "/estimate", "/truth", "/setpoint/raw", "/setpoint/sent"}
     assert sum(by_topic.values()) == len(msgs)
 
 
@@ -63,11 +65,13 @@ def test_log_times_and_payloads(run):
     for _, _, m in msgs:  # never NaN / Infinity tokens
         assert b"NaN" not in m.data and b"Infinity" not in m.data
     mission = [json.loads(m.data) for _, c, m in msgs if c.topic == "/mission"][0]
-    assert mission["cfflock_log_version"] == "1.0" and len(mission["drones"]) == 9
+    assert mission["cfflock_log_version"] == "2.0" and len(mission["drones"]) == 9
+    fleet = [json.loads(m.data) for _, c, m in msgs if c.topic == "/fleet"]
+    assert len(fleet[0]["est"]["z"]) == 9 and fleet[0]["sent"]["x"][0] is None  # one column per field, null = NaN
     summ = [json.loads(m.data) for _, c, m in msgs if c.topic == "/summary"][0]
     assert summ["outcome"] == "completed" and summ["complete"] is True and summ["dropped"] == {}
     assert summ["drone_stats"]["cf1"]["states"] == 80 and summ["drone_stats"]["cf9"]["estimates"] == 80
-    assert summ["drone_stats"]["cf9"]["vbat_min"] == pytest.approx(4.1 - 0.05 * 3.95 / 4.0 - 0.08)
+    assert summ["drone_stats"]["cf9"]["vbat_min"] == round(4.1 - 0.05 * 3.95 / 4.0 - 0.08, 3)  # as written: 3 decimals
 
 
 def test_every_message_validates_against_its_embedded_schema(run):
@@ -86,7 +90,8 @@ def test_every_message_validates_against_its_embedded_schema(run):
         validators[schema.id].validate(json.loads(m.data))
         names.add((channel.topic, schema.name))
     assert ("/scene", "foxglove.SceneUpdate") in names and ("/tf", "foxglove.FrameTransforms") in names
-    assert ("/log", "foxglove.Log") in names and ("/drone/state", "cfflock.DroneState") in names
+    assert ("/log", "foxglove.Log") in names and ("/fleet", "cfflock.Fleet") in names
+    assert ("/estimates", "cfflock.Estimates") in names
 
 
 def test_short_log_payload_is_completed_to_foxglove_log(tmp_path):
@@ -262,3 +267,174 @@ def test_failed_rename_mid_flight_keeps_exit_and_result_truthful(tmp_path):
     assert res.outcome == "completed"
     assert res.log_note and res.log_path in res.log_note and "renaming it to" in res.log_note  # the user is told
     assert res.to_json()["log_note"] == res.log_note
+
+
+# ------------------------------------------------------------------------------------------ true timestamps
+def _metadata_start(path: Path) -> int:
+    with open(path, "rb") as f:
+        (meta,) = [m for m in make_reader(f).iter_metadata() if m.name == "cfflock"]
+    return int(meta.metadata["start_unix_ns"])
+
+
+def test_deferred_start_stamps_before_with_the_wall_clock_and_after_with_start_plus_t(tmp_path):
+    rec = Recorder(tmp_path, "later", defer_start=True)
+    rec.log("/mission", 0.0, {"name": "later", "drones": []})
+    rec.log("/log", 0.0, {"level": 2, "message": "preflight: go"})
+    time.sleep(0.05)  # the preflight
+    t_start = time.time_ns()
+    rec.start(t_start)
+    rec.start(t_start + 10**9)  # once only
+    rec.log("/metrics", 0.5, {"t": 0.5, "dist_min": 1.0, "comp_max": 1.0, "clear_obj": 1.0, "in_window": True,
+                              "n_members": 3})
+    path = rec.close({"outcome": "completed", "duration_s": 0.5})
+    _, msgs = _read_all(path)
+    lt = {c.topic: m.log_time for _, c, m in msgs}
+    assert _metadata_start(path) == rec.start_unix_ns == t_start
+    assert rec.created_unix_ns <= lt["/mission"] <= lt["/log"] < t_start - 40_000_000  # stamped when logged
+    assert lt["/metrics"] == t_start + 500_000_000 and lt["/summary"] == t_start + 500_000_000
+    log = json.loads(next(m.data for _, c, m in msgs if c.topic == "/log"))
+    assert log["timestamp"]["sec"] * 10**9 + log["timestamp"]["nsec"] == lt["/log"]
+
+
+def test_a_run_that_never_started_starts_at_its_creation(tmp_path):
+    rec = Recorder(tmp_path, "nogo", defer_start=True)
+    rec.log("/safety/event", 0.0, {"t": 0.0, "drone": None, "kind": "preflight", "action": "no_go", "reason": "x"})
+    path = rec.close({"outcome": "aborted"})
+    _, msgs = _read_all(path)
+    assert _metadata_start(path) == rec.created_unix_ns <= min(m.log_time for _, _, m in msgs)
+
+
+def test_sim_log_time_is_start_plus_simulated_time(tmp_path):
+    from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission import load_mission
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "hover9.yaml")
+    res = run_mission(m, RunOptions(mode="sim", log_dir=str(tmp_path)))
+    path = Path(res.log_path)
+    start = _metadata_start(path)
+    _, msgs = _read_all(path)
+    fleet = [(m.log_time, json.loads(m.data)["t"]) for _, c, m in msgs if c.topic == "/fleet"]
+    assert len(fleet) == res.ticks and fleet[-1][1] > 60.0  # a minute of mission in about a second of wall time
+    assert all(lt == start + round(t * 1e9) for lt, t in fleet)  # simulated time, exactly
+    validators, seen = {}, collections.Counter()
+    for schema, channel, msg in msgs:  # a real flight's log is valid against its embedded schemas too
+        seen[channel.topic] += 1
+        if seen[channel.topic] > 50:  # the first 50 of each topic: take-off and flocking (all: seconds more)
+            continue
+        if schema.id not in validators:
+            validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+        validators[schema.id].validate(json.loads(msg.data))
+    assert {"/mission", "/fleet", "/estimates", "/scene", "/tf", "/metrics", "/phase", "/log"} <= set(seen)
+    mission = json.loads(next(m.data for _, c, m in msgs if c.topic == "/mission"))
+    assert (mission["controller"], mission["controller_source"]) == ("spc", "builtin")  # issue 16: named, with
+    assert mission["controller_params"]["eps"] > 0 and "controller_preset" in mission  # its preset and params
+
+
+@pytest.mark.slow
+def test_real_time_log_starts_after_preflight(tmp_path):
+    """Mission time 0 is when the run starts, after the go/no-go and the estimate listening: the first tick's
+    record is stamped after the preflight report came, not a preflight's length early (issue 14)."""
+    from cfflock.flight.session import RunOptions, run_mission
+    from cfflock.mission import load_mission
+
+    text = (Path(__file__).resolve().parents[1] / "missions" / "hover9.yaml").read_text()
+    head, tail = text.split("timeline:")[0], "geofence:" + text.split("geofence:")[1]
+    p = tmp_path / "quick.yaml"
+    p.write_text(head + "timeline:\n  - {t: 0.0, action: takeoff, height: 0.5, duration: 0.5}\n"
+                 "  - {t: 0.6, action: land, duration: 0.5}\n\n" + tail)
+    seen: list[int] = []
+    res = run_mission(load_mission(p), RunOptions(mode="mock", log_dir=str(tmp_path / "logs"),
+                                                  on_preflight=lambda report: seen.append(time.time_ns())))
+    path = Path(res.log_path)
+    start = _metadata_start(path)
+    _, msgs = _read_all(path)
+    first_fleet = min(m.log_time for _, c, m in msgs if c.topic == "/fleet")
+    mission_lt = next(m.log_time for _, c, m in msgs if c.topic == "/mission")
+    assert mission_lt < seen[0] < start <= first_fleet  # the listening after the report: >= 0.5 s
+    assert start - seen[0] >= 400_000_000
+
+
+def _tick_records(n: int, ticks: int, dt: float = 0.05):
+    """TickRecords of a flock of n drones (the loop's arrays, moving a little each tick)."""
+    import numpy as np
+
+    from cfflock.flight.observers import TickRecord
+    from cfflock.radio.base import EstimateBatch, LinkState
+    from cfflock.vocab import FLOCK, Phase
+
+    rng = np.random.default_rng(n)
+    pos = rng.uniform(-10, 10, (n, 3)) + [0, 0, 12]
+    idx = np.arange(n)
+    for k in range(ticks):
+        t = k * dt
+        pos = pos + rng.normal(0, 0.01, (n, 3))
+        batch = EstimateBatch(idx, np.full(n, t), np.full(n, t), pos, np.full(n, 3.9), np.full(n, 3))
+        yield TickRecord(tick=k + 1, t=t, t_start=0.0, lag=0.0, duration=1e-3, missed=0, late=0, phase=Phase.FLOCK,
+                         target=np.zeros(3), states=tuple([FLOCK] * n), links=[LinkState.UP] * n,
+                         members=np.ones(n, bool), est=pos, est_t=np.full(n, t), vbat=np.full(n, 3.9),
+                         speed=np.zeros(n), raw=pos + 0.1, sent=pos + 0.1, truth=None,
+                         metrics={"t": t, "dist_min": 0.5, "comp_max": 2.0, "clear_obj": float("inf"),
+                                  "in_window": True, "n_members": n}, estimates=batch, events=[], step_s=None)
+
+
+@pytest.mark.parametrize("n,hz,tf", [(9, 10.0, True), (300, 2500 / 300, False), (1000, 2.5, False)])
+def test_recorder_sink_per_tick_topics_and_the_scene_rate_of_a_big_flock(n, hz, tf):
+    """Every tick one /fleet and one /estimates for the whole flock, whatever its size; the scene at 10 Hz up to 250
+    drones, then 2500 drone updates a second (1000 drones: 2.5 Hz; on a tick, so up to a tick later); per-drone
+    /tf frames only up to 50 drones."""
+    from collections import Counter
+
+    from cfflock.flight.observers import RecorderSink, scene_hz
+    from cfflock.mission import load_mission
+
+    class Out:
+        start_unix_ns = START
+
+        def __init__(self):
+            self.topics: Counter = Counter()
+            self.fleet = None
+
+        def log(self, topic, t, payload, data=None):
+            self.topics[topic] += 1
+            if topic == "/fleet":
+                self.fleet = payload
+
+        def start(self, ns=None):
+            pass
+
+    m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "swarm.yaml", drones=n)
+    out = Out()
+    sink = RecorderSink(out, m)
+    for r in _tick_records(n, 40):  # 2 s at 20 Hz
+        sink.on_tick(r)
+    assert out.topics["/fleet"] == out.topics["/estimates"] == out.topics["/metrics"] == 40
+    assert scene_hz(n) == pytest.approx(hz)
+    assert 2.0 * hz / (1 + 0.05 * hz) <= out.topics["/scene"] <= 2.0 * hz + 1  # 2 s, each interval up to a tick late
+    assert out.topics["/tf"] == (out.topics["/scene"] if tf else 0)
+    assert len(out.fleet["est"]["z"]) == n and out.fleet["ids"][-1] == m.drones[-1].id
+
+
+def test_the_quick_add_message_writes_the_writers_bytes():
+    """writer._Writer.add_message does by hand what mcap's Writer does: the same file, byte for byte, over
+    several channels, times out of order and many chunk boundaries."""
+    import random
+
+    from mcap.writer import CompressionType, Writer
+
+    from cfflock.log.writer import _Writer
+
+    rng = random.Random(5)
+    msgs = [(rng.randrange(2), rng.randrange(10**18, 10**18 + 10**12), rng.randbytes(rng.randrange(0, 900)), k)
+            for k in range(3000)]
+    out = []
+    for cls in (Writer, _Writer):
+        buf = io.BytesIO()
+        w = cls(buf, chunk_size=4096, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        chans = [w.register_channel(f"/c{i}", "json", sid) for i in range(2)]
+        for c, lt, data, seq in msgs:
+            w.add_message(chans[c], lt, data, lt + 1, seq)
+        w.finish()
+        out.append(buf.getvalue())
+    assert len(out[0]) > 100_000 and out[0] == out[1]
