@@ -82,7 +82,7 @@ class _LastTruth:
 ])
 def test_batched_entries_fly_the_one_by_one_flights(name, drones, overrides, faults, monkeypatch):
     m = load_mission(ROOT / "missions" / name, drones=drones, overrides=overrides or None)
-    if name == "swarm.yaml":  # a short route: take-off, flock, land
+    if name != "hover9.yaml":  # a short route: take-off, flock, land
         tl = [e.model_dump() for e in m.spec.timeline]
         m = load_mission(ROOT / "missions" / name, drones=drones,
                          overrides={**overrides, "timeline": [e for e in tl if e["t"] <= 25.0] +
