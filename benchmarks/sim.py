@@ -1,7 +1,7 @@
 """Simulation speed: real-time factor at 9 to 1000 drones, where a 1000-drone tick goes, and loop lateness.
 
-Run: python benchmarks/sim.py            (about 15 min: RTF at 9, 30, 100, 300 and 1000 drones with and without
-                                          the recorder, the 1000-drone split, a 20 s lateness run)
+Run: python benchmarks/sim.py            (about 20 min: RTF at 9, 30, 100, 300 and 1000 drones with and without
+                                          the recorder (10 of those minutes), the 1000-drone split, a 20 s lateness run)
      python benchmarks/sim.py --quick    (1 repetition, no Python-controller baseline, no recorded 1000-drone run)
      python benchmarks/sim.py --sizes 9,30,100   (only these sizes; --no-split, --no-lateness)
      python benchmarks/sim.py --lateness-full   (the issue's 2-minute wall-clock lateness run, ~2.2 min extra)

@@ -2,7 +2,7 @@
 each rewritten all-pairs part against its all-pairs reference on inputs from the same flight.
 
 Run: python benchmarks/tick_split.py [DRONES] [--refs]   (paper_obs3 up to 30 drones, missions/swarm.yaml
-                                                         above; no recorder; ~5 s at 9 drones, ~2 min at 1000)
+                                                         above; no recorder; ~5 s at 9 drones, ~3 min at 1000)
 
 The steps are the loop's own (`FlightLoop.steps`, timed by `RunOptions(time_steps=True)`), in tick order
 and exclusive: together they are the tick. "observers" is the rest of the tick's wall time: the metrics
