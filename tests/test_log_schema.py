@@ -131,8 +131,8 @@ def test_rules_and_schemas_come_from_one_place():
 
 
 # the rooms in layer order: each may import only rooms listed before it
-ROOMS = ["foxglove", "schema", "fleet", "writer", "live", "records", "salvage", "reader", "summary", "repair",
-         "playback", "render", "plots", "command"]
+ROOMS = ["foxglove", "schema", "fleet", "fastjson", "writer", "live", "records", "salvage", "reader", "summary",
+         "repair", "playback", "render", "plots", "command"]
 
 
 def _log_imports(path: Path) -> set[str]:
@@ -157,3 +157,49 @@ def test_log_rooms_import_only_downwards_and_stay_small():
         assert not upward, f"cfflock/log/{room}.py imports {sorted(upward)} from above it"
         lines = len(path.read_text().splitlines())
         assert lines <= 400, f"cfflock/log/{room}.py has {lines} lines"
+
+
+def test_the_compiled_encoder_gives_the_orjson_payload():
+    """cfflock.log.fastjson writes /fleet and /estimates in one compiled pass: the bytes decode to exactly what
+    encode_json(fleet_payload(...)) decodes to (rounded like np.round, non-finite as null, trailing zeros gone),
+    and the payload it hands the recorder's figures holds the rounded battery and ages; a value too large to
+    format exactly falls back to orjson."""
+    from cfflock.log.fastjson import FleetEncoder
+    from cfflock.radio.base import LinkState
+    from cfflock.vocab import DroneState
+
+    rng = np.random.default_rng(11)
+    for n in (1, 9, 300):
+        ids = [f"cf{i:03d}" for i in range(n)]
+        enc = FleetEncoder(ids)
+        for k in range(6):
+            a = [rng.choice([1e-5, 1.0, 30.0, 1e6])[()] * rng.standard_normal((n, 3)) for _ in range(4)]
+            a[0].flat[rng.integers(0, 3 * n)] = [np.nan, np.inf, -np.inf, 0.00005, -0.00005, 12.34565][k]
+            sp, vb, age = rng.uniform(0, 3, n), np.round(rng.uniform(3, 4.2, n), 5), rng.exponential(0.1, n)
+            age[0] = np.inf
+            truth = None if k % 2 else a[3]
+            states = tuple(rng.choice([DroneState.FLOCK, DroneState.HOVER], n))
+            links = [LinkState.UP] * n
+            member = rng.random(n) < 0.5
+            t_now, est_t = 50.0 + k, 50.0 + k - age
+            want = json.loads(encode_json(fleet_payload(0.1 * k + 1e-6, ids, a[0], truth, a[1], a[2], sp, vb,
+                                                        t_now - est_t, states, links, member)))
+            stats, data = enc.fleet(0.1 * k + 1e-6, a[0], truth, a[1], a[2], sp, vb, t_now, est_t, states, links,
+                                    member)
+            assert json.loads(data) == want
+            assert stats["vbat"].tolist() == np.round(vb, 3).tolist() and stats["state"] == states
+            assert json.loads(encode_json({"a": stats["age_s"]}))["a"] == want["age_s"]
+            idx = rng.integers(0, n, n)
+            e_want = json.loads(encode_json(estimates_payload(1.0, idx, a[0][:, 0] - 3.5, a[1][:, 0], a[2], vb,
+                                                              idx)))
+            e_stats, e_data = enc.estimates(1.0, idx, a[0][:, 0], 3.5, a[1][:, 0], a[2], vb, idx)
+            assert json.loads(e_data) == e_want and e_stats["index"].tolist() == idx.tolist()
+            assert json.loads(encode_json({"a": e_stats["t_recv"]}))["a"] == e_want["t_recv"]
+    p, data = FleetEncoder(["a"]).fleet(0.0, np.array([[1e13, 0, 0]]), None, np.zeros((1, 3)), np.zeros((1, 3)),
+                                        np.zeros(1), np.ones(1), 0.0, np.zeros(1), ("flock",), ["up"],
+                                        np.ones(1, bool))
+    assert json.loads(data)["est"]["x"] == [1e13] and "raw" in p  # beyond 2^53 / 10^4: orjson's bytes
+    p, data = FleetEncoder(["a"]).fleet(0.0, np.zeros((1, 3), np.float32), None, np.zeros((1, 3)), np.zeros((1, 3)),
+                                        np.zeros(1), np.ones(1), 0.0, np.zeros(1), ("flock",), ["up"],
+                                        np.ones(1, bool))
+    assert json.loads(data)["est"]["x"] == [0.0] and "raw" in p  # another dtype: the general way

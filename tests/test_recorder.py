@@ -395,7 +395,7 @@ def test_recorder_sink_per_tick_topics_and_the_scene_rate_of_a_big_flock(n, hz, 
         def log(self, topic, t, payload, data=None):
             self.topics[topic] += 1
             if topic == "/fleet":
-                self.fleet = payload
+                self.fleet = json.loads(data)
 
         def start(self, ns=None):
             pass

@@ -17,7 +17,7 @@ import numpy as np
 
 from cfflock import metrics as flock_metrics
 from cfflock.log import foxglove
-from cfflock.log.fleet import estimates_payload, fleet_payload
+from cfflock.log.fastjson import FleetEncoder
 from cfflock.log.schema import encode_json
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, LinkState
@@ -158,6 +158,7 @@ class RecorderSink(Observer):
                                      z_top=float(mission.fence_max[2]))
         self._tf = len(self.ids) <= foxglove.LABEL_MAX  # a frame per drone to follow; clutter for a big flock
         self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
+        self._enc = FleetEncoder(self.ids)
 
     def log_mission(self, mode: str) -> None:
         """The `/mission` record, first in the file (before preflight, so a no-go run has it too)."""
@@ -170,14 +171,13 @@ class RecorderSink(Observer):
     def on_tick(self, r: TickRecord) -> None:
         out, t = self.out, r.t
         b = r.estimates
-        if len(b):
-            p = estimates_payload(t, b.drone, b.t_recv - r.t_start, b.t_drone, b.pos, b.vbat, b.supervisor)
-            out.log("/estimates", t, p, encode_json(p))  # encoded now: the payload dies young (no GC work)
+        if len(b):  # encoded now, in one compiled pass (cfflock.log.fastjson): nothing waits in the queue but bytes
+            out.log("/estimates", t, *self._enc.estimates(t, b.drone, b.t_recv, r.t_start, b.t_drone, b.pos, b.vbat,
+                                                         b.supervisor))
         if r.tick % self.every:
             return
-        p = fleet_payload(t, self.ids, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat, r.t + r.t_start - r.est_t,
-                          r.states, r.links, r.members)
-        out.log("/fleet", t, p, encode_json(p))
+        out.log("/fleet", t, *self._enc.fleet(t, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat, r.t + r.t_start,
+                                             r.est_t, r.states, r.links, r.members))
         m = dict(r.metrics)
         for rule in METRIC_RULES:
             m[rule.metric] = _finite(m[rule.metric])
@@ -206,6 +206,7 @@ class FrameSink(Observer):
         self.every_s = every_s
         self._next = 0.0
         self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
+        self._enc = FleetEncoder(self.ids)
 
     def on_tick(self, r: TickRecord) -> None:
         if r.t < self._next:

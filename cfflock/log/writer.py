@@ -3,10 +3,10 @@
 Why it looks like this:
 * ``log()`` only appends to a bounded deque (no lock, no I/O, no JSON), so a slow or full disk can
   never stall the loop; when the deque is full the message is dropped and counted per topic.
-* One writer thread owns the (not thread-safe) ``mcap`` Writer, encodes JSON (orjson, numpy arrays as they
-  are: the per-tick ``/fleet`` payload is columnar, ``cfflock.log.fleet``), and calls ``writer.flush()`` +
-  ``os.fsync()`` every ``flush_interval_s`` (0.25 s) so a SIGKILL loses at most about that much (the Python
-  writer otherwise keeps up to 1 MiB in memory and the header in an 8 KiB buffer).
+* One writer thread owns the (not thread-safe) ``mcap`` Writer, wakes every WAKE_S (50 ms) to write what was
+  queued (encoding what is not encoded yet: the RecorderSink hands over its per-tick payloads as bytes), and
+  calls ``writer.flush()`` + ``os.fsync()`` every ``flush_interval_s`` (0.25 s) so a SIGKILL loses at most about
+  that much (the Python writer otherwise keeps up to 1 MiB in memory and the header in an 8 KiB buffer).
 * Log time = the wall-clock time of the event: ``start_unix_ns`` + mission time. A flight's recorder is
   created before preflight with ``defer_start=True`` and started by ``start()`` when the run starts (after
   preflight); what is logged before that is stamped with the wall clock at ``log()``. In simulation the
@@ -62,6 +62,10 @@ def _safe_name(mission: str) -> str:
     return s[:64]
 
 
+#: the writer thread drains the queue in bursts this far apart: each wake-up takes the GIL from the loop, and
+#: in a simulation (messages all the time) waking whenever there is work cost a third of the recording
+#: (benchmarks/recorder.py). A flush is at most this late: the SIGKILL loss stays under 0.25 + 0.05 s.
+WAKE_S = 0.05
 _FLEET_TOPICS = frozenset(("/mission", "/fleet", "/estimates"))
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode 0x05, record length, channel, sequence, log and publish time
 
@@ -312,8 +316,7 @@ class Recorder:
                 last = now
             if closing and not self._q:
                 break
-            if not self._q:
-                time.sleep(min(0.01, self.flush_interval_s / 4))
+            time.sleep(min(WAKE_S, self.flush_interval_s / 4))  # always: bursts, few GIL hand-overs
         self._finish()
 
     def _finish(self) -> None:
