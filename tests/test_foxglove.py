@@ -170,3 +170,22 @@ def test_the_layout_file_is_the_scripts_and_names_logged_fields():
         topic, *path = v.split(".")
         field = _field(ALL_SCHEMAS[TOPIC_SCHEMAS[topic]], path)
         assert "number" in json.dumps(field.get("type")) or "number" in json.dumps(field.get("items", {})), v
+
+
+def test_the_scene_encoder_gives_the_scenes_json():
+    """cfflock.log.fastjson.SceneEncoder encodes the static entities once: its bytes decode to Scene.update's."""
+    import json
+
+    from cfflock.log.fastjson import SceneEncoder
+    from cfflock.log.schema import encode_json
+
+    rng = np.random.default_rng(4)
+    scene = fx.Scene([f"cf{i}" for i in range(9)], np.array([[0, 0, 0.2], [1, 1, 0.1]]), [-2, -2, 0], [2, 2, 2])
+    enc = SceneEncoder(scene)
+    for k in range(5):
+        pos = rng.uniform(-1, 1, (9, 3))
+        sp = None if k == 0 else pos + 0.1
+        target = None if k == 1 else np.array([0, 0, 1.0])
+        t_ns = 1_700_000_000_123_456_789 + k * 10**8
+        assert json.loads(enc.encode(t_ns, pos, target, sp)) == json.loads(encode_json(scene.update(t_ns, pos,
+                                                                                                    target, sp)))

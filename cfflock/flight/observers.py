@@ -17,7 +17,7 @@ import numpy as np
 
 from cfflock import metrics as flock_metrics
 from cfflock.log import foxglove
-from cfflock.log.fastjson import FleetEncoder
+from cfflock.log.fastjson import FleetEncoder, SceneEncoder
 from cfflock.log.schema import encode_json
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, LinkState
@@ -154,8 +154,8 @@ class RecorderSink(Observer):
         self.every = max(1, record_every)
         self._next_scene = -math.inf
         self._scene_dt = 1.0 / scene_hz(len(self.ids))
-        self._scene = foxglove.Scene(self.ids, mission.obstacles, mission.fence_min, mission.fence_max,
-                                     z_top=float(mission.fence_max[2]))
+        self._scene = SceneEncoder(foxglove.Scene(self.ids, mission.obstacles, mission.fence_min, mission.fence_max,
+                                                  z_top=float(mission.fence_max[2])))
         self._tf = len(self.ids) <= foxglove.LABEL_MAX  # a frame per drone to follow; clutter for a big flock
         self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
         self._enc = FleetEncoder(self.ids)
@@ -190,8 +190,8 @@ class RecorderSink(Observer):
             self._next_scene = t + self._scene_dt
             t_ns = out.start_unix_ns + round(t * 1e9)
             shown = r.truth if r.truth is not None else r.est
-            out.log("/scene", t, None, encode_json(self._scene.update(
-                t_ns, shown, r.target, np.where(r.members[:, None], r.sent, np.nan))))
+            out.log("/scene", t, None, self._scene.encode(t_ns, shown, r.target,
+                                                          np.where(r.members[:, None], r.sent, np.nan)))
             if self._tf:
                 out.log("/tf", t, None, encode_json(foxglove.frame_transforms(t_ns, shown, self.ids)))
 

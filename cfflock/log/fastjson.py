@@ -23,6 +23,7 @@ import orjson
 from numba import njit
 
 from cfflock.log.fleet import estimates_payload, fleet_payload
+from cfflock.log.foxglove import Scene, time_msg
 from cfflock.log.schema import encode_json
 
 _MAX = 2.0**53
@@ -228,4 +229,26 @@ class FleetEncoder:
         return {"index": keep[0], "t_recv": keep[1]}, data
 
 
-__all__ = ["FleetEncoder", "estimates_text", "fleet_text"]
+class SceneEncoder:
+    """The bytes of ``Scene.update``: the static entities (obstacles, fence: most of a small flock's scene) are
+    encoded once, only their timestamp is put in front of them each time."""
+
+    _HEAD = b'{"timestamp":null'
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self._static = []
+        for e in scene.static:
+            b = orjson.dumps({**e, "timestamp": None})
+            assert b.startswith(self._HEAD)  # "timestamp" is an entity's first key
+            self._static.append(b[len(self._HEAD):])
+
+    def encode(self, t_ns: int, positions, target=None, setpoints=None) -> bytes:
+        ts = time_msg(t_ns)
+        head = b'{"timestamp":' + orjson.dumps(ts)
+        drones, setpoints_, target_ = self.scene.moving(ts, positions, target, setpoints)
+        return b"".join((b'{"deletions":[],"entities":[', orjson.dumps(drones), b",", orjson.dumps(setpoints_), b",",
+                         *(head + rest + b"," for rest in self._static), orjson.dumps(target_), b"]}"))
+
+
+__all__ = ["FleetEncoder", "SceneEncoder", "estimates_text", "fleet_text"]

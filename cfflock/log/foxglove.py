@@ -326,6 +326,17 @@ class Scene:
         """One complete foxglove.SceneUpdate at ``t_ns`` (shares the static entities' primitives: encode it,
         never mutate it)."""
         ts = time_msg(t_ns)
+        drones, setpoints_, target_ = self.moving(ts, positions, target, setpoints)
+        return {"deletions": [], "entities": [drones, setpoints_, *({**e, "timestamp": ts} for e in self._static),
+                                              target_]}
+
+    @property
+    def static(self) -> list[dict]:
+        """The entities that never move (obstacles, fence), their timestamps left to the caller."""
+        return self._static
+
+    def moving(self, ts: dict, positions, target=None, setpoints=None) -> tuple[dict, dict, dict]:
+        """The entities that change: drones, set-points, target."""
         pos, ok = _rows(positions)
         spheres, texts, labels = [], [], self.labels
         for p, good, name in zip(pos, ok.tolist(), self.names, strict=False):
@@ -348,13 +359,11 @@ class Scene:
         if target is not None and np.isfinite(np.asarray(target, dtype=float)).all():
             tgt = [{"pose": _pose_msg(np.asarray(target, dtype=float)), "size": _v3((0.15, 0.15, 0.15)),
                     "color": _rgba(0.1, 0.9, 0.2, 0.8)}]
-        return {"deletions": [], "entities": [
-            _entity(ts, "drones", spheres=spheres, texts=texts),
-            _entity(ts, "setpoints", lines=[
-                {"type": 2, "pose": _pose_msg((0, 0, 0)), "thickness": 0.015, "scale_invariant": False,
-                 "points": seg, "color": _SETPOINT_COLOR, "colors": [], "indices": []}] if seg else []),
-            *({**e, "timestamp": ts} for e in self._static),
-            _entity(ts, "target", spheres=tgt)]}
+        return (_entity(ts, "drones", spheres=spheres, texts=texts),
+                _entity(ts, "setpoints", lines=[
+                    {"type": 2, "pose": _pose_msg((0, 0, 0)), "thickness": 0.015, "scale_invariant": False,
+                     "points": seg, "color": _SETPOINT_COLOR, "colors": [], "indices": []}] if seg else []),
+                _entity(ts, "target", spheres=tgt))
 
 
 def scene_update(t_ns: int, positions, names, obstacles, fence_min, fence_max, target=None,
