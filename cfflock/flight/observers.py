@@ -20,7 +20,7 @@ import numpy as np
 from cfflock import metrics as flock_metrics
 from cfflock.dashboard import MAX_ROWS, worst_indices
 from cfflock.log import foxglove
-from cfflock.log.fleet import estimates_payload, fleet_payload
+from cfflock.log.fastjson import FleetEncoder, SceneEncoder
 from cfflock.log.schema import encode_json
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, LinkState
@@ -157,10 +157,11 @@ class RecorderSink(Observer):
         self.every = max(1, record_every)
         self._next_scene = -math.inf
         self._scene_dt = 1.0 / scene_hz(len(self.ids))
-        self._scene = foxglove.Scene(self.ids, mission.obstacles, mission.fence_min, mission.fence_max,
-                                     z_top=float(mission.fence_max[2]))
+        self._scene = SceneEncoder(foxglove.Scene(self.ids, mission.obstacles, mission.fence_min, mission.fence_max,
+                                                  z_top=float(mission.fence_max[2])))
         self._tf = len(self.ids) <= foxglove.LABEL_MAX  # a frame per drone to follow; clutter for a big flock
         self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
+        self._enc = FleetEncoder(self.ids)
 
     def log_mission(self, mode: str) -> None:
         """The `/mission` record, first in the file (before preflight, so a no-go run has it too)."""
@@ -173,14 +174,13 @@ class RecorderSink(Observer):
     def on_tick(self, r: TickRecord) -> None:
         out, t = self.out, r.t
         b = r.estimates
-        if len(b):
-            p = estimates_payload(t, b.drone, b.t_recv - r.t_start, b.t_drone, b.pos, b.vbat, b.supervisor)
-            out.log("/estimates", t, p, encode_json(p))  # encoded now: the payload dies young (no GC work)
+        if len(b):  # encoded now, in one compiled pass (cfflock.log.fastjson): nothing waits in the queue but bytes
+            out.log("/estimates", t, *self._enc.estimates(t, b.drone, b.t_recv, r.t_start, b.t_drone, b.pos, b.vbat,
+                                                         b.supervisor))
         if r.tick % self.every:
             return
-        p = fleet_payload(t, self.ids, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat, r.t + r.t_start - r.est_t,
-                          r.states, r.links, r.members)
-        out.log("/fleet", t, p, encode_json(p))
+        out.log("/fleet", t, *self._enc.fleet(t, r.est, r.truth, r.sent, r.raw, r.speed, r.vbat, r.t + r.t_start,
+                                             r.est_t, r.states, r.links, r.members))
         m = dict(r.metrics)
         for rule in METRIC_RULES:
             m[rule.metric] = _finite(m[rule.metric])
@@ -193,8 +193,8 @@ class RecorderSink(Observer):
             self._next_scene = t + self._scene_dt
             t_ns = out.start_unix_ns + round(t * 1e9)
             shown = r.truth if r.truth is not None else r.est
-            out.log("/scene", t, None, encode_json(self._scene.update(
-                t_ns, shown, r.target, np.where(r.members[:, None], r.sent, np.nan))))
+            out.log("/scene", t, None, self._scene.encode(t_ns, shown, r.target,
+                                                          np.where(r.members[:, None], r.sent, np.nan)))
             if self._tf:
                 out.log("/tf", t, None, encode_json(foxglove.frame_transforms(t_ns, shown, self.ids)))
 
@@ -213,6 +213,7 @@ class FrameSink(Observer):
         self.max_rows = MAX_ROWS if max_rows is None else max_rows
         self._next = 0.0
         self._thresholds = {r.threshold: getattr(mission.thresholds, r.threshold) for r in METRIC_RULES}
+        self._enc = FleetEncoder(self.ids)
 
     def on_tick(self, r: TickRecord) -> None:
         if r.t < self._next:
