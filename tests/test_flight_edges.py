@@ -259,6 +259,11 @@ def test_whole_flight_truth_is_in_sim_json_and_the_log_summary(tmp_path, capsys)
     (summary,) = load(next(tmp_path.glob("*.mcap")), ["/phase"]).payloads("/summary")
     assert summary["flight_min_pair_m"] == f["flight_min_pair_m"]
     assert summary["flight_max_fence_excursion_m"] == f["flight_max_fence_excursion_m"]
+    log = next(tmp_path.glob("*.mcap"))
+    assert main(["replay", str(log), "--json"]) == 0  # replay reports the same whole-flight truth
+    assert json.loads(capsys.readouterr().out)["flight"] == {k: v for k, v in j.items() if k.startswith("flight_")}
+    assert main(["replay", str(log)]) == 0
+    assert f"closest airborne pair {f['flight_min_pair_m']:.3f} m" in " ".join(capsys.readouterr().out.split())
 
 
 # ------------------------------------------------------------------------------------------ take-off confirmation

@@ -21,6 +21,21 @@ MAX_EVENTS = 50  # safety-event rows; a longer list gets a count per kind and ac
 MAX_DRONE_ROWS = 24  # drone rows; a larger flock shows its worst drones (--json lists all)
 
 
+def _flight_line(fl: dict) -> str:
+    """The whole flight in truth (take-off and landing included), as `sim` prints it after the run."""
+    pair = fl.get("flight_min_pair_m")
+    who = "–".join(fl.get("flight_min_pair_drones") or [])
+    line = ("whole flight (truth): closest airborne pair "
+            + (f"{pair:.3f} m ({who} at {_f(fl.get('flight_min_pair_t'), '.1f')} s)" if pair is not None else "–"))
+    fence = fl.get("flight_max_fence_excursion_m")
+    if fence is not None:
+        line += f"; deepest fence excursion {fence:.3f} m"
+    obst = fl.get("flight_max_obstacle_excursion_m")
+    if obst is not None:
+        line += f"; deepest obstacle excursion {obst:.3f} m"
+    return line
+
+
 def _f(v: Any, fmt: str = ".2f") -> str:
     return "–" if v is None else format(v, fmt)
 
@@ -167,6 +182,8 @@ def render_summary(s: dict):
         parts.append(Text(s.get("note") or "recovered", style="yellow"))
     if s.get("dropped"):
         parts.append(Text(f"dropped by recorder: {s['dropped']}", style="yellow"))
+    if s.get("flight"):
+        parts.append(Text(_flight_line(s["flight"])))
     ph = _table("phases", "t [s]", "phase", "duration [s]", "detail")
     for p in s.get("phases", []):
         ph.add_row(_f(p.get("t")), Text(str(p.get("phase"))), _f(p.get("duration_s")),

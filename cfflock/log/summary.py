@@ -120,6 +120,9 @@ def analyse(data: LogData, light: bool = False) -> dict:
         "recovered_up_to_s": t_last if data.recovered else None,
         "phases": phases, "events": events, "metrics": metrics,
     }
+    flight = {k: v for k, v in (summ or {}).items() if k.startswith("flight_")}
+    if flight:  # the whole flight's truth (simulation only: closest airborne pair, deepest excursions)
+        out["flight"] = flight
     if data.damage is not None:
         out["damage"] = damage_report(data)
         if not summ and not data.damage.unfinished:
