@@ -196,7 +196,8 @@ class TestFleet:
     """Nine virtual drones, one CflibRadio opened once (as the loop does)."""
 
     @pytest.fixture(scope="class")
-    def env(self, tmp_path_factory):
+    @classmethod
+    def env(cls, tmp_path_factory):
         tmp = tmp_path_factory.mktemp("vcf")
         base = free_base_port(9)
         mpath = mission_file(tmp, base)
