@@ -22,8 +22,8 @@ from cfflock.log.schema import DroneStats, num
 
 def _col(v: Any) -> np.ndarray:
     """A payload column as floats (null, non-numbers and bools: NaN); a numpy array as it is."""
-    if isinstance(v, np.ndarray):
-        return v.astype(float, copy=False)
+    if type(v) is np.ndarray:
+        return v if v.dtype == np.float64 else v.astype(float)
     if not isinstance(v, list):
         return np.zeros(0)
     try:
