@@ -122,3 +122,15 @@ def test_no_room_over_its_size() -> None:
     big = {m: n for m, p in MODULES.items()
            if (n := len(p.read_text().splitlines())) > MAX_LINES_OF.get(m, MAX_LINES)}
     assert big == {}
+
+
+def test_the_command_line_starts_without_the_compiled_kernels() -> None:
+    """Building the parser (every command, `--help`, `replay`) must not load numba, scipy or pydantic: they cost
+    1.1 s of a `cfflock replay` that needs none of them. The commands that fly load them when they run."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import cfflock.cli as c; c.build_parser(); "
+            "print(sorted(m for m in ('numba', 'scipy', 'pydantic') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

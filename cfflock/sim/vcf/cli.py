@@ -19,7 +19,6 @@ from cfflock.sim.llc import LLC_MODELS
 from cfflock.sim.vcf.crtp import PLATFORMS
 from cfflock.sim.vcf.defaults import DEFAULT_BASE_PORT, DEFAULT_COUNT, DEFAULT_HOST, default_fleet, is_loopback
 from cfflock.sim.vcf.logblocks import LINK_TIMEOUT_S
-from cfflock.sim.vcf.server import VirtualFleet
 from cfflock.vocab import VCF_FAULT_KINDS, FaultText, parse_fault
 
 FAULT_EXAMPLE = "link_drop@10:cf03 or packet_loss@5:rate=0.3,duration=2"
@@ -31,6 +30,8 @@ def parse_faults(specs: list[str] | None) -> list[FaultText]:
 
 
 def cmd_vcf(args: argparse.Namespace) -> int:
+    from cfflock.sim.vcf.server import VirtualFleet  # the fleet's compiled kernels: loaded by this command only
+
     if not args.allow_remote and not is_loopback(args.host):
         raise UsageError(f"--host {args.host} is not loopback; add --allow-remote to serve other machines")
     names = None

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import ipaddress
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cfflock.sim.fleet import SimFleet
-from cfflock.sim.llc import LLC_MODELS
-from cfflock.sim.noise import LpsNoise
+if TYPE_CHECKING:
+    from cfflock.sim.fleet import SimFleet
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_BASE_PORT = 19850  # drone i listens on base + i; the truth/control socket on base - 1
@@ -29,6 +29,10 @@ def grid_starts(n: int, spacing: float = GRID_SPACING) -> np.ndarray:
 
 def default_fleet(n: int, llc: str = "A", noise: str = "lps", seed: int = 0) -> SimFleet:
     """A SimFleet on the 0.5 m grid with hover9's LPS noise (or none)."""
+    from cfflock.sim.fleet import SimFleet  # its compiled kernels load here, not when the CLI builds its parser
+    from cfflock.sim.llc import LLC_MODELS
+    from cfflock.sim.noise import LpsNoise
+
     ss = np.random.SeedSequence(seed)
     dyn, sens = (np.random.default_rng(s) for s in ss.spawn(2))
     fleet = SimFleet(grid_starts(n), LLC_MODELS[llc], dyn)
