@@ -67,21 +67,26 @@ def _cli(*args: str) -> list[str]:
 # --------------------------------------------------------------------------------------------- sim
 
 
+def _timed_cli(command: str, args: list[str]) -> tuple[subprocess.CompletedProcess[str], float, float]:
+    """(the finished process, its wall s, its CPU s) of one `cfflock <command> <args>`; exit 0 or 1 expected."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run(_cli(command, *args), capture_output=True, text=True, env=ENV, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if p.returncode not in (0, 1):
+        raise SystemExit(f"cfflock {command} failed ({p.returncode}): {p.stderr[-500:]}")
+    return p, wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+
 def _sim_once(mission: str, drones: int | None, log_dir: Path | None) -> tuple[float, float, float]:
     """(whole command wall s, loop wall_time_s, the child's CPU s) of one `cfflock sim`."""
     args = [mission, "--json"] + (["--drones", str(drones)] if drones else [])
     args += ["--log-dir", str(log_dir)] if log_dir else ["--no-log"]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    p = subprocess.run(_cli("sim", *args), capture_output=True, text=True, env=ENV, cwd=ROOT)
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if p.returncode not in (0, 1):
-        raise SystemExit(f"cfflock sim failed ({p.returncode}): {p.stderr[-500:]}")
+    p, wall, cpu = _timed_cli("sim", args)
     out = json.loads(p.stdout)
     if log_dir and not out.get("log_complete", False):
         raise SystemExit(f"incomplete log: {out.get('log')}")
-    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     return wall, out["wall_time_s"], cpu
 
 
@@ -195,14 +200,8 @@ def _fly_cpu(log_dir: Path | None) -> tuple[float, float]:
     """(child CPU s, wall s) of one real-time `cfflock fly missions/hover9.yaml --mock`."""
     args = ["missions/hover9.yaml", "--mock", "--no-dashboard"]
     args += ["--log-dir", str(log_dir)] if log_dir else ["--no-log"]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    p = subprocess.run(_cli("fly", *args), capture_output=True, text=True, env=ENV, cwd=ROOT)
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if p.returncode not in (0, 1):
-        raise SystemExit(f"cfflock fly failed ({p.returncode}): {p.stderr[-500:]}")
-    return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime), wall
+    _, wall, cpu = _timed_cli("fly", args)
+    return cpu, wall
 
 
 def fly_section(tmp: Path, reps: int) -> None:
