@@ -189,3 +189,37 @@ def test_the_scene_encoder_gives_the_scenes_json():
         t_ns = 1_700_000_000_123_456_789 + k * 10**8
         assert json.loads(enc.encode(t_ns, pos, target, sp)) == json.loads(encode_json(scene.update(t_ns, pos,
                                                                                                     target, sp)))
+
+
+@pytest.mark.parametrize("n", [fx.LABEL_MAX + 1, 300])
+def test_the_compiled_scene_of_a_large_flock_is_the_scenes_json(n):
+    """Above LABEL_MAX drones the spheres and set-point segments are written by a compiled kernel: the message
+    decodes to Scene.update's for rows with NaN or infinite values, no set-points, and values that round to
+    the millimetre (-0.0004 -> 0.0), and the drones never go through the general (dict) path."""
+    import json
+
+    from cfflock.log.fastjson import SceneEncoder
+    from cfflock.log.schema import encode_json
+
+    rng = np.random.default_rng(n)
+    scene = fx.Scene([f"cf{i}" for i in range(n)], np.array([[0, 0, 0.2]]), [-9, -9, 0], [9, 9, 9])
+    enc = SceneEncoder(scene)
+    general = []
+    moving = scene.moving
+    enc.scene = fx.Scene.__new__(fx.Scene)
+    enc.scene.__dict__.update(scene.__dict__)
+    enc.scene.moving = lambda ts, p, *a: general.append(len(p)) or moving(ts, p, *a)  # type: ignore[method-assign]
+    for k in range(12):
+        pos = rng.uniform(-8, 8, (n, 3))
+        pos[rng.integers(0, n, 3), rng.integers(0, 3)] = np.nan
+        pos[0] = (-0.0004, 0.0004, 1e-9)
+        sp = None if k % 4 == 0 else pos + rng.normal(0, 0.1, (n, 3))
+        if sp is not None and k % 3 == 0:
+            sp[rng.integers(0, n, 4), 1] = np.inf
+        if k == 5:
+            sp[:] = np.nan  # no segment at all: the set-points entity has no line
+        target = None if k % 2 else np.array([0, 0, 1.0])
+        t_ns = 1_700_000_000_123_456_789 + k * 10**8
+        assert json.loads(enc.encode(t_ns, pos, target, sp)) == json.loads(encode_json(scene.update(t_ns, pos,
+                                                                                                    target, sp)))
+    assert set(general) == {0}  # only the target entity, built with no drones

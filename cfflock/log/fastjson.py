@@ -149,6 +149,42 @@ def estimates_text(index, t_recv, t_start, t_drone, pos_, vbat, supervisor, sep,
     return pos
 
 
+@njit("int64(float64[:, ::1], float64[:, ::1], uint8[::1], int64[::1], uint8[::1], int64[::1])", cache=True,
+      nogil=True)
+def scene_text(pos, sp, tpl, ends, out, sizes):  # pragma: no cover - compiled
+    """The drones' spheres, then the set-point segments' points, of a scene at out[0:sizes[0]] and
+    out[sizes[0]:sizes[1]]: a sphere per finite row of pos, a point pair per row finite in pos and sp (n rows of
+    sp at most), values to the millimetre (``foxglove._rows``). tpl[ends[k-1]:ends[k]] are the 8 pieces of text
+    around the numbers (sphere: 4, point: 4). Returns 0, or -1 when a value is too large to format."""
+    digits = np.empty(24, np.uint8)
+    pos_ = 0
+    for part in range(2):
+        first = True
+        for i in range(pos.shape[0] if part == 0 else min(pos.shape[0], sp.shape[0])):
+            good = np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]) and np.isfinite(pos[i, 2])
+            if part == 1:
+                good = good and np.isfinite(sp[i, 0]) and np.isfinite(sp[i, 1]) and np.isfinite(sp[i, 2])
+            if not good:
+                continue
+            for a in range(1 + part):  # a sphere: the drone; a segment: the drone, then its set-point
+                if not first:
+                    out[pos_] = 44  # ,
+                    pos_ += 1
+                first = False
+                row = pos if a == 0 else sp
+                for c in range(4):
+                    k = 4 * part + c
+                    for j in range(ends[k - 1] if k else 0, ends[k]):
+                        out[pos_] = tpl[j]
+                        pos_ += 1
+                    if c < 3:
+                        pos_ = _num(out, pos_, row[i, c], 3, digits)
+                        if pos_ < 0:
+                            return -1
+        sizes[part] = pos_
+    return 0
+
+
 def _seps(*parts: bytes) -> tuple[np.ndarray, np.ndarray]:
     return np.frombuffer(b"".join(parts), np.uint8).copy(), np.cumsum([len(p) for p in parts]).astype(np.int64)
 
@@ -230,25 +266,77 @@ class FleetEncoder:
 
 
 class SceneEncoder:
-    """The bytes of ``Scene.update``: the static entities (obstacles, fence: most of a small flock's scene) are
-    encoded once, only their timestamp is put in front of them each time."""
+    """The bytes of ``Scene.update``. The static entities (obstacles, fence: most of a small flock's scene) are
+    encoded once, only their timestamp is put in front of them each time; without labels (above
+    ``foxglove.LABEL_MAX`` drones) the drones' spheres and set-point segments are written by ``scene_text``: as
+    dicts encoded by orjson they were most of the recorder's main-thread cost at 100 drones (0.54 ms a scene,
+    now 0.13 ms; docs/logging.md)."""
 
     _HEAD = b'{"timestamp":null'
+    _X, _Y, _Z = 111.25, 222.25, 333.25  # stand-ins that cut the templates: no other number of a scene is these
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
-        self._static = []
-        for e in scene.static:
-            b = orjson.dumps({**e, "timestamp": None})
-            assert b.startswith(self._HEAD)  # "timestamp" is an entity's first key
-            self._static.append(b[len(self._HEAD):])
+        self._static = [self._tail(e) for e in scene.static]
+        ts = time_msg(0)
+        one = np.array([[self._X, self._Y, self._Z]])
+        drones, setpoints, _ = scene.moving(ts, one, None, one)
+        sphere = orjson.dumps(drones["spheres"][0])
+        point = orjson.dumps(setpoints["lines"][0]["points"][0])
+        pieces = [*self._cut(sphere), *self._cut(point)]
+        self._tpl, self._ends = _seps(*pieces)
+        self._row_bytes = (len(b"".join(pieces[:4])) + 3 * 24 + 1, len(b"".join(pieces[4:])) + 3 * 24 + 1)
+        self._drones = self._tail(drones).split(b'"spheres":[' + sphere + b"]")
+        self._lines = self._tail(setpoints).split(b'"points":[' + point + b"," + point + b"]")
+        self._no_lines = self._tail(scene.moving(ts, one, None, None)[1])
+        assert len(self._drones) == 2 and len(self._lines) == 2
+        self._out = np.empty(0, np.uint8)
+        self._sizes = np.zeros(2, np.int64)
+
+    def _tail(self, entity: dict) -> bytes:
+        b = orjson.dumps({**entity, "timestamp": None})
+        assert b.startswith(self._HEAD)  # "timestamp" is an entity's first key
+        return b[len(self._HEAD):]
+
+    def _cut(self, b: bytes) -> list[bytes]:
+        """The text of b around the stand-ins x, y, z: 4 pieces."""
+        out = []
+        for v in (self._X, self._Y, self._Z):
+            head, b = b.split(orjson.dumps(v), 1)
+            out.append(head)
+        return [*out, b]
 
     def encode(self, t_ns: int, positions, target=None, setpoints=None) -> bytes:
         ts = time_msg(t_ns)
         head = b'{"timestamp":' + orjson.dumps(ts)
-        drones, setpoints_, target_ = self.scene.moving(ts, positions, target, setpoints)
-        return b"".join((b'{"deletions":[],"entities":[', orjson.dumps(drones), b",", orjson.dumps(setpoints_), b",",
-                         *(head + rest + b"," for rest in self._static), orjson.dumps(target_), b"]}"))
+        moving = None if self.scene.labels else self._moving(head, positions, setpoints)
+        if moving is None:
+            drones, setpoints_, target_ = self.scene.moving(ts, positions, target, setpoints)
+            moving = orjson.dumps(drones) + b"," + orjson.dumps(setpoints_)
+        else:
+            target_ = self.scene.moving(ts, np.zeros((0, 3)), target, None)[2]
+        return b"".join((b'{"deletions":[],"entities":[', moving, b",", *(head + rest + b"," for rest in self._static),
+                         orjson.dumps(target_), b"]}"))
+
+    def _moving(self, head: bytes, positions, setpoints) -> bytes | None:
+        """The drones and set-points entities, compiled (None: the general way)."""
+        try:
+            pos = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 3)
+            sp = (np.zeros((0, 3)) if setpoints is None
+                  else np.ascontiguousarray(setpoints, dtype=np.float64).reshape(-1, 3))
+        except (TypeError, ValueError):
+            return None
+        need = self._row_bytes[0] * len(pos) + 2 * self._row_bytes[1] * min(len(pos), len(sp))
+        if len(self._out) < need:
+            self._out = np.empty(need, np.uint8)
+        if scene_text(pos, sp, self._tpl, self._ends, self._out, self._sizes) < 0:
+            return None
+        a, b = int(self._sizes[0]), int(self._sizes[1])
+        spheres, points = self._out[:a].tobytes(), self._out[a:b].tobytes()
+        drones = head + self._drones[0] + b'"spheres":[' + spheres + b"]" + self._drones[1]
+        lines = (head + self._lines[0] + b'"points":[' + points + b"]" + self._lines[1] if points
+                 else head + self._no_lines)
+        return drones + b"," + lines
 
 
-__all__ = ["FleetEncoder", "SceneEncoder", "estimates_text", "fleet_text"]
+__all__ = ["FleetEncoder", "SceneEncoder", "estimates_text", "fleet_text", "scene_text"]
