@@ -135,11 +135,13 @@ class SimFleet(HLPlanner):
             tk = self._k * self.dt
             if tk >= self._next_event:
                 self._handle_events(tk)
+            elif self._landing_poll:
+                self._touchdowns(tk)
             # an HL trajectory moves the reference every substep: one substep at a time while one runs
             stop = self._k + 1 if self._hl_idx.size else k_end
             if self._hl_idx.size:
                 self._update_hl_ref(tk, self._hl_idx)
-            self._substeps(stop, self._next_event)
+            self._substeps(stop, min(self._next_event, tk + 0.5 * self.dt) if self._landing_poll else self._next_event)
             z = self.pos[:, 2]
             if z.min() < self.ground_z:
                 self._ground_contact(np.flatnonzero(z < self.ground_z))
@@ -182,11 +184,7 @@ class SimFleet(HLPlanner):
             self._update_hl_ref(tk, idx[self.mode[idx] == _HL])
             self._hl_running[idx] = False
             self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
-        landing = (self.mode == _HL) & self._hl_land & ~self._hl_running
-        touched = landing & (self.pos[:, 2] < self.ground_z + LANDED_Z)
-        for i in np.flatnonzero(touched):
-            self.pos[i, 2] = self.ground_z
-            self._set_mode(int(i), _LANDED)
+        landing, touched = self._touchdowns(tk)
         if self.arming_required:  # supervisor.c preflight and landing timeouts disarm the platform
             for i in np.flatnonzero(self._armed & (self.mode == _LANDED) & (tk >= self._disarm_t)):
                 self._armed[i] = False
@@ -204,9 +202,19 @@ class SimFleet(HLPlanner):
         if self.arming_required:
             cands.append(np.where(self._armed & (m == _LANDED), self._disarm_t, inf))
         nxt = min(float(c.min()) for c in cands)
-        if (landing & ~touched).any():
-            nxt = tk  # poll a landing every substep until it touches down
         self._next_event = nxt if nxt > tk else tk + 0.5 * self.dt
+
+    def _touchdowns(self, tk: float) -> tuple[np.ndarray, np.ndarray]:
+        """A drone whose HL landing ended touches down once it is below LANDED_Z: polled every substep while one
+        is on its way (`_landing_poll`), without the other timers (their deadline `_next_event` stays; a
+        touchdown's mode change resets it). Returns the (landing, touched) masks."""
+        landing = (self.mode == _HL) & self._hl_land & ~self._hl_running
+        touched = landing & (self.pos[:, 2] < self.ground_z + LANDED_Z)
+        for i in np.flatnonzero(touched):
+            self.pos[i, 2] = self.ground_z
+            self._set_mode(int(i), _LANDED)
+        self._landing_poll = bool((landing & ~touched).any())
+        return landing, touched
 
     # ------------------------------------------------------------------ mode bookkeeping
     def _stream_like(self) -> np.ndarray:

@@ -47,7 +47,8 @@ class HLPlanner(FleetPhysics):
         self._hl_hidden = np.zeros(n, dtype=bool)  # planned while the streaming priority held it: not flown
         self._any_hidden = False
         self._hl_idx = np.zeros(0, dtype=np.int64)
-        self._next_event = -math.inf
+        self._next_event = -math.inf  # a lower bound of the next timer deadline (SimFleet._handle_events)
+        self._landing_poll = False  # a drone is on its way down from a land: touchdowns are checked every substep
 
     # ------------------------------------------------------------------ hooks SimFleet provides
     def _can_fly(self, i: int) -> bool:
