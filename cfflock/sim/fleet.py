@@ -204,18 +204,6 @@ class SimFleet(HLPlanner):
         nxt = min(float(c.min()) for c in cands)
         self._next_event = nxt if nxt > tk else tk + 0.5 * self.dt
 
-    def _touchdowns(self, tk: float) -> tuple[np.ndarray, np.ndarray]:
-        """A drone whose HL landing ended touches down once it is below LANDED_Z: polled every substep while one
-        is on its way (`_landing_poll`), without the other timers (their deadline `_next_event` stays; a
-        touchdown's mode change resets it). Returns the (landing, touched) masks."""
-        landing = (self.mode == _HL) & self._hl_land & ~self._hl_running
-        touched = landing & (self.pos[:, 2] < self.ground_z + LANDED_Z)
-        for i in np.flatnonzero(touched):
-            self.pos[i, 2] = self.ground_z
-            self._set_mode(int(i), _LANDED)
-        self._landing_poll = bool((landing & ~touched).any())
-        return landing, touched
-
     # ------------------------------------------------------------------ mode bookkeeping
     def _stream_like(self) -> np.ndarray:
         return (self.mode == _STREAM) | (self.mode == _LEVEL_OUT)

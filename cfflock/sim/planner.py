@@ -61,6 +61,18 @@ class HLPlanner(FleetPhysics):
         raise NotImplementedError
 
     # ------------------------------------------------------------------ planner state
+    def _touchdowns(self, tk: float) -> tuple[np.ndarray, np.ndarray]:
+        """A drone whose HL landing ended touches down once it is below LANDED_Z: polled every substep while one
+        is on its way (`_landing_poll`), without the other timers (their deadline `_next_event` stays; a
+        touchdown's mode change resets it). Returns the (landing, touched) masks."""
+        landing = (self.mode == _HL) & self._hl_land & ~self._hl_running
+        touched = landing & (self.pos[:, 2] < self.ground_z + LANDED_Z)
+        for i in np.flatnonzero(touched):
+            self.pos[i, 2] = self.ground_z
+            self._set_mode(int(i), _LANDED)
+        self._landing_poll = bool((landing & ~touched).any())
+        return landing, touched
+
     def hl_finished(self) -> np.ndarray:
         """(n,) bool: the HL planner is idle or its trajectory has ended (supervisor bit 9)."""
         return ~self._hl_running
