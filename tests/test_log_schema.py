@@ -131,7 +131,7 @@ def test_rules_and_schemas_come_from_one_place():
 
 
 # the rooms in layer order: each may import only rooms listed before it
-ROOMS = ["foxglove", "schema", "fleet", "fastjson", "writer", "live", "records", "salvage", "reader", "summary",
+ROOMS = ["foxglove", "schema", "fleet", "fastjson", "mcapwriter", "writer", "live", "records", "salvage", "reader", "summary",
          "repair", "playback", "render", "plots", "command"]
 
 

@@ -414,27 +414,35 @@ def test_recorder_sink_per_tick_topics_and_the_scene_rate_of_a_big_flock(n, hz, 
     assert len(out.fleet["est"]["z"]) == n and out.fleet["ids"][-1] == m.drones[-1].id
 
 
-def test_the_quick_add_message_writes_the_writers_bytes():
-    """writer._Writer.add_message does by hand what mcap's Writer does: the same file, byte for byte, over
-    several channels, times out of order and many chunk boundaries."""
+def test_the_quick_writer_writes_the_writers_bytes(monkeypatch):
+    """log.mcapwriter.QuickWriter's add_message and chunk closing do by hand what mcap's Writer does: the same
+    file, byte for byte (mcap's Writer given the same zstd level), over several channels, times out of order and
+    many chunk boundaries; the real reader reads every message back."""
     import random
 
+    import mcap.writer
+    import zstandard
+    from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
-    from cfflock.log.writer import _Writer
+    from cfflock.log.mcapwriter import ZSTD_LEVEL, QuickWriter
 
     rng = random.Random(5)
     msgs = [(rng.randrange(2), rng.randrange(10**18, 10**18 + 10**12), rng.randbytes(rng.randrange(0, 900)), k)
             for k in range(3000)]
     out = []
-    for cls in (Writer, _Writer):
+    for cls in (Writer, QuickWriter):
         buf = io.BytesIO()
         w = cls(buf, chunk_size=4096, compression=CompressionType.ZSTD)
         w.start(profile="", library="test")
         sid = w.register_schema("s", "jsonschema", b"{}")
         chans = [w.register_channel(f"/c{i}", "json", sid) for i in range(2)]
-        for c, lt, data, seq in msgs:
-            w.add_message(chans[c], lt, data, lt + 1, seq)
-        w.finish()
+        with monkeypatch.context() as m:  # mcap's Writer calls zstandard.compress(data): the default level, 3
+            m.setattr(mcap.writer.zstandard, "compress", zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress)
+            for c, lt, data, seq in msgs:
+                w.add_message(chans[c], lt, data, lt + 1, seq)
+            w.finish()
         out.append(buf.getvalue())
+    back = [(m.log_time, m.data) for _, _, m in make_reader(io.BytesIO(out[1])).iter_messages(log_time_order=False)]
+    assert back == [(lt, data) for _, lt, data, _ in msgs]
     assert len(out[0]) > 100_000 and out[0] == out[1]

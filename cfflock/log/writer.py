@@ -31,7 +31,6 @@ import json
 import logging
 import os
 import re
-import struct
 import threading
 import time
 from collections.abc import Callable
@@ -39,11 +38,11 @@ from datetime import datetime
 from pathlib import Path
 from typing import IO
 
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from cfflock import __version__
 from cfflock.log.fleet import FleetStats, fleet_ids
+from cfflock.log.mcapwriter import QuickWriter
 from cfflock.log.schema import (
     ALL_SCHEMAS,
     LOG_VERSION,
@@ -67,43 +66,6 @@ def _safe_name(mission: str) -> str:
 #: (benchmarks/recorder.py). A flush is at most this late: the SIGKILL loss stays under 0.25 + 0.05 s.
 WAKE_S = 0.05
 _FLEET_TOPICS = frozenset(("/mission", "/fleet", "/estimates"))
-_MESSAGE = struct.Struct("<BQHIQQ")  # opcode 0x05, record length, channel, sequence, log and publish time
-
-
-class _Writer(Writer):
-    """mcap's Writer with a quicker ``add_message`` (a Message is ~5 µs of Python there, a good part of the
-    recorder's cost per tick): the same record bytes, statistics and message indexes, in one ``struct.pack``
-    instead of eight writes. It uses the Writer's private state of mcap 1.x; without it (another mcap) it is the
-    Writer's own method. tests/test_recorder.py checks the files are byte for byte the Writer's."""
-
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0):
-        cb = getattr(self, "_Writer__chunk_builder", None)
-        st = getattr(self, "_Writer__statistics", None)
-        if cb is None or st is None or not hasattr(cb, "record_writer"):
-            return super().add_message(channel_id, log_time, data, publish_time, sequence)
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        buf = cb.record_writer._buffer
-        idx = cb.message_indices.get(channel_id)
-        if idx is None:
-            idx = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-        pos = buf.tell()
-        idx.records.append((log_time, pos))
-        cb.num_messages += 1
-        buf.write(_MESSAGE.pack(0x05, 22 + len(data), channel_id, sequence, log_time, publish_time))
-        buf.write(data)
-        if pos + 31 + len(data) > self._Writer__chunk_size:
-            self._Writer__maybe_finalize_chunk()
-
-
 def _claim_path(directory: Path, stem: str) -> tuple[Path, Path]:
     """Final and .part paths that collide with nothing on disk (O_EXCL claims the .part)."""
     for k in range(1, 10_000):
@@ -156,7 +118,7 @@ class Recorder:
         self._stats: dict[str, DroneStats] = {}  # drone id -> figures for /summary (1.x per-drone topics)
         self._fleet_stats: FleetStats | None = None  # the same from /fleet and /estimates, set up by /mission
         self._stream = opener(self._part) if opener else open(self._part, "wb")  # noqa: SIM115
-        self._writer = _Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = QuickWriter(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"cfflock/{__version__}")
         if not defer_start:
             self.start(start_unix_ns)
