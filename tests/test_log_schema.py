@@ -131,8 +131,8 @@ def test_rules_and_schemas_come_from_one_place():
 
 
 # the rooms in layer order: each may import only rooms listed before it
-ROOMS = ["foxglove", "schema", "fleet", "fastjson", "mcapwriter", "writer", "live", "records", "salvage", "reader", "summary",
-         "repair", "playback", "render", "plots", "command"]
+ROOMS = ["foxglove", "schema", "fleet", "fastjson", "mcapwriter", "writer", "live", "records", "salvage", "reader",
+         "summary", "repair", "playback", "render", "plots", "command"]
 
 
 def _log_imports(path: Path) -> set[str]:
