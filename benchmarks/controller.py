@@ -26,7 +26,7 @@ IMPORT_S = time.perf_counter() - _t0  # includes compiling or loading the numba 
 OBSTACLES = [(2.0, 1.5, 0.15), (3.5, 3.5, 0.15), (0.0, 3.0, 0.15)]
 TARGET = (0.0, 5.0, 2.0)
 SIZES = (9, 30, 100, 1000)
-EDGES_WARMUP = 200  # > DENSE_MAX: the KD-tree edge kernel
+EDGES_WARMUP = 200  # > DENSE_MAX: the sparse edge kernel
 VIEW_SIZES = (9, 30)
 
 
@@ -136,7 +136,7 @@ def main() -> None:
     p = preset("A")  # r_neigh 0.9
     obs = np.array(OBSTACLES)
     tgt = np.array(TARGET)
-    # warm-up: every kernel (dense shared / per observer, KD-tree edges; SPC and PFC) runs once untimed
+    # warm-up: every kernel (dense shared / per observer, sparse edges; SPC and PFC) runs once untimed
     t0 = time.perf_counter()
     for n in (9, EDGES_WARMUP):
         P = flock(n, rng)

@@ -32,7 +32,7 @@ def may_descend(pos: np.ndarray, waiting: np.ndarray, airborne: np.ndarray,
     `pos` (n, 3) estimates; `waiting` drones want to land; `airborne` drones (waiting, flying or already
     descending) block the drones above them within `r_xy`. Ties in height release the lower index first.
     A drone with a non-finite position neither blocks nor is blocked. Large flocks test only the pairs a
-    KD-tree finds within `r_xy` (cfflock.landing_grid); the answer is the all-pairs one.
+    grid finds within `r_xy` (cfflock.near); the answer is the all-pairs one.
     """
     pos = np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3)
     n = len(pos)
@@ -176,7 +176,7 @@ def keep_apart(pos: np.ndarray, hold: np.ndarray, active: np.ndarray, others: np
     while nobody steered them: SPC's separation term no longer applied once they left the flock. This is
     that term for drones waiting to land: a spring with the hold as its rest point, so two drones whose
     holds coincide settle 2/3 `radius` apart. Drones not active keep their hold (rows copied). Large
-    flocks sum over the neighbours a KD-tree finds within `radius`, in the same order: the same sums."""
+    flocks sum over the neighbours a grid finds within `radius`, in the same order: the same sums."""
     pos = np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3)
     hold = np.ascontiguousarray(hold, dtype=np.float64).reshape(-1, 3)
     active = np.ascontiguousarray(active, bool)

@@ -1,4 +1,4 @@
-"""Who is near whom, for the landing rules of large flocks: candidate pairs from a KD-tree, and a uniform grid.
+"""Who is near whom, for the landing rules of large flocks: candidate pairs (`cfflock.near`), and a uniform grid.
 
 The landing rules (`cfflock.landing`) compare drones pairwise; with n drones all pairs are n² tests a tick
 (a 1000-drone landing queue: 10⁶ for the column test alone, and the spot search tried every drone for
@@ -13,19 +13,18 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy.spatial import cKDTree
+
+from cfflock.near import pairs_within as _near_pairs
 
 DENSE_MAX = 128  # up to this many drones the all-pairs loops are faster than building a tree
 MAX_CELLS = 1 << 20  # a grid never has more cells than this (8 MB of heads)
-MARGIN = 1e-9  # relative: the tree's distances may round differently from the rules' own formula
 
 
 def pairs_within(points: np.ndarray, rows: np.ndarray, r: float) -> np.ndarray:
     """(k, 2) int64 pairs (i < j) of `rows` (ascending indices into `points`) whose distance may be below `r`."""
     if len(rows) < 2:
         return np.zeros((0, 2), np.int64)
-    tree = cKDTree(points[rows], balanced_tree=False, compact_nodes=False)
-    local = tree.query_pairs(r * (1.0 + MARGIN), output_type="ndarray")
+    local = _near_pairs(points[rows], r)
     return np.ascontiguousarray(rows[local].reshape(-1, 2), dtype=np.int64)
 
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
-from scipy.spatial import cKDTree
 
+from cfflock.near import pairs_within
 from cfflock.vocab import DEFAULT_THRESHOLDS, METRIC_RULES
 
 __all__ = [
@@ -17,7 +17,7 @@ __all__ = [
     "comp_thr_size_aware", "closest_pair",
 ]
 
-_KDTREE_MIN = 200  # above this many drones dist_min and closest_pair use a KD-tree instead of all pairs
+_SPARSE_MIN = 200  # above this many drones dist_min and closest_pair test grid candidate pairs, not all pairs
 
 
 def _pos(pos: ArrayLike) -> np.ndarray:
@@ -123,9 +123,9 @@ def closest_pair(pos: ArrayLike, air: ArrayLike | None = None) -> tuple[float, i
 
     The value is `np.linalg.norm(p[i] - p[j])` bit for bit and a tie goes to the lowest (i, j), as the
     all-pairs argmin it replaces (tests/test_metrics.py holds it to that on random flocks). Above
-    `_KDTREE_MIN` rows a KD-tree finds the nearest neighbour of every airborne drone (the closest pair
-    with an airborne member is one of those), and the pairs within that distance (plus a margin for the
-    tree's own rounding) are compared exactly: O(n log n) instead of n² distances per tick.
+    `_SPARSE_MIN` rows only the pairs within a radius h are compared exactly (`cfflock.near`: O(n + pairs)
+    instead of n² distances per tick), h doubling from about half the flock's mean spacing until one of them
+    has an airborne member: every closer pair is then among them, ties included.
     """
     p = _c(_pos(pos))
     n = len(p)
@@ -133,18 +133,28 @@ def closest_pair(pos: ArrayLike, air: ArrayLike | None = None) -> tuple[float, i
     ok = np.isfinite(p).all(axis=1)
     if not (a & ok).any() or ok.sum() < 2:
         return math.inf, -1, -1
-    if n <= _KDTREE_MIN:
+    if n <= _SPARSE_MIN:
         d, i, j = _closest_pair(p, a, np.flatnonzero(ok).astype(np.int64))
         return float(d), int(i), int(j)
     rows = np.flatnonzero(ok)
     q = p[rows]
     qa = a[rows]
-    tree = cKDTree(q)
-    dd, _ = tree.query(q[qa], k=2)
-    r = float(dd[:, 1].min())
-    pairs = tree.query_pairs(r * (1.0 + 1e-9) + 1e-300, output_type="ndarray").astype(np.int64)
-    d, i, j = _closest_of_pairs(q, qa, np.ascontiguousarray(pairs.reshape(-1, 2)))
-    return float(d), int(rows[i]), int(rows[j])
+    h = _spacing(q) / 2.0
+    while True:  # ends: once h spans the flock every pair is a candidate, and one has an airborne member
+        d, i, j = _closest_of_pairs(q, qa, pairs_within(q, h))
+        if i >= 0:
+            return float(d), int(rows[i]), int(rows[j])
+        h *= 2.0
+
+
+def _spacing(q: np.ndarray) -> float:
+    """The mean spacing of points spread evenly over their bounding box, in the axes they spread along (a
+    flock in one layer: over its area)."""
+    span = q.max(axis=0) - q.min(axis=0)
+    wide = span[span > 0.01 * span.max()]
+    if not len(wide):
+        return 1.0  # every point on one spot: the first radius finds them
+    return float(np.prod(wide) / len(q)) ** (1.0 / len(wide))
 
 
 def _c(a: np.ndarray) -> np.ndarray:
@@ -156,10 +166,9 @@ def dist_min(pos: ArrayLike) -> float:
     p = _pos(pos)
     if len(p) < 2:
         return math.inf
-    if len(p) <= _KDTREE_MIN:
-        return math.sqrt(_min_pair_d2(_c(p)))
-    d, _ = cKDTree(p).query(p, k=2)  # nearest other point of each drone (coincident -> 0)
-    return float(d[:, 1].min())
+    if len(p) <= _SPARSE_MIN or not np.isfinite(p).all():
+        return math.sqrt(_min_pair_d2(_c(p)))  # all pairs: also how a non-finite row propagates
+    return closest_pair(p)[0]  # the same distance formula, so the same value bit for bit
 
 
 def comp_max(pos: ArrayLike) -> float:

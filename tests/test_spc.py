@@ -23,7 +23,7 @@ from cfflock.controller import (
     spc_setpoint,
 )
 from cfflock.controller.kernel import dense_tick, edges_tick
-from cfflock.controller.neighbours import kdtree_edges, kdtree_pairs
+from cfflock.controller.neighbours import candidate_pairs, sparse_edges
 
 A = preset("A")
 OBS3 = np.array([[2.0, 1.5, 0.15], [3.5, 3.5, 0.15], [0.0, 3.0, 0.15]])
@@ -217,11 +217,11 @@ def test_batched_equals_per_drone_variants(variant):
                                        per_drone(kind, views, TGT, OBS3, prm), rtol=1e-9, atol=1e-12)
 
 
-def test_large_flock_kdtree_equals_dense_and_per_drone():
+def test_large_flock_sparse_equals_dense_and_per_drone():
     rng = np.random.default_rng(11)
     pos = lattice(300, rng)
     for kind in ("spc", "pfc"):
-        kd = controller_batch(kind, pos, TGT, OBS3, A, method="kdtree")
+        kd = controller_batch(kind, pos, TGT, OBS3, A, method="sparse")
         auto = controller_batch(kind, pos, TGT, OBS3, A)
         dense = controller_batch(kind, pos, TGT, OBS3, A, method="dense")
         np.testing.assert_array_equal(kd, auto)
@@ -232,12 +232,12 @@ def test_large_flock_kdtree_equals_dense_and_per_drone():
             idx = neighbourhood(pos, i, A.r_neigh)
             np.testing.assert_allclose(kd[i], f(pos[i], pos[idx], TGT, OBS3, A, self_id=i, nbr_ids=idx),
                                        rtol=1e-9, atol=1e-12)
-    with pytest.raises(ValueError, match="kdtree"):
-        spc_batch(pos, TGT, OBS3, preset("A", r_neigh=math.inf), method="kdtree")
+    with pytest.raises(ValueError, match="sparse"):
+        spc_batch(pos, TGT, OBS3, preset("A", r_neigh=math.inf), method="sparse")
 
 
 # ----------------------------------------------------------------------------- degenerate cases
-@pytest.mark.parametrize("method", ["dense", "kdtree"])
+@pytest.mark.parametrize("method", ["dense", "sparse"])
 def test_coincident_pair_pushes_apart(method):
     p = np.array([1.0, 1.0, 2.0])
     views = np.array([p, p])
@@ -350,7 +350,7 @@ def run_dense_kernel(kind, views, target, obs, prm):
 def run_edges_kernel(kind, P, target, obs, prm):
     out = np.full((len(P), 3), np.nan)
     t = spc._NO_TARGET if target is None else np.asarray(target, dtype=float)
-    ok = edges_tick(P, kdtree_pairs(P, prm.r_neigh), t, target is not None,
+    ok = edges_tick(P, candidate_pairs(P, prm.r_neigh), t, target is not None,
                     np.asarray(obs, dtype=float).reshape(-1, 3), kind == "pfc", out, *spc._kernel_args(prm))
     return ok, out
 
@@ -384,9 +384,9 @@ def test_dense_kernel_equals_per_drone(seed, n_obs, with_target, per_observer, v
 def test_edges_kernel_equals_per_drone_and_numpy_edges(variant, n_obs):
     rng = np.random.default_rng(21)
     prm = preset("B", **variant)
-    pos = lattice(150, rng)  # > DENSE_MAX: the KD-tree path
+    pos = lattice(150, rng)  # > DENSE_MAX: the sparse path
     obs = OBS11[:n_obs]
-    src, dst = kdtree_edges(pos, prm.r_neigh)
+    src, dst = sparse_edges(pos, prm.r_neigh)
     for tgt in (TGT, None):
         for kind in ("spc", "pfc"):
             ok, out = run_edges_kernel(kind, pos, tgt, obs, prm)
@@ -480,5 +480,5 @@ def test_edges_kernel_bails_out_to_numpy_edges(case):
         ok, _ = run_edges_kernel(kind, pos, TGT, OBS3, A)
         assert not ok
         got = controller_batch(kind, pos, TGT, OBS3, A)
-        np.testing.assert_array_equal(got, spc._edges_rows(pos, *kdtree_edges(pos, A.r_neigh), TGT, OBS3, A, kind))
+        np.testing.assert_array_equal(got, spc._edges_rows(pos, *sparse_edges(pos, A.r_neigh), TGT, OBS3, A, kind))
         np.testing.assert_allclose(got, per_drone(kind, pos, TGT, OBS3, A), rtol=1e-12, atol=1e-12)

@@ -1,4 +1,4 @@
-"""Pure flocking controllers (docs/architecture.md `cfflock.controller`, docs/controllers.md): numpy/scipy/numba,
+"""Pure flocking controllers (docs/architecture.md `cfflock.controller`, docs/controllers.md): numpy/numba,
 no I/O. SPC and PFC (the paper), the Reynolds and Olfati-Saber baselines, the controller interface they share
 (`Observation` in, `(m, 3)` set-points out) and the shared velocity estimator."""
 

@@ -4,8 +4,8 @@ Two front ends share one per-drone planner (`_plan`):
 
 * `dense_tick(V, ...)`: small flocks, views `(n,n,3)` per observer or `(1,n,3)` shared; the neighbourhood
   of observer i is every j != i of its view with distance strictly < r_neigh (r_neigh = inf: everyone).
-* `edges_tick(P, pairs, ...)`: large shared flocks; `pairs` are the KD-tree candidate pairs (a < b, radius
-  slightly inflated), kept with the same strict `< r_neigh` distance test as `neighbours.kdtree_edges` and
+* `edges_tick(P, pairs, ...)`: large shared flocks; `pairs` are the grid's candidate pairs (a < b, radius
+  slightly inflated), kept with the same strict `< r_neigh` distance test as `neighbours.sparse_edges` and
   visited per drone in index order.
 
 `_plan` evaluates the formulas of the numpy general path (`spc._dense_rows` / `spc._edges_rows`) in the same

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
+
+from cfflock.near import pairs_within
 
 from .cost import _norm
 
-__all__ = ["neighbourhood", "dense_mask", "kdtree_pairs", "kdtree_edges"]
+__all__ = ["neighbourhood", "dense_mask", "candidate_pairs", "sparse_edges"]
 
 
 def neighbourhood(views_i: ArrayLike, i: int, r: float) -> NDArray[np.intp]:
@@ -31,27 +32,24 @@ def dense_mask(diff: NDArray[np.float64], own: NDArray[np.intp], r: float) -> tu
     return mask, d
 
 
-def kdtree_pairs(P: NDArray[np.float64], r: float) -> NDArray[np.intp]:
-    """Candidate pairs (E,2), a < b, unordered, from a KD-tree query with the radius slightly inflated.
+def candidate_pairs(P: NDArray[np.float64], r: float) -> NDArray[np.intp]:
+    """Candidate pairs (E,2), a < b, in no promised order, within r slightly inflated (`cfflock.near`).
 
-    The tree counts <= r with its own rounding, so it only pre-selects; membership is then decided with
-    the same strict `< r` distance formula as `neighbourhood` (`kdtree_edges`, `kernel.edges_tick`).
+    The grid counts <= r with its own rounding, so it only pre-selects; membership is then decided with
+    the same strict `< r` distance formula as `neighbourhood` (`sparse_edges`, `kernel.edges_tick`).
     """
-    if len(P) < 2:
-        return np.zeros((0, 2), dtype=np.intp)
-    tree = cKDTree(P, balanced_tree=False, compact_nodes=False)  # faster to build; same pairs
-    return tree.query_pairs(r * (1.0 + 1e-9) + 1e-12, output_type="ndarray")
+    return pairs_within(P, r)
 
 
-def kdtree_edges(
+def sparse_edges(
     P: NDArray[np.float64], r: float, pairs: NDArray[np.intp] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Directed neighbour edges (src, dst), sorted by src, for shared views P (n,3) and finite r.
 
-    pairs: the `kdtree_pairs(P, r)` result if already computed.
+    pairs: the `candidate_pairs(P, r)` result if already computed.
     """
     if pairs is None:
-        pairs = kdtree_pairs(P, r)
+        pairs = candidate_pairs(P, r)
     if len(pairs) == 0:
         e = np.zeros(0, dtype=np.intp)
         return e, e

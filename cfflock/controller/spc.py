@@ -4,7 +4,7 @@ One SPC step for drone i: gradient g at its observed position with H_i fixed, u 
 x_n = p_i - n*eps*u for n = 0..N (or 1..N), pick the cheapest (lowest n on ties), deadband n = 1 -> 0.
 The batched functions evaluate every drone and every candidate at once and must agree with the
 per-drone functions (tests/test_spc.py checks this). They first try the compiled numba kernels
-(`kernel.dense_tick` for one dense chunk, `kernel.edges_tick` on KD-tree pairs); when those decline
+(`kernel.dense_tick` for one dense chunk, `kernel.edges_tick` on grid candidate pairs); when those decline
 (non-finite views, coincident pairs, a drone on an obstacle axis, an undefined descent direction) the
 numpy general paths `_dense_rows` / `_edges_rows` handle the tick.
 """
@@ -31,17 +31,17 @@ from .cost import (
     gradient,
 )
 from .kernel import dense_tick, edges_tick
-from .neighbours import dense_mask, kdtree_edges, kdtree_pairs
+from .neighbours import candidate_pairs, dense_mask, sparse_edges
 from .params import SPCParams
 from .pfc import pfc_from_gradient
 
 __all__ = ["spc_setpoint", "spc_batch", "pfc_batch", "controller_batch", "dynamic_horizon", "G_MIN"]
 
 Array = NDArray[np.float64]
-Method = Literal["auto", "dense", "kdtree"]
+Method = Literal["auto", "dense", "sparse"]
 
 G_MIN = 1e-9  # ||g|| below this (or non-finite) -> hold the observed position
-DENSE_MAX = 96  # shared views with more drones (and finite r_neigh) use the KD-tree edge path
+DENSE_MAX = 96  # shared views with more drones (and finite r_neigh) use the sparse edge path
 _CHUNK_ELEMS = 1 << 20  # observers x candidates x drones per dense chunk (bounds memory)
 
 
@@ -198,13 +198,13 @@ def _dense(V: Array, shared: bool, target: Array | None, obs: Array, params: SPC
 
 
 def _edges(P: Array, target: Array | None, obs: Array, params: SPCParams, kind: str) -> Array:
-    """Shared views, finite r_neigh: KD-tree candidate pairs, then the compiled edge kernel (or numpy)."""
-    pairs = kdtree_pairs(P, params.r_neigh)
+    """Shared views, finite r_neigh: grid candidate pairs, then the compiled edge kernel (or numpy)."""
+    pairs = candidate_pairs(P, params.r_neigh)
     out = np.empty((len(P), 3))
     if edges_tick(P, pairs, _NO_TARGET if target is None else target, target is not None, obs, kind == "pfc", out,
                   *_kernel_args(params)):
         return out
-    return _edges_rows(P, *kdtree_edges(P, params.r_neigh, pairs), target, obs, params, kind)
+    return _edges_rows(P, *sparse_edges(P, params.r_neigh, pairs), target, obs, params, kind)
 
 
 def _edges_rows(
@@ -250,8 +250,8 @@ def controller_batch(
 ) -> Array:
     """Set-points (n,3) for every drone; views (n,3) shared or (n,n,3) with views[i, j] = j as seen by i.
 
-    method: "auto" (KD-tree edges for large shared flocks with finite r_neigh, else dense), "dense",
-    or "kdtree" (shared views and finite r_neigh only). All methods give the same result.
+    method: "auto" (sparse edges for large shared flocks with finite r_neigh, else dense), "dense",
+    or "sparse" (shared views and finite r_neigh only). All methods give the same result.
     """
     if kind not in ("spc", "pfc"):
         raise ValueError(f"kind must be 'spc' or 'pfc', got {kind!r}")
@@ -270,12 +270,12 @@ def controller_batch(
     t = as_target(target)
     obs = as_obstacles(obstacles)
     finite_r = math.isfinite(params.r_neigh)
-    if method == "kdtree" and not (shared and finite_r):
-        raise ValueError("method='kdtree' needs shared (n,3) views and a finite r_neigh")
-    if method == "kdtree" or (method == "auto" and shared and finite_r and n > DENSE_MAX):
+    if method == "sparse" and not (shared and finite_r):
+        raise ValueError("method='sparse' needs shared (n,3) views and a finite r_neigh")
+    if method == "sparse" or (method == "auto" and shared and finite_r and n > DENSE_MAX):
         return _edges(V, t, obs, params, kind)
-    if method not in ("auto", "dense", "kdtree"):
-        raise ValueError(f"method must be 'auto', 'dense' or 'kdtree', got {method!r}")
+    if method not in ("auto", "dense", "sparse"):
+        raise ValueError(f"method must be 'auto', 'dense' or 'sparse', got {method!r}")
     return _dense(V, shared, t, obs, params, kind)
 
 

@@ -5,7 +5,7 @@ those numbers. A user asking "did two drones ever come close, did one ever leave
 flight, take-off and landing included, and all drones, flock members or not. `FlightTruth` keeps that on
 ground truth where the radio has it (simulation) and on the accepted estimates otherwise (hardware),
 saying which (`flight_truth`). Its figures are new keys of `RunResult.to_json()` and so of `sim --json` and
-the log's closing `/summary`. The closest pair is `metrics.closest_pair` (a KD-tree for large flocks); a
+the log's closing `/summary`. The closest pair is `metrics.closest_pair` (grid candidate pairs for large flocks); a
 drone without a finite position is left out of it (the all-pairs matrix it replaced skipped the tick).
 """
 
@@ -48,7 +48,7 @@ class FlightTruth(Observer):
     def see(self, p: np.ndarray, t: float = math.nan) -> None:
         air = p[:, 2] > AIRBORNE_Z_M
         if air.any():
-            d, i, j = closest_pair(p, air)  # O(n log n): a KD-tree above a few hundred drones
+            d, i, j = closest_pair(p, air)  # O(n + pairs): grid candidates above 200 drones
             if d < self.min_pair:
                 self.min_pair, self.min_pair_t, self.min_pair_ids = d, t, [self.ids[i], self.ids[j]]
             if len(self.obstacles):

@@ -12,7 +12,7 @@ import yaml
 
 from cfflock import controllers_registry as registry
 from cfflock.errors import MissionError
-from cfflock.metrics import Thresholds
+from cfflock.metrics import Thresholds, closest_pair
 from cfflock.mission.drones import Where, make_drones
 from cfflock.mission.model import R_DRONE, Drone, Mission
 from cfflock.mission.schema import RADIO_URI, MissionFile
@@ -119,13 +119,9 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
 
 
 def _closest_pair(pts: np.ndarray) -> tuple[int, int, float]:
-    """The closest pair of points (a KD-tree: a 1000-drone flock has half a million pairs)."""
-    from scipy.spatial import cKDTree
-
-    d, j = cKDTree(pts).query(pts, k=2)
-    a = int(np.argmin(d[:, 1]))
-    b = int(j[a, 1]) if j[a, 1] != a else int(j[a, 0])  # two drones on one spot: either may come first
-    return a, b, float(d[a, 1])
+    """The closest pair of points (grid candidates: a 1000-drone flock has half a million pairs)."""
+    d, a, b = closest_pair(pts)
+    return a, b, d
 
 
 def _check_obstacles(spec: MissionFile, drones: tuple[Drone, ...], r_drone: float, where: Where) -> None:
