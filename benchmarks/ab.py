@@ -5,7 +5,8 @@ Run: python benchmarks/ab.py 77b43d0                     (that commit against th
 
 Each round runs `cfflock sim MISSION --drones N --json`, recorded and with --no-log, first from a checkout of REV
 (`git worktree add` in a temporary directory, removed afterwards), then from this tree. Figures are the loop's
-wall time (`wall_time_s` of the JSON); the ratios are of the medians. Why: on the shared 2-core VM the same run
+wall time (`wall_time_s` of the JSON) and the whole command's (start-up and closing the log included); the
+ratios are of the medians. Why: on the shared 2-core VM the same run
 took 4.0 s and 6.4 s an hour apart, so only a comparison made side by side, minute by minute, says what a change
 did. The outcome and the closest true pair are printed too: a speed-up that changes the flight is not one.
 """
@@ -19,6 +20,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,10 +31,12 @@ def _sim(tree: Path, mission: str, drones: int | None, log_dir: str | None) -> d
     args += ["--drones", str(drones)] if drones else []
     args += ["--log-dir", log_dir] if log_dir else ["--no-log"]
     env = {**os.environ, "PYTHONPATH": str(tree)}
+    t0 = time.perf_counter()
     p = subprocess.run(args, capture_output=True, text=True, cwd=tree, env=env)
+    command_s = time.perf_counter() - t0
     if p.returncode not in (0, 1):
         raise SystemExit(f"{tree}: cfflock sim failed ({p.returncode}): {p.stderr[-400:]}")
-    return json.loads(p.stdout)
+    return {**json.loads(p.stdout), "command_s": command_s}
 
 
 def main() -> None:
@@ -47,12 +51,17 @@ def main() -> None:
         subprocess.run(["git", "worktree", "add", "-q", "--detach", str(base), a.rev], cwd=ROOT, check=True)
         try:
             walls: dict[tuple[str, str], list[float]] = {}
+            commands: dict[tuple[str, str], list[float]] = {}
+            sim_s = 0.0
             for r in range(a.rounds):
                 for name, tree in (("base", base), ("head", ROOT)):
                     for mode, log_dir in (("rec", str(Path(tmp) / "logs")), ("nolog", None)):
                         out = _sim(tree, a.mission, a.drones, log_dir)
                         walls.setdefault((name, mode), []).append(out["wall_time_s"])
-                        print(f"round {r + 1} {name} {mode:5s} loop {out['wall_time_s']:7.3f} s  RTF "
+                        commands.setdefault((name, mode), []).append(out["command_s"])
+                        sim_s = out["wall_time_s"] * out["realtime_factor"]
+                        print(f"round {r + 1} {name} {mode:5s} loop {out['wall_time_s']:7.3f} s  command "
+                              f"{out['command_s']:7.3f} s  RTF "
                               f"{out['realtime_factor']:6.2f}  {out['outcome']}  pair {out.get('flight_min_pair_m')}",
                               flush=True)
         finally:
@@ -64,6 +73,13 @@ def main() -> None:
               f"recorded / --no-log {med[name, 'rec'] / med[name, 'nolog']:.2f}x")
     print(f"  head / base: recorded {med['head', 'rec'] / med['base', 'rec']:.2f}x, "
           f"--no-log {med['head', 'nolog'] / med['base', 'nolog']:.2f}x (below 1: the head is faster)")
+    cmd = {k: statistics.median(v) for k, v in commands.items()}
+    print(f"medians of the whole command ({sim_s:.1f} s simulated):")
+    for name in ("base", "head"):
+        print(f"  {name}: recorded {cmd[name, 'rec']:.3f} s ({sim_s / cmd[name, 'rec']:.1f}x real time), "
+              f"--no-log {cmd[name, 'nolog']:.3f} s ({sim_s / cmd[name, 'nolog']:.1f}x)")
+    print(f"  head / base: recorded {cmd['head', 'rec'] / cmd['base', 'rec']:.2f}x, "
+          f"--no-log {cmd['head', 'nolog'] / cmd['base', 'nolog']:.2f}x")
 
 
 if __name__ == "__main__":

@@ -127,8 +127,30 @@ def _check_log_dir(path: str) -> None:
                          "give another directory or --no-log") from None
 
 
+COMPILING_NOTICE = ("cfflock: compiling the flight kernels (the first run after an install or an upgrade: about a "
+                    "minute; later runs load them from numba's cache in about a second)")
+
+
+def with_notice(fn: Any, after_s: float, text: str) -> Any:
+    """fn(), and `text` on stderr if it is still running after `after_s`: a silent minute looks like a hang."""
+    import threading
+
+    timer = threading.Timer(after_s, lambda: print(text, file=sys.stderr, flush=True))
+    timer.daemon = True
+    timer.start()
+    try:
+        return fn()
+    finally:
+        timer.cancel()
+
+
+def _flight_session() -> Any:
+    from cfflock.flight import session  # compiles (or loads from cache) every kernel of a flight: ~50 s cold
+
+    return session
+
+
 def _run(args: argparse.Namespace, mode: str) -> int:
-    from cfflock.flight.session import RunOptions, run_mission
     from cfflock.mission.schema import MAX_DRONES
 
     if args.seed is not None and not 0 <= args.seed < 2**32:
@@ -139,6 +161,7 @@ def _run(args: argparse.Namespace, mode: str) -> int:
     if mode == "sim":
         kw.update(drones=args.drones, controller=args.controller, llc=args.llc)
     faults = _parse_faults(getattr(args, "fault", None))
+    session = with_notice(_flight_session, 2.0, COMPILING_NOTICE)  # before the mission: its checks use kernels too
     m = _load(args, **kw)
     if faults and mode == "real":
         raise UsageError("--fault needs --mock: faults are injected into simulated drones only")
@@ -158,7 +181,7 @@ def _run(args: argparse.Namespace, mode: str) -> int:
               "docs/foxglove-layout.json)" + (", paced to real time" if mode == "sim" else ""),
               file=sys.stderr, flush=True)
     live = None
-    opts = RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
+    opts = session.RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
                       handle_sigint=mode != "sim", live=server)
     if mode != "sim":
         from rich.console import Console
@@ -190,7 +213,7 @@ def _run(args: argparse.Namespace, mode: str) -> int:
 
         opts.on_frame = on_frame
     try:
-        res = run_mission(m, opts)
+        res = session.run_mission(m, opts)
     finally:
         if live is not None:
             live.stop()

@@ -2,8 +2,8 @@
 
 The controller's neighbourhoods, the landing rules and the whole-flight closest pair ask, each tick, which
 drones may be within r of each other. All pairs are n² tests (10⁶ at 1000 drones); a grid of r-sized cells
-finds them in O(n + pairs). A scipy KD-tree did this before; the grid is as fast at 100-1000 drones and
-spares every flight the 0.45 s of importing scipy.spatial (docs/performance.md).
+finds them in O(n + pairs). A scipy KD-tree did this before; the grid answers 2-3x sooner at 100-1000 drones
+(one compiled call, no tree objects) and a flight no longer imports scipy.spatial (docs/performance.md).
 
 The pairs only pre-select: each caller decides membership with its own exact formula, so the radius is
 inflated by a relative MARGIN to cover rounding, and the answer never depends on the pairs' order.
@@ -42,35 +42,8 @@ _FORWARD = np.array([(dz, dy, dx) for dz in (-1, 0, 1) for dy in (-1, 0, 1) for 
                      if (dz, dy, dx) > (0, 0, 0)], np.int64)
 
 
-@njit(cache=True, nogil=True)
-def _pairs(p, reach, forward):  # pragma: no cover - compiled
-    """Cells at least `reach` wide (a pair within reach is in one cell or two adjacent ones), as many as
-    max(64, n * _CELLS_PER_POINT): wider cells where the points spread out."""
-    n = p.shape[0]
-    ok = np.empty(n, np.bool_)
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
-    for i in range(n):
-        ok[i] = math.isfinite(p[i, 0]) and math.isfinite(p[i, 1]) and math.isfinite(p[i, 2])
-        if ok[i]:
-            for d in range(3):
-                lo[d] = min(lo[d], p[i, d])
-                hi[d] = max(hi[d], p[i, d])
-    if not ok.any():
-        return np.zeros((0, 2), np.int64)
-    cap = max(64.0, _CELLS_PER_POINT * n)
-    cell = max(reach, 1e-12)
-    while True:  # floats: a drone flown off to 1e300 m must not overflow the cell count
-        sx = math.floor((hi[0] - lo[0]) / cell) + 1.0
-        sy = math.floor((hi[1] - lo[1]) / cell) + 1.0
-        sz = math.floor((hi[2] - lo[2]) / cell) + 1.0
-        if sx * sy * sz <= cap:
-            break
-        cell *= 1.25
-    return _grid_pairs(p, ok, reach * reach, lo, cell, int(sx), int(sy), int(sz), forward)
-
-
-@njit(cache=True, nogil=True)
+@njit("int64[:, ::1](float64[:, ::1], boolean[::1], float64, float64[::1], float64, int64, int64, int64, "
+      "int64[:, ::1])", cache=True, nogil=True)
 def _grid_pairs(p, ok, reach2, lo, cell, nx, ny, nz, forward):  # pragma: no cover - compiled
     n = p.shape[0]
     ncell = nx * ny * nz
@@ -132,3 +105,31 @@ def _grid_pairs(p, ok, reach2, lo, cell, nx, ny, nz, forward):  # pragma: no cov
                         out[e, 1] = max(i, j)
                         e += 1
     return out[:e].copy()
+
+
+@njit("int64[:, ::1](float64[:, ::1], float64, int64[:, ::1])", cache=True, nogil=True)  # at import: never mid-flight
+def _pairs(p, reach, forward):  # pragma: no cover - compiled
+    """Cells at least `reach` wide (a pair within reach is in one cell or two adjacent ones), as many as
+    max(64, n * _CELLS_PER_POINT): wider cells where the points spread out."""
+    n = p.shape[0]
+    ok = np.empty(n, np.bool_)
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(n):
+        ok[i] = math.isfinite(p[i, 0]) and math.isfinite(p[i, 1]) and math.isfinite(p[i, 2])
+        if ok[i]:
+            for d in range(3):
+                lo[d] = min(lo[d], p[i, d])
+                hi[d] = max(hi[d], p[i, d])
+    if not ok.any():
+        return np.zeros((0, 2), np.int64)
+    cap = max(64.0, _CELLS_PER_POINT * n)
+    cell = max(reach, 1e-12)
+    while True:  # floats: a drone flown off to 1e300 m must not overflow the cell count
+        sx = math.floor((hi[0] - lo[0]) / cell) + 1.0
+        sy = math.floor((hi[1] - lo[1]) / cell) + 1.0
+        sz = math.floor((hi[2] - lo[2]) / cell) + 1.0
+        if sx * sy * sz <= cap:
+            break
+        cell *= 1.25
+    return _grid_pairs(p, ok, reach * reach, lo, cell, int(sx), int(sy), int(sz), forward)

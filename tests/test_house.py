@@ -134,3 +134,16 @@ def test_the_command_line_starts_without_the_compiled_kernels() -> None:
             "print(sorted(m for m in ('numba', 'scipy', 'pydantic') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_slow_start_says_why_and_a_quick_one_says_nothing(capsys) -> None:
+    """A cold numba cache compiles a flight's kernels for ~50 s before anything prints: the CLI says so then."""
+    import time
+
+    from cfflock.cli import COMPILING_NOTICE, with_notice
+
+    assert with_notice(lambda: time.sleep(0.4) or 7, 0.05, COMPILING_NOTICE) == 7
+    assert capsys.readouterr().err == COMPILING_NOTICE + "\n"
+    assert with_notice(lambda: 8, 0.2, COMPILING_NOTICE) == 8
+    time.sleep(0.3)  # past the bound: a cancelled notice never prints
+    assert capsys.readouterr().err == ""

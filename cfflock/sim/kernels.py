@@ -9,7 +9,6 @@ and `integrate` stops where Python has work to do: a timer deadline or a ground 
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 _F2 = "float64[:, ::1]"
@@ -92,12 +91,3 @@ def telemetry(mode, on, pos, airborne_z, crashed, hl_running, hl_hidden, doomed,
             bits |= 1 << 9
         sup_out[i] = bits
 
-
-def warm() -> None:
-    """Compile (or load from cache) now, not in the middle of a flight."""
-    z = np.zeros((1, 3))
-    integrate(0, 0, 0.005, np.inf, z, z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), False,
-              z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((0, 1, 3)), 0, np.zeros(1), np.zeros(1), 0.0)
-    b = np.zeros(1, bool)
-    telemetry(np.zeros(1, np.int64), b, z, 0.0, b, b, b, b, np.zeros(1), b, 0.0, False, np.zeros(1), np.zeros(1),
-              3.0, 4.2, 0.25, np.zeros(1), np.zeros(1, np.int64))
