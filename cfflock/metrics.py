@@ -139,11 +139,13 @@ def closest_pair(pos: ArrayLike, air: ArrayLike | None = None) -> tuple[float, i
     rows = np.flatnonzero(ok)
     q = p[rows]
     qa = a[rows]
-    h = _spacing(q) / 2.0
-    while True:  # ends: once h spans the flock every pair is a candidate, and one has an airborne member
+    h = max(_spacing(q) / 2.0, 1e-9)
+    while True:  # ends: once h spans the flock every pair is a candidate (h = inf: all of them)
         d, i, j = _closest_of_pairs(q, qa, pairs_within(q, h))
         if i >= 0:
             return float(d), int(rows[i]), int(rows[j])
+        if not math.isfinite(h):
+            return math.inf, -1, -1  # positions so far apart that every distance overflows
         h *= 2.0
 
 

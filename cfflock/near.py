@@ -51,9 +51,9 @@ def _grid_pairs(p, ok, reach2, lo, cell, nx, ny, nz, forward):  # pragma: no cov
     start = np.zeros(ncell + 1, np.int64)
     for i in range(n):
         if ok[i]:
-            cx = min(int(math.floor((p[i, 0] - lo[0]) / cell)), nx - 1)
-            cy = min(int(math.floor((p[i, 1] - lo[1]) / cell)), ny - 1)
-            cz = min(int(math.floor((p[i, 2] - lo[2]) / cell)), nz - 1)
+            cx = min(max(int(math.floor((p[i, 0] - lo[0]) / cell)), 0), nx - 1)  # inf / inf (one cell): NaN -> 0
+            cy = min(max(int(math.floor((p[i, 1] - lo[1]) / cell)), 0), ny - 1)
+            cz = min(max(int(math.floor((p[i, 2] - lo[2]) / cell)), 0), nz - 1)
             key[i] = (cz * ny + cy) * nx + cx
             start[key[i] + 1] += 1
     for c in range(ncell):
@@ -125,7 +125,10 @@ def _pairs(p, reach, forward):  # pragma: no cover - compiled
         return np.zeros((0, 2), np.int64)
     cap = max(64.0, _CELLS_PER_POINT * n)
     cell = max(reach, 1e-12)
-    while True:  # floats: a drone flown off to 1e300 m must not overflow the cell count
+    sx = sy = sz = 1.0
+    if not (math.isfinite(hi[0] - lo[0]) and math.isfinite(hi[1] - lo[1]) and math.isfinite(hi[2] - lo[2])):
+        cell = math.inf  # drones 1e308 m apart: the span overflows; one cell (all pairs) rather than none
+    while math.isfinite(cell):  # floats: a drone flown off to 1e300 m must not overflow the cell count
         sx = math.floor((hi[0] - lo[0]) / cell) + 1.0
         sy = math.floor((hi[1] - lo[1]) / cell) + 1.0
         sz = math.floor((hi[2] - lo[2]) / cell) + 1.0

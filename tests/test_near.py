@@ -58,6 +58,10 @@ def test_non_finite_rows_pair_with_nothing_and_an_outlier_does_not_blow_the_grid
     want = {(finite[a], finite[b]) for a, b in _brute(p[finite], 1.0)}
     assert got == want
     assert _got(p[:1], 1.0) == set() and _got(np.full((4, 3), np.nan), 1.0) == set()
+    far = np.zeros((5, 3))
+    far[2:, 0] = [0.1, 0.2, 5.0]
+    far[0, 0], far[1, 0] = 1.7e308, -1.7e308  # their span overflows to inf: one cell, not an endless widening
+    assert _got(far, 0.5) == {(2, 3)}
     with pytest.raises(ValueError, match="shape"):
         pairs_within(np.zeros((4, 4)), 1.0)
 
@@ -74,3 +78,6 @@ def test_closest_pair_of_a_flat_flock_with_a_straggler_and_few_airborne():
     nb[5] = math.inf
     assert (i, j) == tuple(sorted((5, int(np.argmin(nb))))) and d == float(nb.min())
     assert dist_min(p) == math.sqrt(_min_pair_d2(np.ascontiguousarray(p)))  # bit for bit the all-pairs value
+    spread = np.zeros((201, 3))
+    spread[:, 0] = (np.arange(201) - 100) * 1.6e306  # every squared distance overflows: no pair, no endless loop
+    assert closest_pair(spread) == (math.inf, -1, -1)
