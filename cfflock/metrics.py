@@ -152,7 +152,8 @@ def closest_pair(pos: ArrayLike, air: ArrayLike | None = None) -> tuple[float, i
 def _spacing(q: np.ndarray) -> float:
     """The mean spacing of points spread evenly over their bounding box, in the axes they spread along (a
     flock in one layer: over its area)."""
-    span = q.max(axis=0) - q.min(axis=0)
+    with np.errstate(over="ignore"):  # a span past 1.8e308 m is inf: no axis counts as wide, spacing 1
+        span = q.max(axis=0) - q.min(axis=0)
     wide = span[span > 0.01 * span.max()]
     if not len(wide):
         return 1.0  # every point on one spot: the first radius finds them
