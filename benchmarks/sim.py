@@ -156,7 +156,7 @@ def main() -> None:
         f_rec = math.nan
         if not (args.quick and n >= 1000):
             with tempfile.TemporaryDirectory() as tmp:
-                f_rec, _, _ = rtf(m, 1, log_dir=tmp)
+                f_rec, _, _ = rtf(m, reps if n <= 100 else 1, log_dir=tmp)  # the goal's column: best of reps too
         f_base = math.nan if (args.quick or args.no_baseline or n > 30) else with_python_controller(m)
         rows.append((n, name, f, f_cpu, f_rec, f_base, res))
         print(f"  ({n} drones done, {time.perf_counter() - t0:.0f} s)", flush=True)
