@@ -28,11 +28,34 @@ def _parse_faults(items: list[str] | None) -> list[Any]:
     return out
 
 
+COMPILING_NOTICE = ("cfflock: compiling its numba kernels (the first run after an install or an upgrade: up to a "
+                    "minute; later runs load them from the cache in about a second)")
+
+
+def with_notice(fn: Any, after_s: float, text: str) -> Any:
+    """fn(), and `text` on stderr if it is still running after `after_s`: a silent minute looks like a hang."""
+    import threading
+
+    timer = threading.Timer(after_s, lambda: print(text, file=sys.stderr, flush=True))
+    timer.daemon = True
+    timer.start()
+    try:
+        return fn()
+    finally:
+        timer.cancel()
+
+
 def _load(args: argparse.Namespace, **kw: Any):
-    from cfflock.mission import load_mission
     from cfflock.mission.overrides import parse_overrides
 
-    return load_mission(args.mission, overrides=parse_overrides(getattr(args, "set", None)), **kw)
+    overrides = parse_overrides(getattr(args, "set", None))
+
+    def load() -> Any:
+        from cfflock.mission import load_mission  # with the schema: the controllers' kernels, 20 s on a cold cache
+
+        return load_mission(args.mission, overrides=overrides, **kw)
+
+    return with_notice(load, 2.0, COMPILING_NOTICE)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -40,9 +63,9 @@ def cmd_check(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
-    from cfflock.mission.schema import RADIO_URI
+    m = _load(args)  # first: the schema's import compiles kernels on a cold cache, and _load says so
 
-    m = _load(args)
+    from cfflock.mission.schema import RADIO_URI
     con = Console(highlight=False)
     p = m.params
     detail = (f"preset eps={p.eps} N*={p.n_star} r_H={p.r_neigh}" if hasattr(p, "n_star") else
@@ -127,23 +150,6 @@ def _check_log_dir(path: str) -> None:
                          "give another directory or --no-log") from None
 
 
-COMPILING_NOTICE = ("cfflock: compiling the flight kernels (the first run after an install or an upgrade: about a "
-                    "minute; later runs load them from numba's cache in about a second)")
-
-
-def with_notice(fn: Any, after_s: float, text: str) -> Any:
-    """fn(), and `text` on stderr if it is still running after `after_s`: a silent minute looks like a hang."""
-    import threading
-
-    timer = threading.Timer(after_s, lambda: print(text, file=sys.stderr, flush=True))
-    timer.daemon = True
-    timer.start()
-    try:
-        return fn()
-    finally:
-        timer.cancel()
-
-
 def _flight_session() -> Any:
     from cfflock.flight import session  # compiles (or loads from cache) every kernel of a flight: ~50 s cold
 
@@ -151,6 +157,7 @@ def _flight_session() -> Any:
 
 
 def _run(args: argparse.Namespace, mode: str) -> int:
+    session = with_notice(_flight_session, 2.0, COMPILING_NOTICE)  # first: the schema below imports kernels too
     from cfflock.mission.schema import MAX_DRONES
 
     if args.seed is not None and not 0 <= args.seed < 2**32:
@@ -161,7 +168,6 @@ def _run(args: argparse.Namespace, mode: str) -> int:
     if mode == "sim":
         kw.update(drones=args.drones, controller=args.controller, llc=args.llc)
     faults = _parse_faults(getattr(args, "fault", None))
-    session = with_notice(_flight_session, 2.0, COMPILING_NOTICE)  # before the mission: its checks use kernels too
     m = _load(args, **kw)
     if faults and mode == "real":
         raise UsageError("--fault needs --mock: faults are injected into simulated drones only")
