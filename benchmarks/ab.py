@@ -66,21 +66,20 @@ def main() -> None:
                               flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, check=False)
-    med = {k: statistics.median(v) for k, v in walls.items()}
-    print(f"\n{a.mission} --drones {a.drones}, {a.rounds} rounds, medians of the loop's wall time:")
+    where = f"{a.mission} --drones {a.drones}, {a.rounds} rounds, {sim_s:.1f} s simulated"
+    _report(f"\n{where}, medians of the loop's wall time:", walls, sim_s)
+    _report("medians of the whole command (start-up and closing the log included):", commands, sim_s)
+
+
+def _report(title: str, runs: dict[tuple[str, str], list[float]], sim_s: float) -> None:
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    print(title)
     for name in ("base", "head"):
-        print(f"  {name}: recorded {med[name, 'rec']:.3f} s, --no-log {med[name, 'nolog']:.3f} s, "
-              f"recorded / --no-log {med[name, 'rec'] / med[name, 'nolog']:.2f}x")
+        rec, nolog = med[name, "rec"], med[name, "nolog"]
+        print(f"  {name}: recorded {rec:.3f} s ({sim_s / rec:.1f}x real time), --no-log {nolog:.3f} s "
+              f"({sim_s / nolog:.1f}x), recorded / --no-log {rec / nolog:.2f}x")
     print(f"  head / base: recorded {med['head', 'rec'] / med['base', 'rec']:.2f}x, "
           f"--no-log {med['head', 'nolog'] / med['base', 'nolog']:.2f}x (below 1: the head is faster)")
-    cmd = {k: statistics.median(v) for k, v in commands.items()}
-    print(f"medians of the whole command ({sim_s:.1f} s simulated):")
-    for name in ("base", "head"):
-        print(f"  {name}: recorded {cmd[name, 'rec']:.3f} s ({sim_s / cmd[name, 'rec']:.1f}x real time), "
-              f"--no-log {cmd[name, 'nolog']:.3f} s ({sim_s / cmd[name, 'nolog']:.1f}x)")
-    print(f"  head / base: recorded {cmd['head', 'rec'] / cmd['base', 'rec']:.2f}x, "
-          f"--no-log {cmd['head', 'nolog'] / cmd['base', 'nolog']:.2f}x")
-
 
 if __name__ == "__main__":
     main()

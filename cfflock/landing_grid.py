@@ -16,7 +16,7 @@ from numba import njit
 
 from cfflock.near import pairs_within as _near_pairs
 
-DENSE_MAX = 128  # up to this many drones the all-pairs loops are faster than building a tree
+DENSE_MAX = 128  # up to this many drones the all-pairs loops are faster than finding candidate pairs
 MAX_CELLS = 1 << 20  # a grid never has more cells than this (8 MB of heads)
 
 

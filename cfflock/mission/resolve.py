@@ -68,7 +68,7 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
     for what, pts in (("initial_position", np.array([d.spawn for d in drones])),
                       ("start (hover) position", np.array([d.hover for d in drones]))):
         if len(pts) > 1:
-            a, b, dmin = _closest_pair(pts)
+            dmin, a, b = closest_pair(pts)  # compiled pairs: a 1000-drone flock has half a million
             if dmin < thresholds.dist_thr:
                 raise MissionError(f"{where(max(a, b), 'initial_position')}: {what}s of {drones[a].id} and "
                                    f"{drones[b].id} are {dmin:.3f} m apart; expected at least dist_thr = "
@@ -116,12 +116,6 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
 
     return Mission(path, text, spec, drones, params, thresholds, obstacles, lo, hi, tuple(spec.timeline), entry.cls,
                    used_preset, entry.source)
-
-
-def _closest_pair(pts: np.ndarray) -> tuple[int, int, float]:
-    """The closest pair of points (grid candidates: a 1000-drone flock has half a million pairs)."""
-    d, a, b = closest_pair(pts)
-    return a, b, d
 
 
 def _check_obstacles(spec: MissionFile, drones: tuple[Drone, ...], r_drone: float, where: Where) -> None:
