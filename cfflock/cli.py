@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from cfflock import __version__
-from cfflock.errors import EXIT_USAGE, UsageError
+from cfflock.errors import EXIT_ABORTED, EXIT_LOG_INCOMPLETE, EXIT_OK, EXIT_USAGE, UsageError
 
 
 def _die(msg: str) -> int:
@@ -224,9 +224,12 @@ def _run(args: argparse.Namespace, mode: str) -> int:
         if live is not None:
             live.stop()
     _print_result(res, getattr(args, "json", False))
-    if res.log_path and not res.log_complete:
-        return 3
-    return 0 if res.outcome == "completed" else 1
+    from cfflock.vocab import OUTCOMES
+
+    code = OUTCOMES[res.outcome]
+    if res.log_path and not res.log_complete and code in (EXIT_OK, EXIT_ABORTED):
+        return EXIT_LOG_INCOMPLETE  # a fallen or lost drone's code comes first
+    return code
 
 
 def cmd_fly(args: argparse.Namespace) -> int:

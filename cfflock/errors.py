@@ -6,6 +6,8 @@ EXIT_OK = 0
 EXIT_ABORTED = 1  # a safety rule or the operator ended the flight early
 EXIT_USAGE = 2  # a user mistake: a bad mission file, a bad flag, no Crazyradio
 EXIT_LOG_INCOMPLETE = 3  # the log lost records
+EXIT_CRASHED = 4  # a drone fell: its motors were cut in the air (firmware watchdog, emergency stop, crash)
+EXIT_LOST = 5  # a drone's fate is unknown: no word from it since it was in the air
 
 
 class UsageError(Exception):

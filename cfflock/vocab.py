@@ -12,7 +12,7 @@ import enum
 import math
 from dataclasses import dataclass, field
 
-from cfflock.errors import UsageError
+from cfflock.errors import EXIT_ABORTED, EXIT_CRASHED, EXIT_LOST, EXIT_OK, UsageError
 
 
 class DroneState(str, enum.Enum):
@@ -40,6 +40,25 @@ AIRBORNE_STATES = (TAKEOFF, HOVER, FLOCK, QUEUED, LANDING, LOST)
 #: the ground station still commands them (set-points or HL moves)
 CONTROLLED_STATES = (TAKEOFF, HOVER, FLOCK, QUEUED)
 FINAL_STATES = (LANDED, ESTOP)
+
+
+class Fate(str, enum.Enum):
+    """What is known of a drone at the end of a flight, on evidence (its supervisor bits and estimates), never
+    on what it was told: the verdict's word per drone."""
+
+    LANDED = "landed"  # on the ground, motors stopped by a landing
+    GROUND = "did not take off"
+    FELL = "fell"  # its motors were cut in the air (its firmware, an emergency stop, a crash)
+    STOPPED = "stopped on the ground"  # locked by its firmware or an emergency stop while on the ground
+    UNKNOWN = "unknown"  # no word from it since it was in the air, or locked while out of contact
+
+    __str__ = str.__str__
+    __format__ = str.__format__
+    __hash__ = str.__hash__
+
+
+#: a run's outcome words, most serious first, and each one's exit code (README "Exit codes")
+OUTCOMES = {"crashed": EXIT_CRASHED, "lost": EXIT_LOST, "aborted": EXIT_ABORTED, "completed": EXIT_OK}
 
 
 class Phase(str, enum.Enum):

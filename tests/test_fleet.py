@@ -1,5 +1,6 @@
 """SimFleet: HL and streaming flight, the firmware's watchdogs and latches, determinism, battery."""
 
+import math
 import time
 
 import numpy as np
@@ -52,6 +53,16 @@ def test_takeoff_goto_land_sequence():
     assert f.crashes[0] == 0 and not f.locked[0]
     np.testing.assert_allclose(f.pos[0], [1.0, 2.0, 0.0], atol=0.05)
     assert f.pos[0, 2] == 0.0 and np.all(f.vel[0] == 0.0)
+    # supervisor.c: "flying" until 2 s without thrust over idle; HL active (bit 8) clears with the land, the
+    # trajectory-finished bit 9 is set
+    t_down = f.t
+    info = f.supervisor_info(0)
+    assert info & B_FLYING and info & B_HL_DONE and not info & B_HL_ACTIVE
+    touchdown = f._fly_until[0] - 2.0
+    assert 9.0 + 3.0 - 0.1 < touchdown <= t_down
+    f.advance_to(touchdown + 1.99)
+    assert f.supervisor_info(0) & B_FLYING
+    f.advance_to(touchdown + 2.01)
     assert not f.supervisor_info(0) & B_FLYING
 
 
@@ -111,7 +122,10 @@ def test_watchdog_level_out_then_fall_then_lock():
     assert f.mode[0] == DroneMode.LEVEL_OUT
     assert np.max(np.abs(np.array(zs) - z_cmd)) < 0.05
     assert f.pos[0, 0] - x0 > 0.1  # xy uncontrolled: keeps drifting
-    f.advance_to(t_last + 2.02)
+    cut = math.ceil((t_last + 2.0) / 0.04 - 1e-9) * 0.04  # seen at the supervisor's 25 Hz tick
+    f.advance_to(cut - 0.006)
+    assert f.mode[0] == DroneMode.LEVEL_OUT
+    f.advance_to(cut + 0.006)
     assert f.mode[0] == DroneMode.FALLING
     assert not f.supervisor_info(0) & B_FLYING
     f.position_setpoint(0, target, 0.0)  # too late: the free fall is latched
@@ -267,8 +281,13 @@ def test_estop_watchdog_fires_one_second_after_last_keepalive():
     t_last = f.t - 0.25
     f.advance_to(t_last + 0.99)
     assert f.mode[0] == DroneMode.HL
-    f.advance_to(t_last + 1.01)
-    assert f.mode[0] == DroneMode.FALLING
+    cut = math.ceil((t_last + 1.0) / 0.04 - 1e-9) * 0.04  # the supervisor's tick at or after the deadline
+    f.advance_to(cut - 0.006)
+    assert f.mode[0] == DroneMode.HL
+    f.advance_to(cut + 0.006)
+    assert f.mode[0] == DroneMode.FALLING and not f.supervisor_info(0) & B_LOCKED
+    f.advance_to(cut + 0.04 + 0.006)  # Locked one supervisor tick after the cut, while still falling
+    assert f.mode[0] == DroneMode.FALLING and f.supervisor_info(0) & B_LOCKED
     f.advance_to(t_last + 2.5)
     assert f.mode[0] == DroneMode.LOCKED
     f.estop_watchdog(0)
@@ -278,6 +297,50 @@ def test_estop_watchdog_fires_one_second_after_last_keepalive():
     g = make()
     g.estop_watchdog(0)
     g.advance_to(1.5)
+    assert g.mode[0] == DroneMode.LOCKED
+
+
+@pytest.mark.parametrize("stop", ["watchdog", "request"])
+def test_a_landed_drone_locks_only_at_the_landing_timeouts_reset(stop):
+    """supervisor_state_machine.c: Flying lasts 2 s after the motors stop (thrust hysteresis), then Landed,
+    which ignores an emergency-stop condition, until the landing timeout's Reset (3 s): it locks there."""
+    f = make()
+    f.hl_takeoff(0, 1.0, 1.5)
+    f.estop_watchdog(0)
+    for _ in range(50):
+        f.advance_to(f.t + 0.1)
+        f.estop_watchdog(0)
+    f.hl_land(0, 0.0, 1.5)
+    while f.mode[0] != DroneMode.LANDED:
+        f.advance_to(f.t + 0.005)
+        f.estop_watchdog(0)
+    off = f.t  # the motors stopped here (within one substep)
+    while f.t < off + 2.1:  # keep-alives through the hysteresis: in the Landed state now
+        f.advance_to(f.t + 0.1)
+        f.estop_watchdog(0)
+    assert not f.supervisor_info(0) & B_FLYING
+    if stop == "request":
+        f.emergency_stop(0)
+    else:
+        f.advance_to(off + 3.2)  # the watchdog expires at off + 3.1 s: ignored while Landed
+    f.advance_to(off + 4.95)
+    assert f.mode[0] == DroneMode.LANDED and not f.supervisor_info(0) & B_LOCKED
+    f.advance_to(off + 5.05)
+    assert f.mode[0] == DroneMode.LOCKED and f.supervisor_info(0) & B_LOCKED and f.crashes[0] == 0
+    # a keep-alive that came back before the Reset keeps it unlocked (the watchdog is not latched)
+    g = make()
+    g.hl_takeoff(0, 1.0, 1.5)
+    g.estop_watchdog(0)
+    g.advance_to(0.5)
+    g.estop_watchdog(0)
+    g.advance_to(1.4)
+    g.estop_watchdog(0)
+    g.hl_land(0, 0.0, 1.0)
+    while g.mode[0] != DroneMode.LANDED:
+        g.advance_to(g.t + 0.005)
+        g.estop_watchdog(0)
+    off = g.t
+    g.advance_to(off + 3.5)  # expired at off + 1 s, during the hysteresis: Flying acts on it at once
     assert g.mode[0] == DroneMode.LOCKED
 
 
@@ -460,7 +523,9 @@ def test_arming_required_platform():
     f.hl_land(0, 0.0, 1.0)
     f.advance_to(5.2)
     assert f.mode[0] == DroneMode.LANDED and f.armed[0]
-    f.advance_to(8.5)  # LANDING_TIMEOUT_MS: disarmed 3 s after touching down
+    f.advance_to(8.5)
+    assert f.armed[0]  # Flying for 2 s after the motors stop (hysteresis), then Landed
+    f.advance_to(10.5)  # disarmed at the Reset: LANDING_TIMEOUT_MS (3 s) after the Landed state began
     assert not f.armed[0]
     assert f.arm(1, True) == (True, True)
     f.advance_to(f.t + 30.5)  # PREFLIGHT_TIMEOUT_MS: armed but not flying for 30 s

@@ -108,7 +108,8 @@ def test_a_drone_lost_in_flight_never_holds_the_landing_queue():
     # cf03 fell at ~21.3 s (its dead-man switch); before, cf04 waited above its last position until 107 s
     assert res.mission_time < 75.0, res.reason
     assert res.final_states == ["landed", "landed", "lost"] + ["landed"] * 6
-    assert res.outcome == "aborted" and res.reason == "lost: cf03"
+    # silent both ways: the ground station cannot know it fell (truth: LOCKED), so its fate is unknown, not landed
+    assert res.outcome == "lost" and res.reason.startswith("fate unknown: cf03 (lost at 20.3 s, last known z ")
     modes = _modes(radio)
     assert modes[2] == "LOCKED" and modes[:2] + modes[3:] == ["LANDED"] * 8
     assert any(e["drone"] == "cf03" and e["kind"] == "link" for e in res.events)
@@ -221,7 +222,8 @@ def test_a_seeded_run_gives_the_same_exit_code_every_time(tmp_path, capsys):
         rc = main(args)
         d = json.loads(capsys.readouterr().out)
         outs.append((rc, d["outcome"], d["reason"], d["mission_time_s"], d["log_complete"]))
-    assert outs[0] == outs[1] == (1, "aborted", "lost: cf03", outs[0][3], True)
+    assert outs[0] == outs[1] == (5, "lost", outs[0][2], outs[0][3], True)  # 5: a drone's fate is unknown
+    assert outs[0][2].startswith("fate unknown: cf03 (lost at 20.3 s")
 
 
 # ------------------------------------------------------------------------------------------ whole-flight truth

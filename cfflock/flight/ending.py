@@ -17,7 +17,9 @@ from __future__ import annotations
 from cfflock.flight.fleet_state import FleetState
 from cfflock.flight.journal import Journal
 from cfflock.mission import Mission
-from cfflock.vocab import AIRBORNE_STATES, ESTOP, GROUND, LANDED, LOST, Phase
+from typing import Any
+
+from cfflock.vocab import AIRBORNE_STATES, ESTOP, GROUND, LANDED, LOST, Fate, Phase
 
 LOST_GRACE_S = 2.5  # a lost drone is waited for this long: heard again, it is landed; else it is down
 
@@ -28,7 +30,17 @@ def over(fleet: FleetState, journal: Journal, t: float) -> bool:
         return False
     if not (fleet.flown.any() or fleet.landing_all or journal.phase == Phase.ABORTED):
         return False  # before the take-off every drone is on the ground too
-    return all(t - fleet.lost_t[i] >= LOST_GRACE_S for i, s in enumerate(fleet.state) if s == LOST)
+    # a lost drone is waited for: LOST_GRACE_S, and a land's duration after the last land it was sent (told to
+    # land when it went silent, or its blind handover once everyone else is down: `hand_over_lost`)
+    for i, s in enumerate(fleet.state):
+        if s != LOST:
+            continue
+        if fleet.streaming[i] and not fleet.blind_t[i] < float("inf"):
+            return False  # still held on streamed set-points; the blind handover comes first
+        since = max(fleet.lost_t[i], fleet.land_t[i] + fleet.land_T[i] if fleet.land_t[i] < float("inf") else 0.0)
+        if t - since < LOST_GRACE_S:
+            return False
+    return True
 
 
 def check(mission: Mission, fleet: FleetState, journal: Journal, t: float) -> tuple[bool, bool]:
@@ -81,3 +93,32 @@ def end_phase(fleet: FleetState, journal: Journal, timed_out: bool) -> None:
         count[str(s)] = count.get(str(s), 0) + 1
     journal.set_phase(Phase.LANDED, "every drone on the ground or lost: "
                       + ", ".join(f"{k} {v}" for k, v in sorted(count.items())))
+
+
+def fates(fleet: FleetState) -> list[dict[str, Any]]:
+    """What is known of every drone at the end, on evidence (cfflock.vocab.Fate), with its last known height
+    and the mission time of that estimate: the verdict's input and the summary's per-drone record."""
+    out = []
+    for i, s in enumerate(fleet.state):
+        seen = float(fleet.est_t[i] - fleet.t_start) if fleet.est_t[i] > fleet.t_start else None
+        z = float(fleet.est[i, 2]) if seen is not None else None
+        why = ""
+        if s == LANDED:
+            fate = Fate.LANDED if fleet.seen_flying[i] else Fate.GROUND
+            why = "" if fleet.seen_flying[i] else "on the ground all along (never seen flying)"
+        elif s == GROUND:
+            fate = Fate.GROUND
+        elif s == ESTOP:
+            fate, why = fleet.fate[i] or Fate.UNKNOWN, fleet.fate_why[i]
+        elif s == LOST:
+            fate = Fate.UNKNOWN
+            seen = None if fleet.lost_seen_t[i] != fleet.lost_seen_t[i] else float(fleet.lost_seen_t[i])
+            z = None if fleet.lost_z[i] != fleet.lost_z[i] else float(fleet.lost_z[i])
+            why = f"lost at {fleet.lost_t[i]:.1f} s" + ("" if z is None or seen is None else
+                                                        f", last known z {z:.2f} m at {seen:.1f} s") + ", no word since"
+        else:  # still in the air: the landing timed out (the loop emergency-stops such drones before it closes)
+            fate, why = Fate.UNKNOWN, f"still {s} at the end"
+        out.append({"drone": fleet.ids[i], "state": str(s), "fate": str(fate),
+                    "z": None if z is None else round(z, 3), "t": None if seen is None else round(seen, 3),
+                    "why": why})
+    return out

@@ -25,6 +25,7 @@ from cfflock.radio.base import (
     SUP_CRASHED,
     SUP_FLYING,
     SUP_HL_ACTIVE,
+    SUP_HL_TRAJ_FINISHED,
     SUP_LOCKED,
     EstimateBatch,
     HlReplies,
@@ -46,6 +47,7 @@ from cfflock.vocab import (
     QUEUED,
     TAKEOFF,
     DroneState,
+    Fate,
 )
 
 SPEED_WINDOW_S = 0.5  # the displayed speed is the displacement over at least this long: robust to LPS noise
@@ -56,8 +58,10 @@ DOWN_Z_M = 0.15  # an estimate this low with the supervisor's flying bit clear: 
 TAKEOFF_GRACE_S = 2.0
 HANDOVER_S, HANDOVER_TRIES = 0.3, 3  # a land the supervisor does not show as HL is sent again after this
 LAND_COPIES = 3
-DESCENT_CHECK_M = 0.25  # planned descent before a landing drone that is not coming down is handed over again
+DESCENT_CHECK_M = 0.15  # expected descent before a landing drone that is not coming down is handed over again
 DESCENT_SHARE = 0.3  # of the planned descent, seen in the smoothed estimate (LPS noise ~0.1 m)
+LLC_LAG_S = 0.3  # a drone trails its HL plan by about this much (the LLC's response)
+AIRBORNE_AGAIN_M = 0.5  # a `landed` drone whose smoothed estimate is this high with the flying bit set is not
 
 
 class FleetState(LandingQueue):
@@ -103,9 +107,20 @@ class FleetState(LandingQueue):
         self._goto_s: float | None = None  # the go-to-start's duration, once it was given
         self.land_t = np.full(n, np.inf)  # mission time of the HL land command
         self.land_z = np.zeros(n)  # smoothed height when it was sent: is the drone coming down?
+        self._plan_down = np.zeros(n)  # the descent its HL land plans, smoothed as the estimates are
         self.land_T = np.zeros(n)  # ... and its duration
         self.lost_t = np.full(n, np.inf)  # mission time the drone was declared lost
         self._handovers = np.zeros(n, dtype=np.int64)  # repeated HL handovers of a landing drone
+        self.pkt_t = np.full(n, -np.inf)  # receive time of the last packet, accepted or not (the loop's clock)
+        self.seen_flying = np.zeros(n, bool)  # a packet with the flying bit arrived during the flight
+        # the drone's commander may be on streamed set-points: set by every streamed set-point, cleared only by a
+        # confirmed handover (an HL land seen flown). Such a drone is never left without set-points while silent
+        self.streaming = np.zeros(n, bool)
+        self.lost_z = np.full(n, np.nan)  # last known height when it went silent
+        self.lost_seen_t = np.full(n, np.nan)  # ... and the mission time of that estimate
+        self.blind_t = np.full(n, np.inf)  # a lost streaming drone's blind handover (cfflock.flight.ending)
+        self.fate: list[Fate | None] = [None] * n  # what is known of a drone its firmware or the operator stopped
+        self.fate_why = [""] * n
 
     def members(self) -> np.ndarray:
         key = tuple(self.state)  # states change a few times per flight; this is asked several times a tick
@@ -136,6 +151,8 @@ class FleetState(LandingQueue):
         ok = self.safety.on_estimates(idx, pos, t_recv, var, self.est[idx], self.est_t[idx])
         self.vbat[idx] = b.vbat[sel]
         self.sup[idx] = b.supervisor[sel]
+        self.pkt_t[idx] = t_recv
+        self.seen_flying[idx] |= (b.supervisor[sel] & SUP_FLYING) != 0
         good = idx[ok]
         self.est[good] = pos[ok]
         self.est_t[good] = t_recv[ok]
@@ -160,64 +177,123 @@ class FleetState(LandingQueue):
             self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
             self.est_smooth[fresh] = self.est[fresh]
         st = self.state
+        if LANDING in st:  # what a flown land would show in the smoothed estimate (see `_descent`)
+            lan = self._masks()["landing"]
+            x = np.clip((t - self.land_t[lan] - LLC_LAG_S) / np.maximum(self.land_T[lan], 1e-6), 0.0, 1.0)
+            self._plan_down[lan] += a * (self.land_z[lan] * x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+                                         - self._plan_down[lan])
         locked = (self.sup & SUP_LOCKED) != 0
-        if TAKEOFF not in st and LANDING not in st and LOST not in st and not locked.any():
+        if TAKEOFF not in st and LANDING not in st and LOST not in st and not locked.any() and LANDED not in st:
             return  # nothing below can change (the usual flocking tick)
         mk = self._masks()
+        # a `landed` drone seen in the air again (flying bit and high, or locked while high) is judged again
+        again = (mk["landed"] & (((self.sup & SUP_FLYING) != 0) | locked) & (self.est_smooth[:, 2] > AIRBORNE_AGAIN_M)
+                 & (self.est[:, 2] > AIRBORNE_AGAIN_M))
         # only these drones can change below (the others' branches are all false): in index order, as before
-        for i in np.flatnonzero(mk["moving"] | (mk["airborne"] & locked)).tolist():
+        for i in np.flatnonzero(mk["moving"] | (mk["airborne"] & locked) | again).tolist():
             s = st[i]
             sup = int(self.sup[i])
             heard = self.est_t[i] > self.t_start
-            if s in AIRBORNE_STATES and sup & SUP_LOCKED and heard:
+            if s == LANDED:
+                self._airborne_again(i, t, sup)
+            elif s in AIRBORNE_STATES and sup & SUP_LOCKED and heard and (s != LOST or self._heard_since_lost(i)):
                 self._stopped_by_firmware(i, s, sup)
-            elif (s == LANDING or s == LOST) and heard and not sup & SUP_FLYING:
-                low = self.est[i, 2] < DOWN_Z_M
-                if low or (s == LANDING and t >= self.land_t[i] + self.land_T[i]):
-                    st[i] = LANDED
-                    frozen = self.safety.estimate_frozen(i)
-                    # the supervisor and the HL land's duration say down, the estimate does not: said when the
-                    # estimate is frozen or clearly in the air, not for LPS noise at touchdown
-                    if not low and (frozen or self.est[i, 2] > NEAR_GROUND_M):
-                        frozen = "estimate frozen" if frozen else "estimate off"
-                        self.journal.event("estimate", "landed", f"landed ({frozen}): supervisor not flying "
-                                           f"{t - self.land_t[i]:.1f} s after the HL land, estimate still at "
-                                           f"z {self.est[i, 2]:.2f} m", i)
+            elif s == LANDING and heard:
+                self._judge_landing(i, t, sup)
             elif s == TAKEOFF and t > 0:
                 self._judge_takeoff(i, t, sup)
-            if s == LANDING and sup & SUP_FLYING and (not sup & SUP_HL_ACTIVE or not self._descending(i, t)):
-                self._retry_handover(i, t)
 
-    def _descending(self, i: int, t: float) -> bool:
-        """Whether a landing drone comes down as its HL land plans. Supervisor bit 8 cannot tell: the firmware
-        sets it from the planner's state (supervisor.c), so a land planned while a lost notify-setpoint-stop
-        left the streaming priority in place shows "HL active" while nothing flies it."""
-        planned = self.land_z[i] * min(1.0, (t - self.land_t[i]) / max(self.land_T[i], 1e-6))
-        if not planned > DESCENT_CHECK_M:
-            return True  # too early, or too low to tell from LPS noise
-        return self.land_z[i] - self.est_smooth[i, 2] > DESCENT_SHARE * planned
+    def _heard_since_lost(self, i: int) -> bool:
+        return bool(self.pkt_t[i] - self.t_start > self.lost_t[i])
+
+    def _judge_landing(self, i: int, t: float, sup: int) -> None:
+        """On the ground only on evidence, as the firmware shows it: a packet received after the land, low, and
+        either the flying bit clear or the HL land finished (bit 9 set, bit 8 clear, its duration passed: the
+        flying bit stays set 2 s after touchdown, supervisor.c's thrust hysteresis). A land is never sent
+        again to a drone that is down; a handover is confirmed once the drone is seen descending on HL."""
+        if not self.pkt_t[i] - self.t_start > self.land_t[i]:
+            return  # nothing heard since the land was sent
+        z = float(self.est[i, 2])
+        low = z < DOWN_Z_M
+        near = min(z, float(self.est_smooth[i, 2])) < NEAR_GROUND_M  # robust to one LPS sample either way
+        flying = bool(sup & SUP_FLYING)
+        plan_over = t >= self.land_t[i] + self.land_T[i]
+        hl_done = bool(sup & SUP_HL_TRAJ_FINISHED) and not sup & SUP_HL_ACTIVE and plan_over
+        if (near and hl_done) or (not flying and (low or plan_over)):
+            self.state[i] = LANDED
+            self.streaming[i] = False
+            frozen = self.safety.estimate_frozen(i)
+            # the supervisor and the HL land's duration say down, the estimate does not: said when the
+            # estimate is frozen or clearly in the air, not for LPS noise at touchdown
+            if not near and (frozen or z > NEAR_GROUND_M):
+                frozen = "estimate frozen" if frozen else "estimate off"
+                self.journal.event("estimate", "landed", f"landed ({frozen}): supervisor not flying "
+                                   f"{t - self.land_t[i]:.1f} s after the HL land, estimate still at z {z:.2f} m", i)
+            return
+        descent = self._descent(i, t)
+        if self.streaming[i] and (descent or near) and sup & SUP_HL_ACTIVE:
+            self.streaming[i] = False  # the HL land flies it: a silence from now on leaves it landing on board
+        if flying and not near and (not sup & SUP_HL_ACTIVE or descent is False):
+            self._retry_handover(i, t)
+
+    def _descent(self, i: int, t: float) -> bool | None:
+        """Whether a landing drone comes down as its HL land plans; None while too early, or too low, to tell
+        from LPS noise. Supervisor bit 8 cannot tell: the firmware sets it from the planner's state
+        (supervisor.c), so a land planned while a lost notify-setpoint-stop left the streaming priority in
+        place shows "HL active" while nothing flies it."""
+        # the planner's land starts slowly (a smooth polynomial: the mock's quintic, the firmware's 7th order is
+        # slower still), the drone trails its plan and the smoothed estimate trails the drone: the expected descent
+        # is that profile, delayed by the LLC's lag and smoothed like the estimates (a linear, unsmoothed profile
+        # had most landings of a hover9 flight handed over two to four times)
+        expected = self._plan_down[i]
+        if not expected > DESCENT_CHECK_M:
+            return None
+        return bool(self.land_z[i] - self.est_smooth[i, 2] > DESCENT_SHARE * expected)
 
     def _retry_handover(self, i: int, t: float) -> None:
-        """A landing drone still flying but not on its HL commander HANDOVER_S after the land: the notify or
-        the land was lost on the radio. Hand over again (a streaming drone levels out 0.5 s after its last
-        set-point and drops at 2 s), at most HANDOVER_TRIES times."""
+        """A landing drone still flying, in the air, but not on its HL commander HANDOVER_S after the land: the
+        notify or the land was lost on the radio. Hand over again (a streaming drone levels out 0.5 s after its
+        last set-point and drops at 2 s), at most HANDOVER_TRIES times."""
         heard = self.est_t[i] - self.t_start
         if heard < self.land_t[i] + HANDOVER_S or self._handovers[i] >= HANDOVER_TRIES:
             return
         if self.radio.link(i).state is not LinkState.UP:
             return
         self._handovers[i] += 1
-        self._send_land(i, float(self.land_T[i]), notify=True)
-        self.land_t[i], self.land_z[i] = t, self.est_smooth[i, 2]
+        self._send_land(i, float(self.land_T[i]), notify=bool(self.streaming[i]))
+        self.land_t[i], self.land_z[i], self._plan_down[i] = t, self.est_smooth[i, 2], 0.0
         self.journal.note(3, f"{self.ids[i]}: not on its HL commander {HANDOVER_S} s after the land; handing over "
                              f"again ({self._handovers[i]} of {HANDOVER_TRIES})")
 
+    def _airborne_again(self, i: int, t: float, sup: int) -> None:
+        """A drone judged landed whose packets show it in the air: locked there (it fell), or flying (a late
+        command lifted it, or the landing was misjudged): it is landed again through its HL commander."""
+        z = float(self.est_smooth[i, 2])
+        if sup & SUP_LOCKED:
+            self._stopped_by_firmware(i, LANDED, sup)
+            return
+        self.state[i] = HOVER  # airborne; `land_drone` hands it over (notify first if it was streamed)
+        self.land_drone(i, f"judged landed, but flying at z {z:.2f} m: landing it again", kind="landed_airborne")
+
     def _stopped_by_firmware(self, i: int, was: DroneState, sup: int) -> None:
-        """A locked supervisor: the firmware cut the motors (emergency-stop or commander watchdog, e-stop)."""
+        """A locked supervisor: the firmware cut the motors (emergency-stop or commander watchdog, e-stop). It
+        fell if its estimate was still in the air (the lock shows one supervisor tick after the cut, while it
+        falls); a drone out of contact that is heard again locked on the ground may have landed first."""
         self.state[i] = ESTOP
+        self.streaming[i] = False
+        z = float(self.est[i, 2])
         why = ("its link was lost, so the keep-alives stopped (emergency-stop watchdog, 1 s)" if was == LOST
                else "set-points or keep-alives stopped reaching it (firmware watchdog)")
-        fell = "it fell and crashed" if sup & SUP_CRASHED else "it fell"
+        crashed = bool(sup & SUP_CRASHED)
+        t = self.journal.t
+        if z >= DOWN_Z_M or crashed:
+            fate, fell = Fate.FELL, ("it fell and crashed" if crashed else "it fell") + f" from z {z:.2f} m at {t:.1f} s"
+        elif was == LOST:
+            fate, fell = Fate.UNKNOWN, (f"heard again at {t:.1f} s on the ground (z {z:.2f} m), locked, after "
+                                        f"{t - self.lost_t[i]:.1f} s out of contact: it landed or fell meanwhile")
+        else:
+            fate, fell = Fate.STOPPED, f"on the ground (z {z:.2f} m) at {t:.1f} s"
+        self.fate[i], self.fate_why[i] = fate, fell
         self.journal.event("watchdog", "stopped", f"motors stopped by its firmware while {was}, {fell} "
                            f"(supervisor locked): {why}", i)
 
@@ -301,30 +377,43 @@ class FleetState(LandingQueue):
                     self.land_drone(i, act.reason, kind=act.cause)
 
     def _lose(self, i: int, reason: str) -> None:
-        """No word from drone i: it leaves the flock and the landing queue (a cylinder for the others)."""
+        """No word from drone i: it leaves the flock and the landing queue (a cylinder for the others). A drone on
+        streamed set-points keeps its hold and its keep-alives until it is heard again (no blind handover: a
+        notify that arrives without its land drops it); one on its HL commander (taking off, hovering) is told
+        to land, which pre-empts nothing; one landing on HL lands on board."""
         s = self.state[i]
-        if s in (FLOCK, HOVER, TAKEOFF, QUEUED):
-            # still try the HL handover: if packets get through, the drone lands itself
-            self.land_drone(i, reason, kind="link")
-        elif s == LANDING:  # its HL land goes on on board; nobody waits for it
-            self.journal.event("link", "lost", reason + " while landing", i)
-        else:
+        if s not in (FLOCK, HOVER, TAKEOFF, QUEUED, LANDING):
             return
+        z = float(self.est[i, 2])
+        seen = float(self.est_t[i] - self.t_start) if self.est_t[i] > self.t_start else 0.0
+        where = f"; last known at z {z:.2f} m at {seen:.2f} s"
+        if self.streaming[i]:
+            if s == LANDING or not np.isfinite(self.last_sent[i]).all():  # its handover is not confirmed yet
+                self.last_sent[i] = self.est[i]
+            self.journal.event("link", "hold", f"{reason} while {s}{where}: holding its set-point", i)
+        elif s == LANDING:  # its HL land goes on on board; nobody waits for it
+            self.journal.event("link", "lost", f"{reason} while landing{where}", i)
+        else:
+            self._send_land(i, self.m.spec.safety.land_duration_s, notify=False)
+            self.land_t[i], self.land_T[i] = self.journal.t, self.m.spec.safety.land_duration_s
+            self.journal.event("link", "land", f"{reason} while {s}{where}: told to land", i)
         self.state[i] = LOST
         self.lost_t[i] = self.journal.t
+        self.lost_z[i], self.lost_seen_t[i] = z, seen
 
     def land_drone(self, i: int, reason: str, kind: str = "land") -> None:
-        """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land."""
+        """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land, for a drone
+        that may be on streamed set-points; the land alone for one on its HL commander."""
         if self.state[i] not in AIRBORNE_STATES or self.state[i] == LANDING:
             return
-        streaming = self.state[i] in (FLOCK, LOST, QUEUED)
         duration = self.m.spec.safety.land_duration_s if kind != "timeline" else self.land_duration
-        self._send_land(i, duration, notify=streaming)
+        self._send_land(i, duration, notify=bool(self.streaming[i]))
         self.state[i] = LANDING
         self._handovers[i] = 0
         self.land_t[i], self.land_T[i] = self.journal.t, duration
         z = self.est_smooth[i, 2] if np.isfinite(self.est_smooth[i, 2]) else self.est[i, 2]
         self.land_z[i] = z if np.isfinite(z) else 0.0
+        self._plan_down[i] = 0.0
         if kind != "timeline":
             self.journal.event(kind, "land", reason, i)
 
@@ -349,7 +438,16 @@ class FleetState(LandingQueue):
         if self.state[i] in FINAL_STATES or self.state[i] == GROUND:
             return
         self.radio.emergency_stop(i)
+        z, t = float(self.est[i, 2]), self.journal.t
+        if self.state[i] == LOST:
+            self.fate[i], self.fate_why[i] = Fate.UNKNOWN, f"emergency-stopped at {t:.1f} s while out of contact " \
+                                                           f"(last known z {z:.2f} m)"
+        elif z >= DOWN_Z_M:
+            self.fate[i], self.fate_why[i] = Fate.FELL, f"emergency-stopped at z {z:.2f} m at {t:.1f} s"
+        else:
+            self.fate[i], self.fate_why[i] = Fate.STOPPED, f"emergency-stopped on the ground (z {z:.2f} m) at {t:.1f} s"
         self.state[i] = ESTOP
+        self.streaming[i] = False
         self.journal.event("estop", "emergency_stop", reason, i)
 
     def estop_airborne(self, reason: str) -> None:

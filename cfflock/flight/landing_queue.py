@@ -14,7 +14,7 @@ import numpy as np
 
 from cfflock.landing import SPOT_TOLERANCE_M, keep_apart, landing_spots, may_descend
 from cfflock.radio.base import LinkState
-from cfflock.vocab import AIRBORNE_STATES, FINAL_STATES, FLOCK, HOVER, LANDING, LOST, QUEUED, TAKEOFF, DroneState
+from cfflock.vocab import AIRBORNE_STATES, FINAL_STATES, FLOCK, HOVER, LANDED, LANDING, LOST, QUEUED, TAKEOFF, DroneState
 
 NEAR_GROUND_M = 0.35  # a landing drone this low no longer blocks its column (it does claim its spot)
 SETTLE_S = 1.5  # a queued drone whose hold moved waits this long before it descends (LLC A: 1.3 s to reach)
@@ -110,13 +110,28 @@ class LandingQueue:
         # queued drones are kept apart from every airborne drone, as SPC's separation did while they flocked
         hold = keep_apart(self.est, self.last_sent, queued, airborne) if queued.any() else self.last_sent
         held = np.isfinite(self.last_sent).all(axis=1)
-        cand = np.flatnonzero((queued & held) | mk["lost"])
+        # a lost drone is streamed only if it was on streamed set-points: a hold would pre-empt an HL plan
+        cand = np.flatnonzero((queued | (mk["lost"] & self.streaming)) & held)
         up = [i for i in cand.tolist() if self.radio.link(i).state is LinkState.UP]
         if up:  # one call: the mock queues them as one batch, cflib sends them one by one as before
             idx = np.array(up, np.intp)
             self.radio.send_positions(idx, hold[idx])
+            self.streaming[idx] = True
+
+    def hand_over_lost(self, t: float) -> None:
+        """Once no other drone is left in the air, a lost drone still on streamed set-points gets one blind
+        handover (notify-setpoint-stop and land, LAND_COPIES times): if its uplink works it lands on board; the
+        flight waits a land's duration for word of it (`cfflock.flight.ending`), sending keep-alives."""
+        if LOST not in self.state or any(s in AIRBORNE_STATES and s != LOST for s in self.state):
+            return
+        for i in np.flatnonzero(self._masks()["lost"] & self.streaming & ~np.isfinite(self.blind_t)).tolist():
+            self._send_land(i, self.m.spec.safety.land_duration_s, notify=True)
+            self.blind_t[i] = t
+            self.land_t[i], self.land_T[i] = t, self.m.spec.safety.land_duration_s
+            self.journal.note(3, f"{self.ids[i]}: still lost when every other drone is down; blind handover "
+                                 f"(notify-setpoint-stop and land)")
 
 
 _CODE = {s: k for k, s in enumerate(DroneState)}
 _GROUPS = {"queued": (QUEUED,), "landing": (LANDING,), "lost": (LOST,), "airborne": AIRBORNE_STATES,
-           "final": FINAL_STATES, "moving": (TAKEOFF, LANDING, LOST)}
+           "final": FINAL_STATES, "moving": (TAKEOFF, LANDING, LOST), "landed": (LANDED,)}

@@ -88,7 +88,7 @@ class FlightLoop:
             ("operator", self._operator_abort),
             ("safety", self._safety),
             ("control", self._control),
-            ("landings", lambda t: fleet.release_landings()),
+            ("landings", self._landings),
             ("holds", lambda t: fleet.stream_holds()),
             ("keepalive", self._keepalive),
             *extra_steps,
@@ -183,6 +183,11 @@ class FlightLoop:
         f.sent[idx] = sent
         f.last_sent[idx] = sent
         self.radio.send_positions(idx, sent)
+        f.streaming[idx] = True
+
+    def _landings(self, t: float) -> None:
+        self.fleet.release_landings()
+        self.fleet.hand_over_lost(t)
 
     def _keepalive(self, t: float) -> None:  # the mock takes a whole fleet's keep-alives in one call
         if due := self.safety.keepalives_due(t, self.fleet.state, self.fleet.flown):
@@ -226,7 +231,7 @@ class FlightLoop:
             self.journal.set_phase(Phase.ABORTED, reason)
             self.journal.event("preflight", "no_go", reason)
             ending.account(self.fleet, self.journal, False, no_go=reason)
-            return self._result("aborted", f"preflight: {reason}", 0, 0, 0, wall0, [])
+            return self._result("aborted", f"preflight: {reason}", 0, 0, 0, wall0, [], ending.fates(self.fleet))
         # everything built so far (mission, radio, cflib, numba) lives for the whole flight: move it out of
         # the collector's reach so a full collection mid-flight scans only what the flight itself allocates
         gc.collect()
@@ -237,7 +242,7 @@ class FlightLoop:
         self._timeline = deque(self.m.timeline)
         k = ticks = missed = late = 0
         lateness: list[float] = []
-        outcome, why, timed_out = "completed", "", False
+        ended, timed_out = None, False  # why the loop itself ended the flight early, if it did
         try:
             while True:
                 sched = self.t_start + k * period
@@ -260,20 +265,20 @@ class FlightLoop:
                 done, timed_out = ending.check(self.m, self.fleet, self.journal, t)
                 if done:
                     if timed_out:
-                        outcome, why = "aborted", "landing timed out: " + self.fleet.not_down()
+                        ended = "landing timed out: " + self.fleet.not_down()
                     break
                 k += 1
         except Exception as exc:  # a bug in the loop itself: bring everyone down, then report
             self.journal.event("exception", "land_all", f"flight loop raised {type(exc).__name__}: {exc}")
             self.fleet.land_all_now("flight loop exception", "exception")
-            outcome, why = "aborted", f"flight loop exception: {type(exc).__name__}: {exc}"
+            ended = f"flight loop exception: {type(exc).__name__}: {exc}"
         gc.unfreeze()
         ending.account(self.fleet, self.journal, timed_out)
-        if outcome == "completed":
-            early = None if self.land_event_run or self.fleet.landing_all else ending.land_event(self.m)
-            outcome, why = judge(self.journal.events, self.fleet.state, self.fleet.ids, self.abort_reason, early)
+        early = None if self.land_event_run or self.fleet.landing_all else ending.land_event(self.m)
+        fates = ending.fates(self.fleet)
+        outcome, why = judge(self.journal.events, fates, self.abort_reason, early, ended)
         ending.end_phase(self.fleet, self.journal, timed_out)
-        return self._result(outcome, why, ticks, missed, late, wall0, lateness)
+        return self._result(outcome, why, ticks, missed, late, wall0, lateness, fates)
 
     def _notify(self, rec: TickRecord) -> None:
         """Every observer sees the tick; one that raises (a dashboard on a closed terminal) is dropped with a
@@ -287,7 +292,7 @@ class FlightLoop:
                 self.journal.note(4, f"observer {self.observer_errors[-1]} (dropped; the flight goes on)")
 
     def _result(self, outcome: str, why: str, ticks: int, missed: int, late: int, wall0: float,
-                lateness: list[float]) -> RunResult:
+                lateness: list[float], fates: list[dict[str, Any]]) -> RunResult:
         lat = np.array(lateness) if lateness else np.zeros(1)
         return RunResult(
             outcome=outcome, reason=why, ticks=ticks, missed_ticks=missed, late_ticks=late,
@@ -295,6 +300,6 @@ class FlightLoop:
             worst=self.metrics.worst, violations=self.metrics.violations,
             final_states=[s.value for s in self.fleet.state], events=self.journal.events,
             lateness_p50=float(np.percentile(lat, 50)), lateness_p99=float(np.percentile(lat, 99)),
-            flight=self.truth.to_json(),
+            flight=self.truth.to_json(), fates=fates,
         )
 

@@ -6,12 +6,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from cfflock.vocab import ESTOP, LOST, METRIC_RULES, DroneState
+from cfflock.vocab import METRIC_RULES, Fate
 
 
 @dataclass
 class RunResult:
-    outcome: str  # completed | aborted
+    outcome: str  # crashed | lost | aborted | completed (cfflock.vocab.OUTCOMES)
     reason: str
     ticks: int
     missed_ticks: int
@@ -29,6 +29,7 @@ class RunResult:
     log_complete: bool = True
     log_note: str | None = None  # the log is finished and complete but its rename failed: where and why
     flight: dict[str, Any] = field(default_factory=dict)  # whole-flight truth (cfflock.flight.truth)
+    fates: list[dict[str, Any]] = field(default_factory=list)  # per drone: state, fate, z, t, why (ending.fates)
 
     @property
     def realtime_factor(self) -> float:
@@ -49,6 +50,7 @@ class RunResult:
             "wall_time_s": round(self.wall_time, 4),
             "realtime_factor": round(self.realtime_factor, 2),
             "final_states": self.final_states,
+            "fates": self.fates,
             "log": self.log_path,
             "log_complete": self.log_complete,
             **({"log_note": self.log_note} if self.log_note else {}),
@@ -60,28 +62,47 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def judge(events: list[dict[str, Any]], states: list[DroneState], ids: list[str], abort: str | None,
-          early: str | None = None) -> tuple[str, str]:
-    """A run is aborted if a drone was emergency-stopped (by the ground station or its firmware) or lost, if
-    the operator aborted (`abort`: the reason), if the flock was landed early by a safety rule, or if every
-    drone came down before the timeline's land event (`early`: that event, e.g. single battery landings of
-    every drone); it completed (with a note) if only single drones were landed by a safety rule or did not
-    take off."""
+def judge(events: list[dict[str, Any]], fates: list[dict[str, Any]], abort: str | None, early: str | None = None,
+          ended: str | None = None) -> tuple[str, str]:
+    """The verdict is a claim about the drones, on evidence (`fates`, cfflock.flight.ending.fates):
+
+    * `crashed` if a drone fell (its motors were cut in the air: its firmware, an emergency stop, a crash),
+    * `lost` if a drone's fate is unknown (no word from it since it was in the air),
+    * `aborted` if every drone is down but the flight ended early: the operator (`abort`), a flock-wide safety
+      landing, the loop itself (`ended`: a landing that timed out, an exception), every drone down before the
+      timeline's land event (`early`), or a drone stopped on the ground by its firmware;
+    * else `completed`, with a note for single safety landings and drones that did not take off.
+
+    A crashed or lost verdict names each drone with what is known of it (height, time) and, after it, why the
+    flight ended early if it did."""
+    fell = [f for f in fates if f["fate"] == Fate.FELL]
+    unknown = [f for f in fates if f["fate"] == Fate.UNKNOWN]
     landings = [e for e in events if e["action"] in ("land", "land_all", "emergency_stop", "no_go")]
-    stopped = [ids[i] for i, s in enumerate(states) if s == ESTOP]
-    lost = [ids[i] for i, s in enumerate(states) if s == LOST]
-    if stopped or lost:
-        return "aborted", "; ".join(f"{what}: {', '.join(who)}" for what, who in
-                                    (("emergency stop", stopped), ("lost", lost)) if who)
+    flock_wide = [e for e in landings if e["drone"] is None]
+    early_why = ended or abort or (f"{flock_wide[0]['kind']}: {flock_wide[0]['reason']}" if flock_wide else None)
+    if fell or unknown:
+        parts = ([_named("fell", fell)] if fell else []) + ([_named("fate unknown", unknown)] if unknown else [])
+        tail = f" (the flight ended early: {early_why})" if early_why else ""
+        return ("crashed" if fell else "lost"), "; ".join(parts) + tail
+    if ended:
+        return "aborted", ended
     if abort:
         return "aborted", abort
-    flock_wide = [e for e in landings if e["drone"] is None]
     if flock_wide:
-        return "aborted", f"{flock_wide[0]['kind']}: {flock_wide[0]['reason']}"
+        return "aborted", early_why or ""
+    stopped = [f for f in fates if f["fate"] == Fate.STOPPED]
+    if stopped:
+        return "aborted", _named("stopped by its firmware on the ground", stopped)
     notes = [f"{e['drone']} ({e['kind']})" for e in landings]
     if early:
         return "aborted", f"every drone down before {early}" + (": safety landed " + "; ".join(notes) if notes else "")
-    stayed = [f"{e['drone']} did not take off" for e in events if e["action"] == "stay_on_ground" and e["drone"]]
+    stayed = [f"{f['drone']} did not take off" for f in fates if f["fate"] == Fate.GROUND]
     if landings or stayed:
         return "completed", "; ".join(([("safety landed " + "; ".join(notes))] if notes else []) + stayed)
     return "completed", ""
+
+
+def _named(what: str, fates: list[dict[str, Any]], most: int = 6) -> str:
+    """"fell: cf02 (from z 1.21 m at 2.5 s ...), ..." with at most `most` drones named."""
+    names = ", ".join(f"{f['drone']} ({f['why']})" if f.get("why") else f["drone"] for f in fates[:most])
+    return f"{what}: {names}" + (f" and {len(fates) - most} more" if len(fates) > most else "")

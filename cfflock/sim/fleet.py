@@ -45,7 +45,9 @@ RELAX_GRACE_S = 0.02  # after notify-setpoint-stop, the HL command must follow w
 CRASH_SPEED = 0.5  # m/s vertical impact speed above which a fall is a crash
 SUP_TICK_S = 0.04  # RATE_SUPERVISOR: the supervisor's state machine runs at 25 Hz
 PREFLIGHT_TIMEOUT_S = 30.0  # PREFLIGHT_TIMEOUT_MS: armed but not flying -> disarmed
-LANDING_TIMEOUT_S = 3.0  # LANDING_TIMEOUT_MS: landed -> reset (disarmed)
+LANDING_TIMEOUT_S = 3.0  # LANDING_TIMEOUT_MS: Landed -> Reset (disarmed; an e-stop condition locks there)
+FLYING_HYSTERESIS_S = 2.0  # IS_FLYING_HYSTERESIS_THRESHOLD: "flying" until 2 s without thrust over idle
+_EPS = 1e-9  # deadlines on the supervisor's 40 ms grid meet the 5 ms substep grid up to float rounding
 
 
 class SimFleet(HLPlanner):
@@ -78,6 +80,10 @@ class SimFleet(HLPlanner):
         self._wd_last = np.full(n, -math.inf)
         self._armed = np.full(n, not self.arming_required)
         self._disarm_t = np.full(n, math.inf)  # preflight / landing timeout of an arming-required platform
+        # supervisor state Flying lasts FLYING_HYSTERESIS_S after the motors stop (a landed drone still "flies"),
+        # then Landed for LANDING_TIMEOUT_S, then Reset: `_fly_until` is the end of that hysteresis
+        self._fly_until = np.full(n, -math.inf)
+        self._lock_at = np.full(n, math.inf)  # an e-stop requested in the Landed state locks at its Reset
         self._set_mode(np.arange(n), _LANDED)
 
     def require_arming(self) -> None:
@@ -100,29 +106,20 @@ class SimFleet(HLPlanner):
         vb = np.empty(self.n)
         sup = np.empty(self.n, np.int64)
         b = self.battery
-        telemetry(self.mode, self._on, self.pos, self.ground_z + AIRBORNE_Z, self.crashed, self._hl_running,
+        telemetry(self.mode, self._on, self._fly_until, self.crashed, self._hl_running,
                   self._hl_hidden, self._doomed, self._lock_t, self._armed, self.t, self.arming_required,
                   self.charge, self.battery_offset, b.v_empty, b.v_full, b.sag_flying, vb, sup)
         return vb, sup
 
     def supervisor_info(self, i: int) -> int:
-        """The drone's ``supervisor.info`` bit field (supervisor.c `updateLogData`); idle CF2.1: 0x20E."""
-        m = int(self.mode[i])
-        locked = m == _LOCKED or (bool(self._doomed[i]) and self.t >= self._lock_t[i])
-        bits = 0 if self.arming_required else 1 << 2  # auto-armed platform
-        if locked:
-            bits |= 1 << 6
-        elif not self._doomed[i]:  # not in the free fall (ExceptFreeFall) before the lock
-            bits |= (1 << 1) | (1 << 3) if self._armed[i] else 1 << 0  # armed + can fly, or can be armed
-        if m in _MOTORS_ON and self.pos[i, 2] > self.ground_z + AIRBORNE_Z:
-            bits |= 1 << 4
-        if self.crashed[i]:
-            bits |= 1 << 7
-        if m == _HL or self._hl_hidden[i]:
-            bits |= 1 << 8
-        if not self._hl_running[i]:
-            bits |= 1 << 9
-        return bits
+        """The drone's ``supervisor.info`` bit field (supervisor.c `updateLogData`); idle CF2.1: 0x20E. One
+        formulation for every consumer: the telemetry kernel's."""
+        return int(self.telemetry()[1][i])
+
+    def in_landed_state(self, t: float) -> np.ndarray:
+        """(n,) bool: the supervisor's Landed state (after the flying hysteresis, before the landing timeout's
+        Reset), in which an emergency-stop condition is not acted on (supervisor_state_machine.c)."""
+        return (self.mode == _LANDED) & (self._fly_until <= t + _EPS) & (t + _EPS < self._fly_until + LANDING_TIMEOUT_S)
 
     # ------------------------------------------------------------------ time
     def advance_to(self, t: float) -> None:
@@ -163,15 +160,22 @@ class SimFleet(HLPlanner):
     def _handle_events(self, tk: float) -> None:
         """Apply every timer whose deadline has passed at grid time tk, then find the next deadline."""
         age = tk - self.last_setpoint_t
-        # estop watchdog first: it latches and overrides everything
-        for i in np.flatnonzero(self._wd_armed & ~self._estop & (tk - self._wd_last > ESTOP_WDT_S)):
+        # estop watchdog first: it latches and overrides everything. The supervisor checks it at its 25 Hz tick;
+        # in the Landed state it is not acted on until the landing timeout's Reset (then it locks)
+        landed_state = self.in_landed_state(tk)
+        expired = self._wd_armed & ~self._estop & (tk + _EPS >= _sup_tick_at(self._wd_last + ESTOP_WDT_S))
+        for i in np.flatnonzero(expired & ~landed_state):
             self._do_emergency_stop(int(i), tk)
+        for i in np.flatnonzero((tk + _EPS >= self._lock_at) & ~landed_state):
+            self._lock_at[i] = math.inf
+            self._set_mode(int(i), _LOCKED)
         stream_like = self._stream_like()
         for i in np.flatnonzero(stream_like & ~self._crtp & (tk - self._relax_t >= RELAX_GRACE_S)):
             # relaxed priority, no HL command followed: the stopped planner outputs motors-off
             self._motors_off(int(i))
         stream_like = self._stream_like()
-        for i in np.flatnonzero(stream_like & self._crtp & (age > WDT_SHUTDOWN_S)):
+        for i in np.flatnonzero(stream_like & self._crtp & (tk + _EPS >= _sup_tick_at(self.last_setpoint_t
+                                                                                        + WDT_SHUTDOWN_S))):
             self._doomed[i] = True
             self._lock_t[i] = _lock_time(tk)
             self._motors_off(int(i), force_fall=True)
@@ -194,9 +198,15 @@ class SimFleet(HLPlanner):
         inf = math.inf
         cands = [
             np.where((m == _STREAM) & self._crtp, self.last_setpoint_t + WDT_LEVEL_OUT_S, inf),
-            np.where(flying_stream & self._crtp, self.last_setpoint_t + WDT_SHUTDOWN_S, inf),
+            np.where(flying_stream & self._crtp, _sup_tick_at(self.last_setpoint_t + WDT_SHUTDOWN_S) - _EPS, inf),
             np.where(flying_stream & ~self._crtp, self._relax_t + RELAX_GRACE_S, inf),
-            np.where(self._wd_armed & ~self._estop, self._wd_last + ESTOP_WDT_S, inf),
+            # an expired watchdog of a drone in the Landed state is looked at again at its Reset
+            np.where(self._wd_armed & ~self._estop & ~(expired & landed_state),
+                     _sup_tick_at(self._wd_last + ESTOP_WDT_S) - _EPS, inf),
+            np.where(self._wd_armed & ~self._estop & expired & landed_state,
+                     self._fly_until + LANDING_TIMEOUT_S - _EPS, inf),
+            np.where(landed_state & np.isfinite(self._lock_at), self._fly_until + LANDING_TIMEOUT_S - _EPS,
+                     self._lock_at - _EPS),
             np.where(self._hl_running, self._hl_t0 + self._hl_T, inf),
         ]
         if self.arming_required:
@@ -210,11 +220,15 @@ class SimFleet(HLPlanner):
 
     def _set_mode(self, idx, mode: int) -> None:
         """Set the mode of drones ``idx``: their dynamics rows, and the planner state a mode change ends."""
+        t_now = self._k * self.dt
+        was = self.mode[idx]
+        if mode not in _MOTORS_ON:  # the motors stop: "flying" for the hysteresis, unless the supervisor cut them
+            self._fly_until[idx] = np.where(np.isin(was, _MOTORS_ON) & ~self._doomed[idx],
+                                            t_now + FLYING_HYSTERESIS_S, self._fly_until[idx])
         if self.arming_required:
-            t_now = self._k * self.dt
-            was = self.mode[idx]
-            if mode == _LANDED:
-                self._disarm_t[idx] = np.where(was != _LANDED, t_now + LANDING_TIMEOUT_S, self._disarm_t[idx])
+            if mode == _LANDED:  # disarmed at the Reset that ends the Landed state
+                self._disarm_t[idx] = np.where(was != _LANDED, np.maximum(self._fly_until[idx], t_now)
+                                               + LANDING_TIMEOUT_S, self._disarm_t[idx])
             elif mode in _MOTORS_ON:
                 self._disarm_t[idx] = math.inf
         self._set_rows(idx, mode)
@@ -242,9 +256,15 @@ class SimFleet(HLPlanner):
             self._set_mode(i, _LANDED)
 
     def _do_emergency_stop(self, i: int, t: float | None = None) -> None:
-        self._estop[i] = True
+        t = self.t if t is None else t
+        self._estop[i] = True  # latched (crtp_supervisor.c), as the watchdog's condition until a keep-alive
+        if bool(self.in_landed_state(t)[i]):  # the Landed state ignores it; its Reset locks
+            self._lock_at[i] = self._fly_until[i] + LANDING_TIMEOUT_S
+            self._next_event = -math.inf
+            return
         self._doomed[i] = True
-        self._lock_t[i] = _lock_time(self.t if t is None else t)
+        self._fly_until[i] = -math.inf  # ExceptFreeFall is not Flying
+        self._lock_t[i] = _lock_time(t)
         self._crtp[i] = False
         if self._hl_hidden[i]:
             self._forget_hidden(i)
@@ -387,9 +407,17 @@ class SimFleet(HLPlanner):
             self._forget_hidden(i)
         self._armed[i] = not self.arming_required
         self._disarm_t[i] = math.inf
+        self._lock_at[i] = math.inf
         self._set_mode(i, _LANDED)
+        self._fly_until[i] = -math.inf
 
 
 def _lock_time(t: float) -> float:
-    """The supervisor runs at 25 Hz: the free fall begins at its next tick, Locked follows one tick later."""
-    return (math.floor(t / SUP_TICK_S + 1e-9) + 2) * SUP_TICK_S
+    """The supervisor runs at 25 Hz: the free fall (ExceptFreeFall) begins at its tick at or after `t`, and
+    Locked follows one tick later, while the drone still falls."""
+    return (math.ceil(t / SUP_TICK_S - _EPS) + 1) * SUP_TICK_S
+
+
+def _sup_tick_at(t):
+    """The supervisor tick at or after `t` (scalar or array): when it sees a deadline pass."""
+    return np.ceil(np.asarray(t) / SUP_TICK_S - _EPS) * SUP_TICK_S

@@ -63,15 +63,18 @@ def integrate(k: int, k_end: int, dt: float, next_event: float, pos, vel, ref, k
     return k
 
 
-_TSIG = ("void(int64[::1], boolean[::1], float64[:, ::1], float64, boolean[::1], boolean[::1], boolean[::1], "
+_TSIG = ("void(int64[::1], boolean[::1], float64[::1], boolean[::1], boolean[::1], boolean[::1], "
          "boolean[::1], float64[::1], boolean[::1], float64, boolean, float64[::1], float64[::1], float64, float64, "
          "float64, float64[::1], int64[::1])")
 
 
 @njit(_TSIG, cache=True, nogil=True)
-def telemetry(mode, on, pos, airborne_z, crashed, hl_running, hl_hidden, doomed, lock_t, armed, t, arming_required,
+def telemetry(mode, on, fly_until, crashed, hl_running, hl_hidden, doomed, lock_t, armed, t, arming_required,
               charge, offset, v_empty, v_full, sag, vbat_out, sup_out) -> None:  # pragma: no cover - compiled
-    """Battery voltage and supervisor.info bits of every drone (see SimFleet.supervisor_info)."""
+    """Battery voltage and supervisor.info bits of every drone (supervisor.c `updateLogData`).
+
+    Flying (bit 4) is the supervisor's state Flying: thrust over idle within the last 2 s, so it stays set
+    for 2 s after the motors stop on the ground (`fly_until`); a cut (free fall, locked) clears it at once."""
     for i in range(mode.shape[0]):
         q = min(max(charge[i], 0.0), 1.0)
         vbat_out[i] = v_empty + (v_full - v_empty) * q - sag * (1.0 if on[i] else 0.0) - offset[i]
@@ -81,7 +84,7 @@ def telemetry(mode, on, pos, airborne_z, crashed, hl_running, hl_hidden, doomed,
             bits |= 1 << 6
         elif not doomed[i]:
             bits |= ((1 << 1) | (1 << 3)) if armed[i] else (1 << 0)  # armed + can fly, else can be armed
-        if on[i] and pos[i, 2] > airborne_z:
+        if m != 5 and not doomed[i] and (on[i] or t < fly_until[i]):
             bits |= 1 << 4
         if crashed[i]:
             bits |= 1 << 7
