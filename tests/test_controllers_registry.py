@@ -197,8 +197,13 @@ def test_harness_time_step_velocities_and_shape_check(plugin_dir: Path) -> None:
     assert seen[0].dt == pytest.approx(1 / m.rate_hz) and seen[1].dt == pytest.approx(0.1)
     assert seen[1].velocities.shape == (4, 3) and np.isfinite(seen[1].velocities).all()
     broken = load(controller="cfflock_demo_plugin:Broken")
-    with pytest.raises(ValueError, match=r"returned set-points of shape \(3,\), expected \(9, 3\)"):
-        RegisteredController(broken)(5.0, idx, P, np.array([0, 0, 2.0]), m.obstacles)
+    from cfflock.flight.guest import GuestController  # the loop's side of a step: the shape is checked there
+
+    guest = GuestController(RegisteredController(broken), wait_s=30.0, hang_s=30.0, rate_hz=m.rate_hz)
+    res = guest.step(5.0, idx, P, np.array([0, 0, 2.0]), m.obstacles)
+    assert res.setpoints is None and res.cause == "exception"
+    assert "cfflock_demo_plugin:Broken returned set-points of shape (3,), expected (9, 3)" in res.land
+    guest.close()
 
 
 def test_a_broken_controller_lands_the_flock(plugin_dir: Path) -> None:

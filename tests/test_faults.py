@@ -61,11 +61,18 @@ def test_a_case_judges_ground_truth_whatever_the_fault():
     c = M.case("none", M.PHASES["hover"], ids)
     states, modes = ["landed"] * 9, ["LANDED"] * 9
     states[1], modes[1] = "lost", "STREAM"
-    r = M.CaseResult("none", "hover", 0, "completed", "", 0.13, 0.5, 0.11, states, modes, [], [], 0.07, 0.3)
+    falls = [0.0] * 9
+    falls[1] = 4.4  # cf02 fell at 4.4 m/s in truth (issue 20's first row)
+    r = M.CaseResult("none", "hover", 0, "completed", "", 0.13, 0.5, 0.11, states, modes, [], [], 0.07, 0.3, falls)
     problems = " | ".join(M.check(r, c, ids))
     for words in ("0.130 m apart", "0.11 m outside the fence", "cf02 ends STREAM in ground truth",
-                  "cf02 ends lost without an event naming it", "cf02 (not faulty) ends lost"):
+                  "cf02 ends lost without an event naming it", "cf02 (not faulty) ends lost",
+                  "cf02 fell in ground truth, the verdict says completed"):
         assert words in problems, problems
+    # and a crash the truth does not show is a broken promise too
+    r = M.CaseResult("none", "hover", 0, "crashed", "", 0.5, 0.5, 0.0, ["landed"] * 9, ["LANDED"] * 9, [], [], 0.07,
+                     0.3, [0.0] * 9)
+    assert "the verdict says crashed, but no drone was stopped in ground truth" in " | ".join(M.check(r, c, ids))
 
 
 def test_every_injector_kind_is_covered():

@@ -12,6 +12,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from cfflock.controller import Observation, VelocityEstimator
+from cfflock.errors import UsageError
 from cfflock.mission import Mission
 
 #: bandwidth (rad/s) of the shared velocity estimator for controllers whose Params have no `vel_wn`
@@ -30,13 +31,17 @@ class Controller(Protocol):
 class RegisteredController:
     """A registered controller class as the loop's `Controller`: one instance per run (its state starts
     fresh, so a run is a function of mission, seed and flags), the time step since its previous tick, the
-    shared velocity estimator when the class asks for velocities, and a shape check on what it returns (a
-    wrong shape would otherwise broadcast silently into the set-points; raising lands the flock)."""
+    shared velocity estimator when the class asks for velocities (the loop runs it as a guest,
+    `cfflock.flight.guest`: under a deadline, on read-only copies, its answer's shape checked)."""
 
     def __init__(self, mission: Mission) -> None:
         cls = mission.controller_class
         self.name = mission.controller
-        self.ctl: Any = cls(mission.params, mission.n)
+        try:
+            self.ctl: Any = cls(mission.params, mission.n)
+        except (Exception, SystemExit) as exc:  # a plug-in's constructor: a mistake in it, not a flight to fly
+            raise UsageError(f"controller {self.name!r}: its constructor raised {type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0] if str(exc) else '(no message)'}") from None
         self.period = 1.0 / mission.rate_hz
         self.t_prev: float | None = None
         self.velocities: VelocityEstimator | None = None
@@ -49,11 +54,7 @@ class RegisteredController:
         dt = self.period if self.t_prev is None or not t > self.t_prev else t - self.t_prev
         self.t_prev = t
         vel = None if self.velocities is None else self.velocities.update(t, idx, views)
-        out = np.asarray(self.ctl.step(Observation(t, dt, idx, views, target, obstacles, vel)), dtype=float)
-        if out.shape != (len(idx), 3):
-            raise ValueError(f"controller {self.name} returned set-points of shape {out.shape}, expected "
-                             f"({len(idx)}, 3)")
-        return out
+        return self.ctl.step(Observation(t, dt, idx, views, target, obstacles, vel))
 
 
 def mission_controller(mission: Mission) -> Controller:

@@ -14,11 +14,13 @@ is left (a drone still in the air at the deadline, one that never took off) is n
 
 from __future__ import annotations
 
-from cfflock.flight.fleet_state import FleetState
-from cfflock.flight.journal import Journal
-from cfflock.mission import Mission
+from collections.abc import Callable, Sequence
 from typing import Any
 
+from cfflock.flight.fleet_state import FleetState
+from cfflock.flight.journal import Journal
+from cfflock.flight.result import judge
+from cfflock.mission import Mission
 from cfflock.vocab import AIRBORNE_STATES, ESTOP, GROUND, LANDED, LOST, Fate, Phase
 
 LOST_GRACE_S = 2.5  # a lost drone is waited for this long: heard again, it is landed; else it is down
@@ -83,6 +85,19 @@ def account(fleet: FleetState, journal: Journal, timed_out: bool, no_go: str | N
             journal.event("watchdog", "stopped", "stopped by its firmware (supervisor locked)", i)
 
 
+def verdict(mission: Mission, fleet: FleetState, journal: Journal, timed_out: bool, ended: str | None,
+            abort: str | None, land_event_run: bool) -> tuple[str, str, list[dict[str, Any]]]:
+    """(outcome, reason, fates) of a flight whose loop has stopped, and its last `/phase`: drones still in the
+    air are stopped on purpose first (`stop_airborne`), every drone not landed gets its event (`account`)."""
+    stop_airborne(fleet)
+    account(fleet, journal, timed_out)
+    early = None if land_event_run or fleet.landing_all else land_event(mission)
+    fs = fates(fleet)
+    outcome, why = judge(journal.events, fs, abort, early, ended)
+    end_phase(fleet, journal, timed_out)
+    return outcome, why, fs
+
+
 def end_phase(fleet: FleetState, journal: Journal, timed_out: bool) -> None:
     """The last `/phase`: landed (with who is lost or stopped) or, when the landing timed out, aborted."""
     if timed_out:
@@ -122,3 +137,36 @@ def fates(fleet: FleetState) -> list[dict[str, Any]]:
                     "z": None if z is None else round(z, 3), "t": None if seen is None else round(seen, 3),
                     "why": why})
     return out
+
+
+#: after the loop itself failed, the drones it told to land are watched for this long past a land's duration
+LAND_OUT_S = 10.0
+
+
+def land_out(steps: Sequence[tuple[str, Callable[[float], None]]], clock: Any, period: float, fleet: FleetState,
+             journal: Journal, t_start: float) -> None:
+    """The loop failed and every airborne drone was told to land: keep hearing them, keep the landing queue,
+    the holds and the keep-alives going until they are down (or lost), as a plain schedule of `steps` each
+    guarded on its own, so one broken part never stops the keep-alives. Closing the links now would cut the
+    motors of drones still in the air; stopping the keep-alives would let the dead-man switch drop them."""
+    t_end = journal.t + fleet.land_duration + LAND_OUT_S
+    k = 0
+    while journal.t < t_end and fleet.in_the_air():
+        clock.sleep_until(t_start + (int((journal.t + 1e-9) / period) + 1) * period)
+        t = journal.t = clock.now() - t_start
+        for _, step in steps:
+            try:
+                step(t)
+            except Exception as exc:  # noqa: BLE001 - see the docstring
+                k += 1
+                if k <= 3:
+                    journal.note(4, f"while landing after the loop failed: {type(exc).__name__}: {exc}")
+
+
+def stop_airborne(fleet: FleetState) -> None:
+    """Drones still in the air when the ground station stops (a landing that timed out, a failed landing) are
+    emergency-stopped on purpose, and the event says so: their links are about to be closed, which cuts the
+    motors anyway (cflib's close_link), and a drone left flying unwatched is worse."""
+    for i in fleet.in_the_air():
+        fleet.estop_drone(i, "still in the air when the ground station stops: emergency stop before its link is "
+                             "closed")

@@ -287,7 +287,7 @@ class FleetState(LandingQueue):
         crashed = bool(sup & SUP_CRASHED)
         t = self.journal.t
         if z >= DOWN_Z_M or crashed:
-            fate, fell = Fate.FELL, ("it fell and crashed" if crashed else "it fell") + f" from z {z:.2f} m at {t:.1f} s"
+            fate, fell = Fate.FELL, f"it fell{' and crashed' if crashed else ''} from z {z:.2f} m at {t:.1f} s"
         elif was == LOST:
             fate, fell = Fate.UNKNOWN, (f"heard again at {t:.1f} s on the ground (z {z:.2f} m), locked, after "
                                         f"{t - self.lost_t[i]:.1f} s out of contact: it landed or fell meanwhile")

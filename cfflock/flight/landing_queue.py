@@ -14,7 +14,18 @@ import numpy as np
 
 from cfflock.landing import SPOT_TOLERANCE_M, keep_apart, landing_spots, may_descend
 from cfflock.radio.base import LinkState
-from cfflock.vocab import AIRBORNE_STATES, FINAL_STATES, FLOCK, HOVER, LANDED, LANDING, LOST, QUEUED, TAKEOFF, DroneState
+from cfflock.vocab import (
+    AIRBORNE_STATES,
+    FINAL_STATES,
+    FLOCK,
+    HOVER,
+    LANDED,
+    LANDING,
+    LOST,
+    QUEUED,
+    TAKEOFF,
+    DroneState,
+)
 
 NEAR_GROUND_M = 0.35  # a landing drone this low no longer blocks its column (it does claim its spot)
 SETTLE_S = 1.5  # a queued drone whose hold moved waits this long before it descends (LLC A: 1.3 s to reach)

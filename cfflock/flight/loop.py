@@ -23,10 +23,11 @@ from cfflock.clock import Clock
 from cfflock.flight import ending
 from cfflock.flight.control import Controller, SharedViews, Views, mission_controller
 from cfflock.flight.fleet_state import FleetState
+from cfflock.flight.guest import SIM_HANG_S, GuestController
 from cfflock.flight.journal import Journal, MessageSink
 from cfflock.flight.observers import MetricsWindow, Observer, TickRecord, measure
 from cfflock.flight.preflight import run_preflight
-from cfflock.flight.result import RunResult, judge
+from cfflock.flight.result import RunResult, Ticks
 from cfflock.flight.truth import FlightTruth
 from cfflock.mission import Mission
 from cfflock.radio.base import EstimateBatch, Radio
@@ -59,7 +60,10 @@ class FlightLoop:
         self.journal = Journal([d.id for d in mission.drones], log)
         self.safety = SafetyLayer(mission)
         self.fleet = FleetState(mission, radio, self.safety, self.journal)
-        self.controller = controller or mission_controller(mission)
+        cfg = mission.spec.controller
+        wait = (cfg.deadline_s or 2.0 / mission.rate_hz) if clock.realtime else max(cfg.hang_s, SIM_HANG_S)
+        self.guest = GuestController(controller or mission_controller(mission), wait_s=wait, hang_s=cfg.hang_s,
+                                     rate_hz=mission.rate_hz)
         self.views = views or SharedViews()
         self._keepalives = getattr(radio, "keepalives", None) or (lambda due: [radio.keepalive(i) for i in due])
         self.window = mission.metrics_window()
@@ -168,14 +172,16 @@ class FlightLoop:
             f.raw[idx] = f.hover[idx]
         else:
             obstacles = self.safety.obstacles_with_gaps(self.m.obstacles, f.state, f.est)
-            try:
-                views = self.views.views(f.est, t)
-                if len(idx) < self.n:
-                    views = views[np.ix_(idx, idx)] if views.ndim == 3 else views[idx]
-                f.raw[idx] = self.controller(t, idx, views, self.target, obstacles)
-            except Exception as exc:  # any controller failure lands the flock, it never crashes the loop
-                self._apply([Action("land", None, f"controller raised {type(exc).__name__}: {exc}", "exception")])
+            views = self.views.views(f.est, t)
+            if len(idx) < self.n:
+                views = views[np.ix_(idx, idx)] if views.ndim == 3 else views[idx]
+            res = self.guest.step(t, idx, views, self.target, obstacles)
+            if res.note is not None:
+                self.journal.event("controller", "hold", res.note)
+            if res.land is not None:
+                self._apply([Action("land", None, res.land, res.cause)])
                 return
+            f.raw[idx] = f.last_sent[idx] if res.setpoints is None else res.setpoints  # no answer in time: hold
         sent, evs = self.safety.filter(t, idx, f.raw[idx], f.est[idx], f.last_sent[idx])
         for i_local, kind, reason in evs:
             self.journal.event(kind, "clamp", reason, int(idx[i_local]))
@@ -225,60 +231,73 @@ class FlightLoop:
     def run(self) -> RunResult:
         wall0 = time.perf_counter()
         period = 1.0 / self.m.rate_hz
+        gc.collect()  # now, not between preflight and the first tick: the drones' silence is timed from there
         reason, self.preflight_report = run_preflight(self.m, self.radio, self.clock, self.fleet, self.safety,
                                                       self.journal, self.on_preflight)
         if reason is not None:
             self.journal.set_phase(Phase.ABORTED, reason)
             self.journal.event("preflight", "no_go", reason)
             ending.account(self.fleet, self.journal, False, no_go=reason)
-            return self._result("aborted", f"preflight: {reason}", 0, 0, 0, wall0, [], ending.fates(self.fleet))
-        # everything built so far (mission, radio, cflib, numba) lives for the whole flight: move it out of
-        # the collector's reach so a full collection mid-flight scans only what the flight itself allocates
-        gc.collect()
+            return self._result("aborted", f"preflight: {reason}", Ticks(), wall0, ending.fates(self.fleet))
+        # everything built so far (mission, radio, cflib, numba) lives for the whole flight: out of the collector's
+        # reach, so a full collection mid-flight scans only what the flight itself allocates (no collection here)
         gc.freeze()
         self.t_start = self.fleet.t_start = self.safety.t_offset = self.clock.now()
         for ob in self.observers:
             ob.on_start(self.t_start)
         self._timeline = deque(self.m.timeline)
-        k = ticks = missed = late = 0
-        lateness: list[float] = []
+        n = Ticks()
         ended, timed_out = None, False  # why the loop itself ended the flight early, if it did
-        try:
-            while True:
-                sched = self.t_start + k * period
-                self.clock.sleep_until(sched)
-                now = self.clock.now()
-                lag = now - sched
-                if lag > period:
-                    skipped = int(lag // period)
-                    missed += skipped
-                    k += skipped
-                    self.safety.on_missed_ticks(skipped * period)
-                if lag > 0.2 * period:
-                    late += 1
-                lateness.append(lag)
-                t = self.journal.t = now - self.t_start
-                tick0 = time.perf_counter()
-                step_s = self._tick(t)
-                ticks += 1
-                self._notify(self._record(ticks, t, lag, time.perf_counter() - tick0, missed, late, step_s))
+        while True:
+            try:
+                t = self._next_tick(n, period)
                 done, timed_out = ending.check(self.m, self.fleet, self.journal, t)
                 if done:
-                    if timed_out:
-                        ended = "landing timed out: " + self.fleet.not_down()
+                    ended = "landing timed out: " + self.fleet.not_down() if timed_out else None
                     break
-                k += 1
-        except Exception as exc:  # a bug in the loop itself: bring everyone down, then report
-            self.journal.event("exception", "land_all", f"flight loop raised {type(exc).__name__}: {exc}")
-            self.fleet.land_all_now("flight loop exception", "exception")
-            ended = f"flight loop exception: {type(exc).__name__}: {exc}"
+            except KeyboardInterrupt:  # Ctrl-C without the CLI's handlers (sim, a script): land as the first does
+                self.request_abort()
+            except BaseException as exc:  # noqa: BLE001 - a bug in the loop, SystemExit: land everyone, then report
+                self.journal.event("exception", "land_all", f"flight loop raised {type(exc).__name__}: {exc}")
+                self.fleet.land_all_now("flight loop exception", "exception")
+                ended = f"flight loop exception: {type(exc).__name__}: {exc}"
+                ending.land_out(self._safe_steps(), self.clock, period, self.fleet, self.journal, self.t_start)
+                break
+        self.guest.close()
         gc.unfreeze()
-        ending.account(self.fleet, self.journal, timed_out)
-        early = None if self.land_event_run or self.fleet.landing_all else ending.land_event(self.m)
-        fates = ending.fates(self.fleet)
-        outcome, why = judge(self.journal.events, fates, self.abort_reason, early, ended)
-        ending.end_phase(self.fleet, self.journal, timed_out)
-        return self._result(outcome, why, ticks, missed, late, wall0, lateness, fates)
+        outcome, why, fates = ending.verdict(self.m, self.fleet, self.journal, timed_out, ended, self.abort_reason,
+                                             self.land_event_run)
+        return self._result(outcome, why, n, wall0, fates)
+
+    def _next_tick(self, n: Ticks, period: float) -> float:
+        """Wait for the next tick on the schedule, run it, hand it to the observers; its mission time."""
+        sched = self.t_start + n.k * period
+        self.clock.sleep_until(sched)
+        now = self.clock.now()
+        lag = now - sched
+        if lag > period:
+            skipped = int(lag // period)
+            n.missed += skipped
+            n.k += skipped
+            self.safety.on_missed_ticks(skipped * period)
+        if lag > 0.2 * period:
+            n.late += 1
+            self.safety.on_pause(now - lag, now)  # the ground station's own pause is not the drones' silence
+        n.lateness.append(lag)
+        t = self.journal.t = now - self.t_start
+        tick0 = time.perf_counter()
+        step_s = self._tick(t)
+        n.ticks += 1
+        n.k += 1
+        self._notify(self._record(n.ticks, t, lag, time.perf_counter() - tick0, n.missed, n.late, step_s))
+        return t
+
+    def _safe_steps(self) -> list[Step]:
+        """What still runs after the loop failed: hear the drones, see them land, keep the queue going and the
+        holds and keep-alives coming (cfflock.flight.ending.land_out)."""
+        f = self.fleet
+        return [("ingest", self._ingest), ("states", f.update), ("landings", self._landings),
+                ("holds", lambda t: f.stream_holds()), ("keepalive", self._keepalive)]
 
     def _notify(self, rec: TickRecord) -> None:
         """Every observer sees the tick; one that raises (a dashboard on a closed terminal) is dropped with a
@@ -286,16 +305,15 @@ class FlightLoop:
         for ob in self.observers:
             try:
                 ob.on_tick(rec)
-            except Exception as exc:  # noqa: BLE001 - see the docstring
+            except (Exception, SystemExit) as exc:  # noqa: BLE001 - see the docstring
                 self.observers = [o for o in self.observers if o is not ob]
                 self.observer_errors.append(f"{type(ob).__name__}: {type(exc).__name__}: {exc}")
                 self.journal.note(4, f"observer {self.observer_errors[-1]} (dropped; the flight goes on)")
 
-    def _result(self, outcome: str, why: str, ticks: int, missed: int, late: int, wall0: float,
-                lateness: list[float], fates: list[dict[str, Any]]) -> RunResult:
-        lat = np.array(lateness) if lateness else np.zeros(1)
+    def _result(self, outcome: str, why: str, n: Ticks, wall0: float, fates: list[dict[str, Any]]) -> RunResult:
+        lat = np.array(n.lateness) if n.lateness else np.zeros(1)
         return RunResult(
-            outcome=outcome, reason=why, ticks=ticks, missed_ticks=missed, late_ticks=late,
+            outcome=outcome, reason=why, ticks=n.ticks, missed_ticks=n.missed, late_ticks=n.late,
             mission_time=self.journal.t, wall_time=time.perf_counter() - wall0, window=self.window,
             worst=self.metrics.worst, violations=self.metrics.violations,
             final_states=[s.value for s in self.fleet.state], events=self.journal.events,

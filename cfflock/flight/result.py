@@ -58,6 +58,18 @@ class RunResult:
         }
 
 
+@dataclass
+class Ticks:
+    """The loop's schedule counters: the next tick's index on the schedule, ticks run, missed and late, and
+    each tick's lateness."""
+
+    k: int = 0
+    ticks: int = 0
+    missed: int = 0
+    late: int = 0
+    lateness: list[float] = field(default_factory=list)
+
+
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 

@@ -17,6 +17,7 @@ every drone that does not end `landed`.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ import numpy as np
 
 from cfflock.flight.control import Controller
 from cfflock.flight.observers import Observer, TickRecord
-from cfflock.vocab import FAULT_KINDS, LANDED
+from cfflock.vocab import FAULT_KINDS, GROUND, LANDED
 
 ROOT = Path(__file__).resolve().parents[2]
 HOVER9 = ROOT / "missions" / "hover9.yaml"
@@ -38,6 +39,9 @@ ALL_KINDS = FAULT_KINDS + EXTRA_KINDS
 FLIGHT_Z = 0.3  # m: below this a drone is taking off, touching down or on the ground (see docs/safety.md)
 SETTLE_S = 2.5  # simulated time after the run for commands in flight and falls to finish
 FENCE_LIMIT_M = 0.1  # the deepest ground-truth excursion outside the fence a run may show
+FALL_SPEED = 2.5  # m/s: a drone whose true height drops faster than this fell (an HL land peaks below 1 m/s)
+FALL_BASE_S = 0.2  # ... over this long (a fall from 1 m passes 2.5 m/s after 0.25 s)
+OUTCOME_ORDER = ("completed", "aborted", "lost", "crashed")
 
 # Each phase: mission, the time the fault starts, the drone it hits, and a shortened timeline (land a few
 # seconds after the fault) so a case runs in about a second.
@@ -104,6 +108,7 @@ class Expect:
     events: tuple[str, ...]  # at least one safety event of one of these kinds
     faulty_final: tuple[str, ...]  # allowed ground-station final states of the faulty drone(s)
     locked: bool = False  # the faulty drone(s) must be LOCKED in ground truth (stopped by the firmware)
+    outcome: str = "aborted"  # a flock-wide fault's verdict: aborted, or crashed where the drones are stopped
 
 
 def expect(kind: str) -> Expect:
@@ -120,11 +125,11 @@ def expect(kind: str) -> Expect:
         "battery_sag": Expect("drone", ("battery",), ("landed",)),
         "controller_exception": Expect("flock", ("exception",), ("landed",)),
         "loop_stall": Expect("flock", ("overrun",), ("landed",)),
-        "dead_man": Expect("flock", ("overrun",), ("estop",), locked=True),
+        "dead_man": Expect("flock", ("overrun",), ("estop",), locked=True, outcome="crashed"),
         "battery_critical": Expect("flock", ("battery_critical",), ("landed",)),
         "none": Expect("none", (), ("landed",)),
         "operator_abort": Expect("flock", ("abort",), ("landed",)),
-        "operator_abort_twice": Expect("flock", ("abort", "estop"), ("estop", "landed")),
+        "operator_abort_twice": Expect("flock", ("abort", "estop"), ("estop", "landed"), outcome="crashed"),
         "nonfinite_controller": Expect("none", ("setpoint",), ("landed",)),
     }[kind]
 
@@ -162,6 +167,8 @@ class TruthSpy(Observer):
         self.min_ground_pair = math.inf  # both below FLIGHT_Z: landing, touchdown, on the ground
         self.max_excursion = 0.0
         self.ticks = 0
+        self.fall_speed: np.ndarray | None = None  # per drone, the fastest true descent seen (m/s)
+        self._hist: deque[tuple[float, np.ndarray]] = deque()
 
     def on_tick(self, rec: TickRecord) -> None:
         if rec.truth is not None:
@@ -171,6 +178,15 @@ class TruthSpy(Observer):
 
     def see(self, p: np.ndarray, t: float = math.nan) -> None:
         self.ticks += 1
+        if self.fall_speed is None:
+            self.fall_speed = np.zeros(len(p))
+        if t == t:  # the descent over FALL_BASE_S: a touchdown's last few centimetres snap to the ground at once
+            self._hist.append((t, p[:, 2].copy()))
+            while len(self._hist) > 2 and t - self._hist[1][0] >= FALL_BASE_S:
+                self._hist.popleft()
+            t0, z0 = self._hist[0]
+            if t - t0 >= FALL_BASE_S:
+                np.maximum(self.fall_speed, (z0 - p[:, 2]) / (t - t0), out=self.fall_speed)
         d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
         d[np.diag_indices(len(p))] = np.inf
         air = p[:, 2] > FLIGHT_Z
@@ -199,6 +215,7 @@ class CaseResult:
     faulty: list[int]
     r_drone: float
     tolerance: float
+    fall_speed: list[float] = field(default_factory=list)  # per drone, its fastest true descent (m/s)
     problems: list[str] = field(default_factory=list)
 
     @property
@@ -272,7 +289,7 @@ def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], C
     modes = [DroneMode(int(m)).name for m in run.radio.fleet.mode]
     out = CaseResult(kind, phase, seed, res.outcome, res.reason, spy.min_pair, spy.min_ground_pair, spy.max_excursion,
                      res.final_states, modes, res.events, sorted(promise.faulty), mission.r_drone,
-                     mission.spec.geofence.outside_tolerance)
+                     mission.spec.geofence.outside_tolerance, spy.fall_speed.tolist())
     out.problems = check(out, promise, ids)
     return out
 
@@ -285,10 +302,10 @@ def settle(run: Any, spy: TruthSpy) -> None:
     for _ in range(int(SETTLE_S / period)):
         run.clock.advance(period)
         for i in range(loop.n):
-            if loop.fleet.state[i] == LANDED:
+            if loop.fleet.state[i] == LANDED or (loop.fleet.state[i] == GROUND and loop.fleet.flown[i]):
                 radio.keepalive(i)
         radio.poll()
-        spy.see(radio.truth())
+        spy.see(radio.truth(), run.clock.now() - loop.t_start)
 
 
 def nan_controller(inner: Controller, i: int, t0: float, t1: float) -> Controller:
@@ -333,9 +350,20 @@ def check(r: CaseResult, c: Case, ids: list[str]) -> list[str]:
     for i in others:
         if r.final_states[i] != "landed" or r.truth_modes[i] != "LANDED":
             bad.append(f"{ids[i]} (not faulty) ends {r.final_states[i]} / {r.truth_modes[i]}")
+    # the verdict against truth: a fall is never completed nor aborted, and a crash is never claimed without one
+    fell = [ids[i] for i in range(len(ids)) if r.fall_speed[i] > FALL_SPEED]
+    if fell and r.outcome not in ("crashed", "lost"):
+        bad.append(f"{', '.join(fell)} fell in ground truth, the verdict says {r.outcome}")
+    if r.outcome == "crashed" and not any(m == "LOCKED" for m in r.truth_modes):
+        bad.append("the verdict says crashed, but no drone was stopped in ground truth")
+    # drones their firmware stopped (a fall, or a lock after a dead link): each one's fate is its fault's
+    stopped = [i for i in range(len(ids)) if r.truth_modes[i] == "LOCKED" or r.fall_speed[i] > FALL_SPEED]
+    own = bool(stopped) and all(i in c.faulty and c.faulty[i].locked for i in stopped)
     if c.scope == "flock":
-        if r.outcome != "aborted":
-            bad.append(f"outcome {r.outcome}, expected aborted (flock-wide landing)")
+        want = max((e.outcome for e in c.faulty.values() if e.scope == "flock"), key=OUTCOME_ORDER.index,
+                   default="aborted")
+        if r.outcome != want and not (want == "aborted" and r.outcome in ("crashed", "lost") and own):
+            bad.append(f"outcome {r.outcome}, expected {want} (flock-wide landing)")
         return bad
     flock_wide = [ev for ev in r.events if ev["drone"] is None and ev["action"] in ("land", "land_all")]
     if flock_wide:
@@ -343,7 +371,7 @@ def check(r: CaseResult, c: Case, ids: list[str]) -> list[str]:
     early = [ev for ev in r.events if ev["action"] == "land" and ev["drone"] in [ids[i] for i in others]]
     if early:
         bad.append(f"a healthy drone was landed: {early[0]}")
-    # the verdict calls any emergency stop or lost drone an abort, also a faulty drone's own dead-man switch
+    # completed, unless a faulty drone fell or was lost (its own dead-man switch): then crashed / lost for it alone
     down = [i for i, s in enumerate(r.final_states) if s in ("estop", "lost")]
     if r.outcome != "completed" and not (down and all(i in c.faulty for i in down)):
         bad.append(f"outcome {r.outcome} ({r.reason}), expected completed")

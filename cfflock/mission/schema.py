@@ -137,6 +137,10 @@ class ControllerConfig(_Model):
     preset: Annotated[str, Field(min_length=1, max_length=100)] = "auto"
     params: dict[str, Any] = Field(default_factory=dict)
     rate_hz: Annotated[float, Field(gt=0, le=200)] = 20.0
+    # the controller is a guest (cfflock.flight.guest): a step may take this long before the loop holds the flock
+    # (default two control periods); one that has not returned after hang_s lands the flock
+    deadline_s: Annotated[float, Field(gt=0, le=10)] | None = None
+    hang_s: Annotated[float, Field(gt=0, le=60)] = 1.0
 
     @field_validator("type")
     @classmethod

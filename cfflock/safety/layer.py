@@ -12,6 +12,7 @@ so the flock's separation and obstacle terms reform the flock around the gap.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -31,6 +32,7 @@ FENCE_HOLD_S = 0.15  # outside the fence for this long (a few estimates) → lan
 # LPS z noise near the ground is correlated over ~0.3 s (2 of 20 hover9 seeds read 0.3 m under the floor for
 # 0.15 s at take-off) and the ground itself stops a drone there; a drifting estimator still trips it
 FLOOR_HOLD_S = 1.0
+PAUSES_KEPT_S = 30.0  # the loop's pauses are remembered this long (a drone silent for longer is long lost)
 
 
 _REJECTED_BECAUSE = {
@@ -87,6 +89,7 @@ class SafetyLayer:
         self._frozen_since = np.full(n, np.inf)
         self._reason = [""] * n
         self._overrun_s = 0.0
+        self._pauses: deque[tuple[float, float]] = deque(maxlen=256)  # the loop's own pauses (on_pause)
         self._next_keepalive = 0.0
         self._done: set[tuple[str, int | None, int]] = set()
         self._episode = np.zeros(n, dtype=np.int64)  # link losses so far, per drone
@@ -120,6 +123,24 @@ class SafetyLayer:
 
     def on_missed_ticks(self, seconds: float) -> None:
         self._overrun_s = max(self._overrun_s, seconds)
+
+    def on_pause(self, t0: float, t1: float) -> None:
+        """The loop itself did not run from `t0` to `t1` (loop clock): a late tick, a stall. The drones' silence
+        is judged without it (each pause counted up to link_timeout_s), so the ground station's own pause is
+        never taken for lost links; a longer one is the loop-overrun rule's."""
+        self._pauses.append((t0, t1))
+
+    def _last_heard(self, est_t: np.ndarray, now: float) -> np.ndarray:
+        """When each drone was last heard, for the link rule: never before the flight's first tick (preflight's
+        packets are not a silence), and moved on by the loop's own pauses since then (`on_pause`)."""
+        last = np.maximum(np.maximum(est_t, self._heard_t), self.t_offset)
+        while self._pauses and self._pauses[0][1] < now - PAUSES_KEPT_S:
+            self._pauses.popleft()
+        if self._pauses:
+            cap = self.cfg.link_timeout_s
+            for a, b in self._pauses:
+                last = last + np.clip(np.minimum(b, now) - np.maximum(a, last), 0.0, cap)
+        return last
 
     # ----------------------------------------------------------------- per-tick decisions
     def _state_masks(self, states: list[DroneState]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -162,8 +183,9 @@ class SafetyLayer:
 
         # the link is judged on the last packet heard, so rejected estimates count as "estimate", not "link"
         tol = self.fence.outside_tolerance
+        last = self._last_heard(s.est_t, now)
         anything, flags, age = rules.tick_decisions(
-            now, s.est, s.est_t, self._heard_t, s.vbat, ctrl, air, was_lost, link_down, link_up,
+            now, s.est, last, last, s.vbat, ctrl, air, was_lost, link_down, link_up,
             self._invalid_since, self._frozen_since, (self._out_since, self._low_since, self._crit_since),
             link_timeout=self.cfg.link_timeout_s, invalid_hold=INVALID_HOLD_S, fence_lo=self.m.fence_min - tol,
             fence_hi=self.m.fence_max + tol, fence_hold=FENCE_HOLD_S, land_v=self.cfg.battery_land_v,
