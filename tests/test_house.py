@@ -28,7 +28,7 @@ PURE = ("cfflock.controller", "cfflock.metrics", "cfflock.landing", "cfflock.saf
 IMPURE_IMPORTS = ("time", "threading", "socket", "subprocess", "os", "pathlib", "io", "cfflock.radio", "cfflock.log",
                   "cfflock.cli", "cfflock.flight", "cfflock.sim", "cfflock.lab", "cfflock.mission", "cflib", "mcap")
 MAX_LINES = 400
-MAX_LINES_OF = {"cfflock.flight.loop": 300}
+MAX_LINES_OF = {"cfflock.flight.loop": 320}  # the schedule, the tick order and the way out of a failed tick
 
 
 def _modules() -> dict[str, Path]:

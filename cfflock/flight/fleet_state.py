@@ -16,16 +16,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from cfflock.flight.handover import AIRBORNE_AGAIN_M, Handover
 from cfflock.flight.journal import Journal
 from cfflock.flight.landing_queue import NEAR_GROUND_M, LandingQueue
 from cfflock.mission import Mission
 from cfflock.radio.base import (
     HL_CMD_TAKEOFF2,
     HL_OK,
-    SUP_CRASHED,
     SUP_FLYING,
-    SUP_HL_ACTIVE,
-    SUP_HL_TRAJ_FINISHED,
     SUP_LOCKED,
     EstimateBatch,
     HlReplies,
@@ -36,7 +34,6 @@ from cfflock.radio.base import (
 from cfflock.safety.layer import Action, SafetyLayer, Snapshot
 from cfflock.vocab import (
     AIRBORNE_STATES,
-    ESTOP,
     FINAL_STATES,
     FLOCK,
     GROUND,
@@ -44,7 +41,6 @@ from cfflock.vocab import (
     LANDED,
     LANDING,
     LOST,
-    QUEUED,
     TAKEOFF,
     DroneState,
     Fate,
@@ -52,19 +48,12 @@ from cfflock.vocab import (
 
 SPEED_WINDOW_S = 0.5  # the displayed speed is the displacement over at least this long: robust to LPS noise
 SMOOTH_TAU_S = 0.5  # time constant of the smoothed estimates used for landing decisions
-DOWN_Z_M = 0.15  # an estimate this low with the supervisor's flying bit clear: on the ground
 # a take-off is confirmed by radio.base.takeoff_status; one not confirmed TAKEOFF_GRACE_S after the take-off's
 # duration is given up
 TAKEOFF_GRACE_S = 2.0
-HANDOVER_S, HANDOVER_TRIES = 0.3, 3  # a land the supervisor does not show as HL is sent again after this
-LAND_COPIES = 3
-DESCENT_CHECK_M = 0.15  # expected descent before a landing drone that is not coming down is handed over again
-DESCENT_SHARE = 0.3  # of the planned descent, seen in the smoothed estimate (LPS noise ~0.1 m)
-LLC_LAG_S = 0.3  # a drone trails its HL plan by about this much (the LLC's response)
-AIRBORNE_AGAIN_M = 0.5  # a `landed` drone whose smoothed estimate is this high with the flying bit set is not
 
 
-class FleetState(LandingQueue):
+class FleetState(Handover, LandingQueue):
     """Per drone: the last accepted estimate, battery, supervisor bits, state and set-points."""
 
     def __init__(self, mission: Mission, radio: Radio, safety: SafetyLayer, journal: Journal) -> None:
@@ -177,11 +166,8 @@ class FleetState(LandingQueue):
             self.est_smooth[ok] += a * (self.est[ok] - self.est_smooth[ok])
             self.est_smooth[fresh] = self.est[fresh]
         st = self.state
-        if LANDING in st:  # what a flown land would show in the smoothed estimate (see `_descent`)
-            lan = self._masks()["landing"]
-            x = np.clip((t - self.land_t[lan] - LLC_LAG_S) / np.maximum(self.land_T[lan], 1e-6), 0.0, 1.0)
-            self._plan_down[lan] += a * (self.land_z[lan] * x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
-                                         - self._plan_down[lan])
+        if LANDING in st:
+            self._expect_descents(t, a)
         locked = (self.sup & SUP_LOCKED) != 0
         if TAKEOFF not in st and LANDING not in st and LOST not in st and not locked.any() and LANDED not in st:
             return  # nothing below can change (the usual flocking tick)
@@ -197,7 +183,7 @@ class FleetState(LandingQueue):
             if s == LANDED:
                 self._airborne_again(i, t, sup)
             elif s in AIRBORNE_STATES and sup & SUP_LOCKED and heard and (s != LOST or self._heard_since_lost(i)):
-                self._stopped_by_firmware(i, s, sup)
+                self.stopped_by_firmware(i, s, sup)
             elif s == LANDING and heard:
                 self._judge_landing(i, t, sup)
             elif s == TAKEOFF and t > 0:
@@ -205,97 +191,6 @@ class FleetState(LandingQueue):
 
     def _heard_since_lost(self, i: int) -> bool:
         return bool(self.pkt_t[i] - self.t_start > self.lost_t[i])
-
-    def _judge_landing(self, i: int, t: float, sup: int) -> None:
-        """On the ground only on evidence, as the firmware shows it: a packet received after the land, low, and
-        either the flying bit clear or the HL land finished (bit 9 set, bit 8 clear, its duration passed: the
-        flying bit stays set 2 s after touchdown, supervisor.c's thrust hysteresis). A land is never sent
-        again to a drone that is down; a handover is confirmed once the drone is seen descending on HL."""
-        if not self.pkt_t[i] - self.t_start > self.land_t[i]:
-            return  # nothing heard since the land was sent
-        z = float(self.est[i, 2])
-        low = z < DOWN_Z_M
-        near = min(z, float(self.est_smooth[i, 2])) < NEAR_GROUND_M  # robust to one LPS sample either way
-        flying = bool(sup & SUP_FLYING)
-        plan_over = t >= self.land_t[i] + self.land_T[i]
-        hl_done = bool(sup & SUP_HL_TRAJ_FINISHED) and not sup & SUP_HL_ACTIVE and plan_over
-        if (near and hl_done) or (not flying and (low or plan_over)):
-            self.state[i] = LANDED
-            self.streaming[i] = False
-            frozen = self.safety.estimate_frozen(i)
-            # the supervisor and the HL land's duration say down, the estimate does not: said when the
-            # estimate is frozen or clearly in the air, not for LPS noise at touchdown
-            if not near and (frozen or z > NEAR_GROUND_M):
-                frozen = "estimate frozen" if frozen else "estimate off"
-                self.journal.event("estimate", "landed", f"landed ({frozen}): supervisor not flying "
-                                   f"{t - self.land_t[i]:.1f} s after the HL land, estimate still at z {z:.2f} m", i)
-            return
-        descent = self._descent(i, t)
-        if self.streaming[i] and (descent or near) and sup & SUP_HL_ACTIVE:
-            self.streaming[i] = False  # the HL land flies it: a silence from now on leaves it landing on board
-        if flying and not near and (not sup & SUP_HL_ACTIVE or descent is False):
-            self._retry_handover(i, t)
-
-    def _descent(self, i: int, t: float) -> bool | None:
-        """Whether a landing drone comes down as its HL land plans; None while too early, or too low, to tell
-        from LPS noise. Supervisor bit 8 cannot tell: the firmware sets it from the planner's state
-        (supervisor.c), so a land planned while a lost notify-setpoint-stop left the streaming priority in
-        place shows "HL active" while nothing flies it."""
-        # the planner's land starts slowly (a smooth polynomial: the mock's quintic, the firmware's 7th order is
-        # slower still), the drone trails its plan and the smoothed estimate trails the drone: the expected descent
-        # is that profile, delayed by the LLC's lag and smoothed like the estimates (a linear, unsmoothed profile
-        # had most landings of a hover9 flight handed over two to four times)
-        expected = self._plan_down[i]
-        if not expected > DESCENT_CHECK_M:
-            return None
-        return bool(self.land_z[i] - self.est_smooth[i, 2] > DESCENT_SHARE * expected)
-
-    def _retry_handover(self, i: int, t: float) -> None:
-        """A landing drone still flying, in the air, but not on its HL commander HANDOVER_S after the land: the
-        notify or the land was lost on the radio. Hand over again (a streaming drone levels out 0.5 s after its
-        last set-point and drops at 2 s), at most HANDOVER_TRIES times."""
-        heard = self.est_t[i] - self.t_start
-        if heard < self.land_t[i] + HANDOVER_S or self._handovers[i] >= HANDOVER_TRIES:
-            return
-        if self.radio.link(i).state is not LinkState.UP:
-            return
-        self._handovers[i] += 1
-        self._send_land(i, float(self.land_T[i]), notify=bool(self.streaming[i]))
-        self.land_t[i], self.land_z[i], self._plan_down[i] = t, self.est_smooth[i, 2], 0.0
-        self.journal.note(3, f"{self.ids[i]}: not on its HL commander {HANDOVER_S} s after the land; handing over "
-                             f"again ({self._handovers[i]} of {HANDOVER_TRIES})")
-
-    def _airborne_again(self, i: int, t: float, sup: int) -> None:
-        """A drone judged landed whose packets show it in the air: locked there (it fell), or flying (a late
-        command lifted it, or the landing was misjudged): it is landed again through its HL commander."""
-        z = float(self.est_smooth[i, 2])
-        if sup & SUP_LOCKED:
-            self._stopped_by_firmware(i, LANDED, sup)
-            return
-        self.state[i] = HOVER  # airborne; `land_drone` hands it over (notify first if it was streamed)
-        self.land_drone(i, f"judged landed, but flying at z {z:.2f} m: landing it again", kind="landed_airborne")
-
-    def _stopped_by_firmware(self, i: int, was: DroneState, sup: int) -> None:
-        """A locked supervisor: the firmware cut the motors (emergency-stop or commander watchdog, e-stop). It
-        fell if its estimate was still in the air (the lock shows one supervisor tick after the cut, while it
-        falls); a drone out of contact that is heard again locked on the ground may have landed first."""
-        self.state[i] = ESTOP
-        self.streaming[i] = False
-        z = float(self.est[i, 2])
-        why = ("its link was lost, so the keep-alives stopped (emergency-stop watchdog, 1 s)" if was == LOST
-               else "set-points or keep-alives stopped reaching it (firmware watchdog)")
-        crashed = bool(sup & SUP_CRASHED)
-        t = self.journal.t
-        if z >= DOWN_Z_M or crashed:
-            fate, fell = Fate.FELL, f"it fell{' and crashed' if crashed else ''} from z {z:.2f} m at {t:.1f} s"
-        elif was == LOST:
-            fate, fell = Fate.UNKNOWN, (f"heard again at {t:.1f} s on the ground (z {z:.2f} m), locked, after "
-                                        f"{t - self.lost_t[i]:.1f} s out of contact: it landed or fell meanwhile")
-        else:
-            fate, fell = Fate.STOPPED, f"on the ground (z {z:.2f} m) at {t:.1f} s"
-        self.fate[i], self.fate_why[i] = fate, fell
-        self.journal.event("watchdog", "stopped", f"motors stopped by its firmware while {was}, {fell} "
-                           f"(supervisor locked): {why}", i)
 
     def _judge_takeoff(self, i: int, t: float, sup: int) -> None:
         """Confirm a take-off (near the commanded height, flying bit set), or give up on it after the take-off's
@@ -369,93 +264,13 @@ class FleetState(LandingQueue):
                 if act.kind == "estop":
                     self.estop_drone(i, act.reason)
                 elif act.kind == "lost":
-                    self._lose(i, act.reason)
+                    self.lose(i, act.reason)
                 elif act.drone is None:
                     self.queue_landing(act.reason, act.cause)
                     break
                 else:
                     self.land_drone(i, act.reason, kind=act.cause)
 
-    def _lose(self, i: int, reason: str) -> None:
-        """No word from drone i: it leaves the flock and the landing queue (a cylinder for the others). A drone on
-        streamed set-points keeps its hold and its keep-alives until it is heard again (no blind handover: a
-        notify that arrives without its land drops it); one on its HL commander (taking off, hovering) is told
-        to land, which pre-empts nothing; one landing on HL lands on board."""
-        s = self.state[i]
-        if s not in (FLOCK, HOVER, TAKEOFF, QUEUED, LANDING):
-            return
-        z = float(self.est[i, 2])
-        seen = float(self.est_t[i] - self.t_start) if self.est_t[i] > self.t_start else 0.0
-        where = f"; last known at z {z:.2f} m at {seen:.2f} s"
-        if self.streaming[i]:
-            if s == LANDING or not np.isfinite(self.last_sent[i]).all():  # its handover is not confirmed yet
-                self.last_sent[i] = self.est[i]
-            self.journal.event("link", "hold", f"{reason} while {s}{where}: holding its set-point", i)
-        elif s == LANDING:  # its HL land goes on on board; nobody waits for it
-            self.journal.event("link", "lost", f"{reason} while landing{where}", i)
-        else:
-            self._send_land(i, self.m.spec.safety.land_duration_s, notify=False)
-            self.land_t[i], self.land_T[i] = self.journal.t, self.m.spec.safety.land_duration_s
-            self.journal.event("link", "land", f"{reason} while {s}{where}: told to land", i)
-        self.state[i] = LOST
-        self.lost_t[i] = self.journal.t
-        self.lost_z[i], self.lost_seen_t[i] = z, seen
-
-    def land_drone(self, i: int, reason: str, kind: str = "land") -> None:
-        """Hand over to the high-level commander: notify-setpoint-stop immediately followed by land, for a drone
-        that may be on streamed set-points; the land alone for one on its HL commander."""
-        if self.state[i] not in AIRBORNE_STATES or self.state[i] == LANDING:
-            return
-        duration = self.m.spec.safety.land_duration_s if kind != "timeline" else self.land_duration
-        self._send_land(i, duration, notify=bool(self.streaming[i]))
-        self.state[i] = LANDING
-        self._handovers[i] = 0
-        self.land_t[i], self.land_T[i] = self.journal.t, duration
-        z = self.est_smooth[i, 2] if np.isfinite(self.est_smooth[i, 2]) else self.est[i, 2]
-        self.land_z[i] = z if np.isfinite(z) else 0.0
-        self._plan_down[i] = 0.0
-        if kind != "timeline":
-            self.journal.event(kind, "land", reason, i)
-
-    def _send_land(self, i: int, duration: float, notify: bool) -> None:
-        """The handover LAND_COPIES times: a notify-setpoint-stop (for a streaming drone) then the HL land.
-        A land lost after a delivered notify drops the drone within one firmware tick; a notify lost before a
-        delivered land leaves the streaming priority in place, so the land is planned but never flown and the
-        drone drops 2 s after its last set-point (commander.c). Both are idempotent: a repeated notify only
-        relaxes a relaxed priority, a repeated land restarts the same descent (at 30 % packet loss one copy
-        failed a handover in 40 landings of the fault matrix)."""
-        for _ in range(LAND_COPIES):
-            if notify:
-                self.radio.notify_setpoint_stop(i)
-            self.radio.land(i, 0.0, duration)
-
-    def land_all_now(self, reason: str, kind: str) -> None:
-        """Every airborne drone straight to its commander, no queue (the loop itself failed)."""
-        for i in range(self.n):
-            self.land_drone(i, reason, kind=kind)
-
-    def estop_drone(self, i: int, reason: str) -> None:
-        if self.state[i] in FINAL_STATES or self.state[i] == GROUND:
-            return
-        self.radio.emergency_stop(i)
-        z, t = float(self.est[i, 2]), self.journal.t
-        if self.state[i] == LOST:
-            self.fate[i], self.fate_why[i] = Fate.UNKNOWN, f"emergency-stopped at {t:.1f} s while out of contact " \
-                                                           f"(last known z {z:.2f} m)"
-        elif z >= DOWN_Z_M:
-            self.fate[i], self.fate_why[i] = Fate.FELL, f"emergency-stopped at z {z:.2f} m at {t:.1f} s"
-        else:
-            self.fate[i], self.fate_why[i] = Fate.STOPPED, f"emergency-stopped on the ground (z {z:.2f} m) at {t:.1f} s"
-        self.state[i] = ESTOP
-        self.streaming[i] = False
-        self.journal.event("estop", "emergency_stop", reason, i)
-
-    def estop_airborne(self, reason: str) -> None:
-        for i in range(self.n):
-            if self.state[i] in AIRBORNE_STATES:
-                self.estop_drone(i, reason)
-
-    # ------------------------------------------------------------------ the end
     def all_down(self) -> bool:
         return all(s in FINAL_STATES or s == GROUND for s in self.state)
 

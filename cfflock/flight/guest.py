@@ -70,6 +70,14 @@ class GuestController:
         self._holding = False  # the flock holds since the last step without an answer
         self.closed = False
 
+    @classmethod
+    def of(cls, mission: Any, inner: Controller, realtime: bool) -> GuestController:
+        """The mission's guest: `controller.deadline_s` (default two periods) on a wall clock, in simulated time
+        only the hang limit (at least SIM_HANG_S)."""
+        cfg = mission.spec.controller
+        wait = (cfg.deadline_s or 2.0 / mission.rate_hz) if realtime else max(cfg.hang_s, SIM_HANG_S)
+        return cls(inner, wait_s=wait, hang_s=cfg.hang_s, rate_hz=mission.rate_hz)
+
     # ------------------------------------------------------------------ the worker
     def _run(self) -> None:
         while True:

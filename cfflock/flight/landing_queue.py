@@ -126,21 +126,7 @@ class LandingQueue:
         up = [i for i in cand.tolist() if self.radio.link(i).state is LinkState.UP]
         if up:  # one call: the mock queues them as one batch, cflib sends them one by one as before
             idx = np.array(up, np.intp)
-            self.radio.send_positions(idx, hold[idx])
-            self.streaming[idx] = True
-
-    def hand_over_lost(self, t: float) -> None:
-        """Once no other drone is left in the air, a lost drone still on streamed set-points gets one blind
-        handover (notify-setpoint-stop and land, LAND_COPIES times): if its uplink works it lands on board; the
-        flight waits a land's duration for word of it (`cfflock.flight.ending`), sending keep-alives."""
-        if LOST not in self.state or any(s in AIRBORNE_STATES and s != LOST for s in self.state):
-            return
-        for i in np.flatnonzero(self._masks()["lost"] & self.streaming & ~np.isfinite(self.blind_t)).tolist():
-            self._send_land(i, self.m.spec.safety.land_duration_s, notify=True)
-            self.blind_t[i] = t
-            self.land_t[i], self.land_T[i] = t, self.m.spec.safety.land_duration_s
-            self.journal.note(3, f"{self.ids[i]}: still lost when every other drone is down; blind handover "
-                                 f"(notify-setpoint-stop and land)")
+            self.stream(idx, hold[idx])
 
 
 _CODE = {s: k for k, s in enumerate(DroneState)}

@@ -23,7 +23,7 @@ from cfflock.clock import Clock
 from cfflock.flight import ending
 from cfflock.flight.control import Controller, SharedViews, Views, mission_controller
 from cfflock.flight.fleet_state import FleetState
-from cfflock.flight.guest import SIM_HANG_S, GuestController
+from cfflock.flight.guest import GuestController
 from cfflock.flight.journal import Journal, MessageSink
 from cfflock.flight.observers import MetricsWindow, Observer, TickRecord, measure
 from cfflock.flight.preflight import run_preflight
@@ -60,10 +60,7 @@ class FlightLoop:
         self.journal = Journal([d.id for d in mission.drones], log)
         self.safety = SafetyLayer(mission)
         self.fleet = FleetState(mission, radio, self.safety, self.journal)
-        cfg = mission.spec.controller
-        wait = (cfg.deadline_s or 2.0 / mission.rate_hz) if clock.realtime else max(cfg.hang_s, SIM_HANG_S)
-        self.guest = GuestController(controller or mission_controller(mission), wait_s=wait, hang_s=cfg.hang_s,
-                                     rate_hz=mission.rate_hz)
+        self.guest = GuestController.of(mission, controller or mission_controller(mission), clock.realtime)
         self.views = views or SharedViews()
         self._keepalives = getattr(radio, "keepalives", None) or (lambda due: [radio.keepalive(i) for i in due])
         self.window = mission.metrics_window()
@@ -92,7 +89,7 @@ class FlightLoop:
             ("operator", self._operator_abort),
             ("safety", self._safety),
             ("control", self._control),
-            ("landings", self._landings),
+            ("landings", fleet.landings),
             ("holds", lambda t: fleet.stream_holds()),
             ("keepalive", self._keepalive),
             *extra_steps,
@@ -188,12 +185,7 @@ class FlightLoop:
         f.sent[:] = np.nan
         f.sent[idx] = sent
         f.last_sent[idx] = sent
-        self.radio.send_positions(idx, sent)
-        f.streaming[idx] = True
-
-    def _landings(self, t: float) -> None:
-        self.fleet.release_landings()
-        self.fleet.hand_over_lost(t)
+        f.stream(idx, sent)
 
     def _keepalive(self, t: float) -> None:  # the mock takes a whole fleet's keep-alives in one call
         if due := self.safety.keepalives_due(t, self.fleet.state, self.fleet.flown):
@@ -296,7 +288,7 @@ class FlightLoop:
         """What still runs after the loop failed: hear the drones, see them land, keep the queue going and the
         holds and keep-alives coming (cfflock.flight.ending.land_out)."""
         f = self.fleet
-        return [("ingest", self._ingest), ("states", f.update), ("landings", self._landings),
+        return [("ingest", self._ingest), ("states", f.update), ("landings", f.landings),
                 ("holds", lambda t: f.stream_holds()), ("keepalive", self._keepalive)]
 
     def _notify(self, rec: TickRecord) -> None:
