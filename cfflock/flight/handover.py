@@ -230,7 +230,15 @@ class Handover:
 
     # ------------------------------------------------------------------ the end
     def stream(self, idx: np.ndarray, xyz: np.ndarray) -> None:
-        """Every streamed set-point goes out here: a drone sent one holds the streaming priority from now on."""
+        """Every set-point of the flock and of held drones goes out here: streamed (a drone sent one holds the
+        streaming priority from now on), or as a high-level go_to (`radio.setpoints: go_to`), which leaves every
+        drone on its HL commander: nothing to hand over, and a silent drone holds where its last move ends."""
+        cfg = self.m.spec.radio
+        if cfg.setpoints == "go_to":
+            d = cfg.go_to_s or 2.0 / self.m.rate_hz
+            for k, i in enumerate(np.asarray(idx).tolist()):
+                self.radio.go_to(i, xyz[k], d)
+            return
         self.radio.send_positions(idx, xyz)
         self.streaming[idx] = True
 

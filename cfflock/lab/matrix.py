@@ -40,7 +40,8 @@ FLIGHT_Z = 0.3  # m: below this a drone is taking off, touching down or on the g
 SETTLE_S = 2.5  # simulated time after the run for commands in flight and falls to finish
 FENCE_LIMIT_M = 0.1  # the deepest ground-truth excursion outside the fence a run may show
 FALL_SPEED = 2.5  # m/s: a drone whose true height drops faster than this fell (an HL land peaks below 1 m/s)
-FALL_BASE_S = 0.2  # ... over this long (a fall from 1 m passes 2.5 m/s after 0.25 s)
+FALL_BASE_S = 0.1  # ... over this long (a fall from 1 m passes 2.5 m/s after 0.25 s)
+SNAP_Z = 0.05  # the mock snaps a touching-down drone to the ground from this height (sim.planner.LANDED_Z)
 OUTCOME_ORDER = ("completed", "aborted", "lost", "crashed")
 
 # Each phase: mission, the time the fault starts, the drone it hits, and a shortened timeline (land a few
@@ -180,13 +181,13 @@ class TruthSpy(Observer):
         self.ticks += 1
         if self.fall_speed is None:
             self.fall_speed = np.zeros(len(p))
-        if t == t:  # the descent over FALL_BASE_S: a touchdown's last few centimetres snap to the ground at once
-            self._hist.append((t, p[:, 2].copy()))
+        if t == t:  # the descent over FALL_BASE_S, above the touchdown snap (the mock's last 5 cm are at once)
+            self._hist.append((t, np.maximum(p[:, 2], SNAP_Z)))
             while len(self._hist) > 2 and t - self._hist[1][0] >= FALL_BASE_S:
                 self._hist.popleft()
             t0, z0 = self._hist[0]
             if t - t0 >= FALL_BASE_S:
-                np.maximum(self.fall_speed, (z0 - p[:, 2]) / (t - t0), out=self.fall_speed)
+                np.maximum(self.fall_speed, (z0 - self._hist[-1][1]) / (t - t0), out=self.fall_speed)
         d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
         d[np.diag_indices(len(p))] = np.inf
         air = p[:, 2] > FLIGHT_Z
@@ -216,7 +217,13 @@ class CaseResult:
     r_drone: float
     tolerance: float
     fall_speed: list[float] = field(default_factory=list)  # per drone, its fastest true descent (m/s)
+    crashes: list[int] = field(default_factory=list)  # per drone, hard ground contacts in truth (> 0.5 m/s)
     problems: list[str] = field(default_factory=list)
+
+    def fell(self) -> list[int]:
+        """Drones that fell in truth: a descent faster than FALL_SPEED, or a hard ground contact (a drone cut
+        low reaches the ground before its fall is that fast)."""
+        return [i for i, v in enumerate(self.fall_speed) if v > FALL_SPEED or (self.crashes and self.crashes[i])]
 
     @property
     def ok(self) -> bool:
@@ -289,7 +296,8 @@ def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], C
     modes = [DroneMode(int(m)).name for m in run.radio.fleet.mode]
     out = CaseResult(kind, phase, seed, res.outcome, res.reason, spy.min_pair, spy.min_ground_pair, spy.max_excursion,
                      res.final_states, modes, res.events, sorted(promise.faulty), mission.r_drone,
-                     mission.spec.geofence.outside_tolerance, spy.fall_speed.tolist())
+                     mission.spec.geofence.outside_tolerance, spy.fall_speed.tolist(),
+                     run.radio.fleet.crashes.tolist())
     out.problems = check(out, promise, ids)
     return out
 
@@ -351,13 +359,13 @@ def check(r: CaseResult, c: Case, ids: list[str]) -> list[str]:
         if r.final_states[i] != "landed" or r.truth_modes[i] != "LANDED":
             bad.append(f"{ids[i]} (not faulty) ends {r.final_states[i]} / {r.truth_modes[i]}")
     # the verdict against truth: a fall is never completed nor aborted, and a crash is never claimed without one
-    fell = [ids[i] for i in range(len(ids)) if r.fall_speed[i] > FALL_SPEED]
+    fell = [ids[i] for i in r.fell()]
     if fell and r.outcome not in ("crashed", "lost"):
         bad.append(f"{', '.join(fell)} fell in ground truth, the verdict says {r.outcome}")
     if r.outcome == "crashed" and not any(m == "LOCKED" for m in r.truth_modes):
         bad.append("the verdict says crashed, but no drone was stopped in ground truth")
     # drones their firmware stopped (a fall, or a lock after a dead link): each one's fate is its fault's
-    stopped = [i for i in range(len(ids)) if r.truth_modes[i] == "LOCKED" or r.fall_speed[i] > FALL_SPEED]
+    stopped = sorted({i for i in range(len(ids)) if r.truth_modes[i] == "LOCKED"} | set(r.fell()))
     own = bool(stopped) and all(i in c.faulty and c.faulty[i].locked for i in stopped)
     if c.scope == "flock":
         want = max((e.outcome for e in c.faulty.values() if e.scope == "flock"), key=OUTCOME_ORDER.index,

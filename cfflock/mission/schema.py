@@ -266,6 +266,11 @@ class RadioConfig(_Model):
     positioning: Literal["tdoa3", "tdoa2", "twr", "any"] = "tdoa3"
     estimator_timeout_s: Annotated[float, Field(gt=0, le=300)] = 10.0
     cache_dir: str | None = None
+    # how the flock's set-points reach the drones: streamed position set-points (the firmware's commander
+    # watchdog drops a drone 2 s after the last one), or high-level go_to moves of go_to_s (default two control
+    # periods): a drone that stops hearing the ground station finishes its move and holds there (docs/safety.md)
+    setpoints: Literal["stream", "go_to"] = "stream"
+    go_to_s: Annotated[float, Field(gt=0, le=10)] | None = None
 
 
 class FaultSpec(_Model):

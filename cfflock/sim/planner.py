@@ -45,6 +45,10 @@ class HLPlanner(FleetPhysics):
         self._hl_running = np.zeros(n, dtype=bool)  # a plan is being evaluated (flown or hidden) and not over
         self._hl_land = np.zeros(n, dtype=bool)  # running/finished trajectory is a land to the ground
         self._hl_hidden = np.zeros(n, dtype=bool)  # planned while the streaming priority held it: not flown
+        # a go_to planned while the reference moves starts with its velocity and acceleration (planner.c
+        # plan_go_to: from the current goal); c1 = v0·T, c2 = a0·T²/2 of the quintic in normalised time
+        self._hl_carry = np.zeros(n, dtype=bool)
+        self._hl_c = np.zeros((n, 5, 3))  # its coefficients c1..c5 (offset from p0 = Σ c_k s^k)
         self._any_hidden = False
         self._hl_idx = np.zeros(0, dtype=np.int64)
         self._next_event = -math.inf  # a lower bound of the next timer deadline (SimFleet._handle_events)
@@ -94,13 +98,20 @@ class HLPlanner(FleetPhysics):
         self._any_hidden = bool(self._hl_hidden.any())
         self._next_event = -math.inf
 
-    def _plan(self, i: int, goal, duration: float, land: bool) -> None:
-        """Plan a trajectory from the planner's position; fly it unless the streaming priority holds."""
+    def _plan(self, i: int, goal, duration: float, land: bool, carry: bool = False) -> None:
+        """Plan a trajectory from the planner's position; fly it unless the streaming priority holds. `carry`
+        (a go_to): from the planner's current velocity and acceleration too, as the firmware's plan_go_to,
+        so go_tos sent every control tick make one smooth reference instead of a stop every tick."""
+        v0, a0 = self._reference_rates(i) if carry else (None, None)
         p0 = self._planner_pos(i)
+        T = max(float(duration), 1e-3)
         self._hl_p0[i] = p0
         self._hl_dp[i] = np.asarray(goal, dtype=float) - p0
         self._hl_t0[i] = self.t
-        self._hl_T[i] = max(float(duration), 1e-3)
+        self._hl_T[i] = T
+        self._hl_carry[i] = v0 is not None and bool(np.any(v0) or np.any(a0))
+        if self._hl_carry[i]:
+            self._hl_c[i] = _quintic_coefficients(self._hl_dp[i], v0 * T, 0.5 * a0 * T * T)
         self._hl_running[i] = True
         self._hl_land[i] = land
         if self._crtp[i]:  # commander.c: the HL set-points have a lower priority than the streamed one
@@ -126,8 +137,29 @@ class HLPlanner(FleetPhysics):
     def _update_hl_ref(self, tk: float, idx: np.ndarray) -> None:
         # minimum-jerk (quintic) profile: zero velocity and acceleration at both ends
         s = np.clip((tk - self._hl_t0[idx]) / self._hl_T[idx], 0.0, 1.0)
+        carry = self._hl_carry[idx]
+        if carry.any():  # some start moving (a go_to replanned in flight): Σ c_k s^k, by Horner
+            j, u = idx[carry], s[carry][:, None]
+            c = self._hl_c[j]
+            self._ref[j] = self._hl_p0[j] + u * (c[:, 0] + u * (c[:, 1] + u * (c[:, 2] + u * (c[:, 3] + u * c[:, 4]))))
+            idx, s = idx[~carry], s[~carry]
         s = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
         self._ref[idx] = self._hl_p0[idx] + self._hl_dp[idx] * s[:, None]
+
+    def _reference_rates(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """The HL reference's velocity and acceleration now (zero unless a plan flies the drone and runs)."""
+        if self.mode[i] != _HL or not self._hl_running[i]:
+            return np.zeros(3), np.zeros(3)
+        T = float(self._hl_T[i])
+        s = min(1.0, max(0.0, (self.t - self._hl_t0[i]) / T))
+        if self._hl_carry[i]:
+            c = self._hl_c[i]
+            d1 = c[0] + s * (2.0 * c[1] + s * (3.0 * c[2] + s * (4.0 * c[3] + s * 5.0 * c[4])))
+            d2 = 2.0 * c[1] + s * (6.0 * c[2] + s * (12.0 * c[3] + s * 20.0 * c[4]))
+        else:
+            d1 = self._hl_dp[i] * (30.0 * s * s * (1.0 - s) ** 2)
+            d2 = self._hl_dp[i] * (60.0 * s * (1.0 - s) * (1.0 - 2.0 * s))
+        return d1 / T, d2 / (T * T)
 
     # ------------------------------------------------------------------ commands (reply codes as the firmware's)
     def hl_takeoff(self, i: int, height: float, duration: float) -> int:
@@ -156,7 +188,7 @@ class HLPlanner(FleetPhysics):
         if not self._can_fly(i):
             return EBUSY
         if self.mode[i] != _LANDED:
-            self._plan(i, xyz, duration, land=False)
+            self._plan(i, xyz, duration, land=False, carry=True)
         return PLAN_OK
 
     def hl_stop(self, i: int) -> int:
@@ -167,3 +199,11 @@ class HLPlanner(FleetPhysics):
         elif self._can_fly(i) and not self._crtp[i] and self.mode[i] in _MOTORS_ON:
             self._motors_off(i)
         return PLAN_OK
+
+
+
+def _quintic_coefficients(dp: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
+    """(5, 3) coefficients c1..c5 of the quintic offset Σ c_k s^k, s in [0, 1], that starts with the
+    normalised velocity c1 and half-acceleration c2 and ends at dp at rest (zero velocity and acceleration)."""
+    return np.array([c1, c2, 10.0 * dp - 6.0 * c1 - 3.0 * c2, -15.0 * dp + 8.0 * c1 + 3.0 * c2,
+                     6.0 * dp - 3.0 * c1 - c2])
