@@ -125,6 +125,10 @@ def _print_result(res: Any, as_json: bool) -> None:
     con.print(f"window {j['window'][0]:g}–{j['window'][1]:g} s; {j['ticks']} ticks, {j['missed_ticks']} missed, "
               f"{j['late_ticks']} late; mission {j['mission_time_s']:.1f} s in {j['wall_time_s']:.2f} s wall "
               f"({j['realtime_factor']:.1f}× real time)")
+    from cfflock.log.render import fates_table
+
+    if (fates := fates_table(res.fates)) is not None:
+        con.print(fates)
     if res.events:
         con.print(f"{len(res.events)} safety events; first: {res.events[0]}")
     if res.log_path:

@@ -24,6 +24,7 @@ controller:
   rate_hz: 50
 
 radio:
+  setpoints: stream            # the paper's LLC models follow position set-points (spc-notes)
   log_rate_hz: 50
 
 timeline:
@@ -50,6 +51,7 @@ geofence:                     # the arena of spc-notes 5.2, a fence for the mock
   on_breach: land_drone
 
 safety:
+  watchdog: true              # as the published grid was flown (docs/results.md); labs fly without it
   r_safety: 0.06
   comp_thr: 4.0
   max_step: 3.0               # wide: must not change SPC's or PFC's normal behaviour

@@ -27,6 +27,7 @@ controller:
   rate_hz: 20
 
 radio:
+  setpoints: stream            # the paper's LLC models follow position set-points (spc-notes)
   log_rate_hz: 20
 
 timeline:
@@ -53,6 +54,7 @@ geofence:
   on_breach: land_drone
 
 safety:
+  watchdog: true              # as the published grid was flown (docs/results.md); labs fly without it
   r_safety: 0.06
   comp_thr: 25.0              # a 1000-drone flock is ~12 m across: comp_max grows with N^(1/3)
   max_step: 3.0

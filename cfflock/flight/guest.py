@@ -29,7 +29,7 @@ import numpy as np
 
 from cfflock.flight.control import Controller
 
-MISS_WINDOW_S = 2.0  # a controller that misses its rate this long ...
+MISS_WINDOW_S = 2.0  # a controller that misses its rate this long (or hang_s, if longer) ...
 MISS_SHARE = 0.5  # ... on more than this share of the ticks lands the flock
 SIM_HANG_S = 30.0  # in simulated time only a step that has not returned after this long (wall) is hung
 
@@ -65,7 +65,8 @@ class GuestController:
         self._answer: tuple[np.ndarray | None, BaseException | None] = (None, None)
         self._busy_since: float | None = None  # perf_counter of the step still running
         self._thread: threading.Thread | None = None
-        self._ticks: deque[bool] = deque(maxlen=max(2, int(round(MISS_WINDOW_S * rate_hz))))  # True: missed
+        # True: missed. A hang limit longer than the window widens it: a step may not answer for that long
+        self._ticks: deque[bool] = deque(maxlen=max(2, int(round(max(MISS_WINDOW_S, hang_s) * rate_hz))))
         self.late_steps = 0  # steps that did not answer within wait_s
         self._holding = False  # the flock holds since the last step without an answer
         self.closed = False

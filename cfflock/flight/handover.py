@@ -235,7 +235,7 @@ class Handover:
         drone on its HL commander: nothing to hand over, and a silent drone holds where its last move ends."""
         cfg = self.m.spec.radio
         if cfg.setpoints == "go_to":
-            d = cfg.go_to_s or 2.0 / self.m.rate_hz
+            d = cfg.go_to_s
             for k, i in enumerate(np.asarray(idx).tolist()):
                 self.radio.go_to(i, xyz[k], d)
             return

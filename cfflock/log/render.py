@@ -82,7 +82,7 @@ def _run_cells(r: RunInfo) -> dict[str, Any]:
         "file": Text(name), "start": Text(r.start_time or "?"), "mission": Text(r.mission or "?"),
         "ctrl": Text(r.controller or "?"), "drones": Text(str(r.drones)),
         "duration": Text(_f(r.duration_s, ".1f") + " s"),
-        "outcome": Text(r.outcome + (f" ({r.reason})" if r.reason and r.outcome == "aborted" else ""))}
+        "outcome": Text(r.outcome + (f" ({r.reason})" if r.reason and r.outcome != "completed" else ""))}
     for rule in REPORT_RULES:
         w = r.worst.get(rule.metric, {})
         cells[rule.metric] = Text(_f(w.get("value")), style="red" if w.get("violated") else "")
@@ -157,6 +157,21 @@ def _worst_drones(stats: dict[str, dict], k: int) -> dict[str, dict]:
     return {did: d for did, d in stats.items() if did in chosen}
 
 
+def fates_table(fates: list[dict]):
+    """The drones that did not simply land, with what is known of each (cfflock.vocab.Fate), or None."""
+    from rich.text import Text
+
+    odd = [f for f in fates if f.get("fate") != "landed"]
+    if not odd:
+        return None
+    tab = _table(f"drones not landed ({len(odd)} of {len(fates)})", "drone", "state", "fate", "last z [m]",
+                 "at t [s]", "what is known")
+    for f in odd[:MAX_EVENTS]:
+        tab.add_row(Text(str(f.get("drone"))), Text(str(f.get("state"))), Text(str(f.get("fate"))),
+                    _f(f.get("z")), _f(f.get("t"), ".1f"), Text(str(f.get("why") or "")))
+    return tab
+
+
 def render_summary(s: dict):
     """rich renderable for one run summary (``cfflock replay FILE``)."""
     from rich.console import Group
@@ -184,6 +199,8 @@ def render_summary(s: dict):
         parts.append(Text(f"dropped by recorder: {s['dropped']}", style="yellow"))
     if s.get("flight"):
         parts.append(Text(_flight_line(s["flight"])))
+    if (fates := fates_table(s.get("fates") or [])) is not None:
+        parts.append(fates)
     ph = _table("phases", "t [s]", "phase", "duration [s]", "detail")
     for p in s.get("phases", []):
         ph.add_row(_f(p.get("t")), Text(str(p.get("phase"))), _f(p.get("duration_s")),

@@ -120,6 +120,9 @@ def analyse(data: LogData, light: bool = False) -> dict:
         "recovered_up_to_s": t_last if data.recovered else None,
         "phases": phases, "events": events, "metrics": metrics,
     }
+    if summ and isinstance(summ.get("fates"), list):  # each drone's final state and what is known of it
+        out["final_states"] = summ.get("final_states")
+        out["fates"] = summ["fates"]
     flight = {k: v for k, v in (summ or {}).items() if k.startswith("flight_")}
     if flight:  # the whole flight's truth (simulation only: closest airborne pair, deepest excursions)
         out["flight"] = flight

@@ -223,7 +223,9 @@ class SafetyConfig(_Model):
     keepalive_hz: Annotated[float, Field(gt=1, le=20)] = 10.0  # 1 s firmware timeout: ~9 losses in a row
     land_duration_s: Annotated[float, Field(gt=0, le=MAX_MOVE_S)] = 3.0
     lost_drone_radius: Annotated[float, Field(gt=0, le=5)] = 0.25
-    watchdog: bool = True
+    # the firmware's emergency-stop watchdog (a 1 s dead-man switch): off by default, it dropped every drone of a
+    # link down 1 s or a ground station paused 1 s (docs/safety.md, "When a link stays down")
+    watchdog: bool = False
 
     @model_validator(mode="after")
     def _battery(self) -> SafetyConfig:
@@ -266,11 +268,12 @@ class RadioConfig(_Model):
     positioning: Literal["tdoa3", "tdoa2", "twr", "any"] = "tdoa3"
     estimator_timeout_s: Annotated[float, Field(gt=0, le=300)] = 10.0
     cache_dir: str | None = None
-    # how the flock's set-points reach the drones: streamed position set-points (the firmware's commander
-    # watchdog drops a drone 2 s after the last one), or high-level go_to moves of go_to_s (default two control
-    # periods): a drone that stops hearing the ground station finishes its move and holds there (docs/safety.md)
-    setpoints: Literal["stream", "go_to"] = "stream"
-    go_to_s: Annotated[float, Field(gt=0, le=10)] | None = None
+    # how the flock's set-points reach the drones (docs/safety.md, "When a link stays down"): high-level go_to
+    # moves of go_to_s each tick (a drone that stops hearing the ground station finishes its move and holds
+    # there), or streamed position set-points (the firmware's commander watchdog drops a drone 2 s after the
+    # last one; the paper's LLC models follow these)
+    setpoints: Literal["go_to", "stream"] = "go_to"
+    go_to_s: Annotated[float, Field(gt=0, le=10)] = 0.5
 
 
 class FaultSpec(_Model):

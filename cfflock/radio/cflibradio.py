@@ -280,7 +280,8 @@ class CflibRadio:
     def go_to(self, i: int, xyz: np.ndarray, duration_s: float) -> None:
         x, y, z = (float(v) for v in xyz)
         d = float(duration_s)
-        self._cmd(i, lambda cf: cf.high_level_commander.go_to(x, y, z, 0.0, d))  # absolute, yaw in radians
+        # absolute, yaw in radians; a newer move supersedes an unsent one (the flock's go_to every tick)
+        self._cmd(i, lambda cf: cf.high_level_commander.go_to(x, y, z, 0.0, d), kind="mv")
 
     def notify_setpoint_stop(self, i: int) -> None:
         self._cmd(i, lambda cf: cf.commander.send_notify_setpoint_stop())

@@ -20,11 +20,13 @@ if TYPE_CHECKING:
 
 #: Pending commands per drone beyond which the oldest droppable ones (set-points, keep-alives) are dropped.
 MAX_QUEUE = 32
+#: kinds of which only the newest unsent one matters: a position set-point, a flock's go_to move, a keep-alive
+_NEWEST_WINS = ("sp", "mv", "ka")
 
 
 @dataclass
 class Job:
-    kind: str  # "sp" (position set-point), "ka" (keep-alive), "cmd" (everything that must not be dropped)
+    kind: str  # "sp" (position set-point), "mv" (a flock go_to), "ka" (keep-alive), "cmd" (never dropped)
     fn: Callable[[], None]
     seq: int = -1  # per-drone set-point number (trace only)
     t_enq: float = 0.0
@@ -40,7 +42,7 @@ class Sender:
         self._clock = clock
         self.trace = trace  # (drone name, seq, t_enq, t_sent | None) per set-point when benchmarking
         self.name = name
-        self.sent = {"sp": 0, "ka": 0, "cmd": 0}
+        self.sent = {"sp": 0, "mv": 0, "ka": 0, "cmd": 0}
         self.coalesced = 0
         self.dropped = 0
         self.errors: list[str] = []
@@ -54,7 +56,7 @@ class Sender:
             if self._stop:
                 return
             q = self._q
-            if job.kind in ("sp", "ka") and q and q[-1].kind == job.kind:
+            if job.kind in _NEWEST_WINS and q and q[-1].kind == job.kind:
                 old = q.pop()  # newer supersedes an unsent one; order vs. other commands is unchanged
                 self.coalesced += 1
                 if old.kind == "sp" and self.trace is not None:
