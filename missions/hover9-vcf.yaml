@@ -27,7 +27,7 @@ controller:
 
 radio:
   setpoints: go_to             # the flock flies HL go_to moves: a drone that loses its link holds (docs/safety.md)
-  go_to_s: 0.5
+  go_to_s: 0.25                # the move each tick: shorter tracks tighter, with a harder feed-forward
   log_rate_hz: 20
   connect_timeout_s: 10
   positioning: tdoa3

@@ -79,7 +79,9 @@ class Handover:
         if self.streaming[i] and (descent or near) and sup & SUP_HL_ACTIVE:
             self.streaming[i] = False  # the HL land flies it: a silence from now on leaves it landing on board
         if flying and not near and (not sup & SUP_HL_ACTIVE or descent is False):
-            self._retry_handover(i, t)
+            self._retry_handover(i, t, "not on its HL commander" if not sup & SUP_HL_ACTIVE else
+                                 f"not descending as its land plans (smoothed z {self.est_smooth[i, 2]:.2f} m, "
+                                 f"{self.land_z[i] - self._plan_down[i]:.2f} m expected)")
 
     def _expect_descents(self, t: float, a: float) -> None:
         """What a flown land would show in the smoothed estimate, smoothed with its factor `a` (`_descent`)."""
@@ -102,20 +104,21 @@ class Handover:
             return None
         return bool(self.land_z[i] - self.est_smooth[i, 2] > DESCENT_SHARE * expected)
 
-    def _retry_handover(self, i: int, t: float) -> None:
-        """A landing drone still flying, in the air, but not on its HL commander HANDOVER_S after the land: the
-        notify or the land was lost on the radio. Hand over again (a streaming drone levels out 0.5 s after its
-        last set-point and drops at 2 s), at most HANDOVER_TRIES times."""
+    def _retry_handover(self, i: int, t: float, why: str) -> None:
+        """A landing drone still flying, in the air, but not on its HL commander HANDOVER_S after the land, or not
+        coming down: the notify or the land was lost on the radio. Hand over again (a streaming drone levels out
+        0.5 s after its last set-point and drops at 2 s), at most HANDOVER_TRIES times. A needless one is
+        harmless: the planner refuses a land while it lands, a notify leaves an HL drone as it is."""
         heard = self.est_t[i] - self.t_start
         if heard < self.land_t[i] + HANDOVER_S or self._handovers[i] >= HANDOVER_TRIES:
             return
         if self.radio.link(i).state is not LinkState.UP:
             return
-        self._handovers[i] += 1
         self._send_land(i, float(self.land_T[i]), notify=bool(self.streaming[i]))
+        self.journal.note(3, f"{self.ids[i]}: {why} {t - self.land_t[i]:.1f} s after the land; handing over again "
+                             f"({self._handovers[i] + 1} of {HANDOVER_TRIES})")
+        self._handovers[i] += 1
         self.land_t[i], self.land_z[i], self._plan_down[i] = t, self.est_smooth[i, 2], 0.0
-        self.journal.note(3, f"{self.ids[i]}: not on its HL commander {HANDOVER_S} s after the land; handing over "
-                             f"again ({self._handovers[i]} of {HANDOVER_TRIES})")
 
     def _airborne_again(self, i: int, t: float, sup: int) -> None:
         """A drone judged landed whose packets show it in the air: locked there (it fell), or flying (a late

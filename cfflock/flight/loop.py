@@ -79,6 +79,7 @@ class FlightLoop:
         self._timeline: deque[Any] = deque()
         self._batch = _NO_ESTIMATES
         self._truth: np.ndarray | None = None
+        self._truth_t = 0.0
         self._members = np.zeros(self.n, bool)
         self._metrics_now: dict[str, Any] = {}
         fleet = self.fleet
@@ -193,6 +194,7 @@ class FlightLoop:
 
     def _measure(self, t: float) -> None:
         self._truth = self.radio.truth()  # None on real hardware
+        self._truth_t = self.clock.now() - self.t_start
         mem = self._members = self.fleet.members()
         pos = (self._truth if self._truth is not None else self.fleet.est)[mem]
         self._metrics_now = measure(t, pos, self.m.obstacles, self.window, mem)
@@ -218,7 +220,8 @@ class FlightLoop:
             phase=self.journal.phase, target=self.target, states=tuple(f.state),
             links=f.links, members=self._members, est=f.est,
             est_t=f.est_t, vbat=f.vbat, speed=f.speed, raw=f.raw, sent=f.sent, truth=self._truth,
-            metrics=self._metrics_now, estimates=self._batch, events=self.journal.events, step_s=step_s)
+            metrics=self._metrics_now, estimates=self._batch, events=self.journal.events, step_s=step_s,
+            truth_t=self._truth_t)
 
     def run(self) -> RunResult:
         wall0 = time.perf_counter()

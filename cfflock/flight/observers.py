@@ -66,6 +66,7 @@ class TickRecord:
     estimates: EstimateBatch  # the packets the radio delivered this tick
     events: list[dict[str, Any]]  # every safety event of the run so far
     step_s: dict[str, float] | None  # wall time of each named step (FlightLoop(time_steps=True)), else None
+    truth_t: float = math.nan  # mission time `truth` was read at (after a stalled tick: after the stall)
 
 
 class Observer(Protocol):

@@ -173,7 +173,7 @@ class TruthSpy(Observer):
 
     def on_tick(self, rec: TickRecord) -> None:
         if rec.truth is not None:
-            self.see(rec.truth, rec.t)
+            self.see(rec.truth, rec.truth_t if rec.truth_t == rec.truth_t else rec.t)
         if self.on_tick_cb is not None:
             self.on_tick_cb(rec)
 

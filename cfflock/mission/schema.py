@@ -273,7 +273,7 @@ class RadioConfig(_Model):
     # there), or streamed position set-points (the firmware's commander watchdog drops a drone 2 s after the
     # last one; the paper's LLC models follow these)
     setpoints: Literal["go_to", "stream"] = "go_to"
-    go_to_s: Annotated[float, Field(gt=0, le=10)] = 0.5
+    go_to_s: Annotated[float, Field(gt=0, le=10)] = 0.25
 
 
 class FaultSpec(_Model):
