@@ -160,6 +160,10 @@ def _flight_session() -> Any:
     return session
 
 
+#: faults that act on the ground station, not on a drone
+GROUND_STATION_FAULTS = ("loop_stall", "controller_exception")
+
+
 def _run(args: argparse.Namespace, mode: str) -> int:
     session = with_notice(_flight_session, 2.0, COMPILING_NOTICE)  # first: the schema below imports kernels too
     from cfflock.mission.schema import MAX_DRONES
@@ -174,7 +178,12 @@ def _run(args: argparse.Namespace, mode: str) -> int:
     faults = _parse_faults(getattr(args, "fault", None))
     m = _load(args, **kw)
     if faults and mode == "real":
-        raise UsageError("--fault needs --mock: faults are injected into simulated drones only")
+        # the ground station's own faults may be rehearsed against the virtual fleet (scripts/real_load.py),
+        # never against drones that can hurt someone
+        virtual = all(d.uri.startswith("udp://") for d in m.drones)
+        if not virtual or any(f.kind not in GROUND_STATION_FAULTS for f in faults):
+            raise UsageError("--fault needs --mock: faults are injected into simulated drones only (on real "
+                             "radios: loop_stall and controller_exception against udp:// virtual drones)")
     ids = [d.id for d in m.drones]
     for spec, f in zip(args.fault or [], faults, strict=True):
         if f.drone is not None and f.drone not in ids:

@@ -82,9 +82,16 @@ def test_every_injector_kind_is_covered():
 
 
 def test_dead_man_switch_stops_drones_when_the_ground_station_hangs():
-    r = _case("dead_man", "hover", 0)
-    assert r.truth_modes == ["LOCKED"] * 9  # the firmware stopped them: no keep-alive for 3 s
+    r = _case("dead_man", "obstacles", 0)  # paper_obs3 arms the watchdog, as the published grid was flown
+    assert r.truth_modes == ["LOCKED"] * 4  # the firmware stopped them: no keep-alive for 3 s
     assert not any(e["kind"] == "estop" for e in r.events)  # ...not the ground station
+    assert r.outcome == "crashed"  # and the verdict says so
+
+
+def test_without_the_dead_man_a_hung_ground_station_leaves_the_flock_holding():
+    r = _case("dead_man", "hover", 0)  # hover9: go_to moves, no watchdog (issue 20, item 10)
+    assert r.truth_modes == ["LANDED"] * 9 and r.outcome == "aborted" and r.ok, r.problems
+    assert max(r.fall_speed) < M.FALL_SPEED and not any(r.crashes)
 
 
 def test_operator_abort_once_lands_twice_estops():

@@ -28,6 +28,8 @@ from cfflock.sim.radio import MockRadio
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
 HOVER9 = MISSIONS / "hover9.yaml"
+#: hover9 as it flew before issue 20: streamed set-points and the 1 s dead-man switch (cfflock.lab.edges)
+STREAMED = {"radio.setpoints": "stream", "safety.watchdog": True}
 
 
 class Truth(Observer):
@@ -102,16 +104,18 @@ def test_sigterm_and_sighup_land_the_flock_like_the_first_ctrl_c(tmp_path, sig):
 
 
 # ------------------------------------------------------------------------------------------ lost drones
-def test_a_drone_lost_in_flight_never_holds_the_landing_queue():
-    m = load_mission(HOVER9)
+@pytest.mark.parametrize("config, fate_in_truth", [("streamed", "LOCKED"), ("lab", "HL")])
+def test_a_drone_lost_in_flight_never_holds_the_landing_queue(config, fate_in_truth):
+    m = load_mission(HOVER9, overrides=STREAMED if config == "streamed" else {})
     res, spy, radio = _fly(m, "silent_link@20:cf03")
-    # cf03 fell at ~21.3 s (its dead-man switch); before, cf04 waited above its last position until 107 s
+    # streamed: cf03 fell at ~21.3 s (its dead-man switch); go_to (the lab's default): it holds where it was.
+    # Before, cf04 waited above its last position until 107 s
     assert res.mission_time < 75.0, res.reason
     assert res.final_states == ["landed", "landed", "lost"] + ["landed"] * 6
-    # silent both ways: the ground station cannot know it fell (truth: LOCKED), so its fate is unknown, not landed
+    # silent both ways: the ground station cannot know what became of it, so its fate is unknown, not landed
     assert res.outcome == "lost" and res.reason.startswith("fate unknown: cf03 (lost at 20.3 s, last known z ")
     modes = _modes(radio)
-    assert modes[2] == "LOCKED" and modes[:2] + modes[3:] == ["LANDED"] * 8
+    assert modes[2] == fate_in_truth and modes[:2] + modes[3:] == ["LANDED"] * 8
     assert any(e["drone"] == "cf03" and e["kind"] == "link" for e in res.events)
     assert spy.pair >= 2 * m.params.r_drone
 
@@ -127,22 +131,29 @@ def test_a_drone_lost_while_the_flock_lands_never_holds_the_queue():
 
 
 def test_a_drone_whose_link_dies_while_it_lands_is_lost_and_reported():
-    m = load_mission(HOVER9)
+    m = load_mission(HOVER9, overrides=STREAMED)
     res, _, radio = _fly(m, "link_drop@63:cf03:duration=2")  # landing started at 62 s; it falls from 0.6 m
     assert res.final_states[2] == "estop" and _modes(radio)[2] == "LOCKED"
     mine = [e for e in res.events if e["drone"] == "cf03"]
     assert [e["kind"] for e in mine] == ["link", "watchdog"], mine
-    assert "fell" in mine[1]["reason"]
+    assert "fell" in mine[1]["reason"] and res.outcome == "crashed"
     _every_unlanded_drone_has_an_event(res, m)
+    # without the dead-man (the lab's default) its HL land goes on on board, and it is heard again on the ground
+    res, _, radio = _fly(load_mission(HOVER9), "link_drop@63:cf03:duration=2")
+    assert res.final_states[2] == "landed" and _modes(radio)[2] == "LANDED" and res.outcome == "completed"
+    assert [e["kind"] for e in res.events if e["drone"] == "cf03"][:1] == ["link"]
 
 
 def test_every_drone_a_loop_stall_stops_has_an_event():
-    m = load_mission(HOVER9)
+    m = load_mission(HOVER9, overrides=STREAMED)
     res, _, _ = _fly(m, "loop_stall@8")  # 1 s without keep-alives: the firmware stops several drones
     stopped = [i for i, s in enumerate(res.final_states) if s == "estop"]
     assert len(stopped) >= 2
     _every_unlanded_drone_has_an_event(res, m)
     assert all(any(e["drone"] == m.drones[i].id and e["kind"] == "watchdog" for e in res.events) for i in stopped)
+    # the lab's default flies through the same pause: nobody is stopped, the overrun rule lands the flock
+    res, _, radio = _fly(load_mission(HOVER9), "loop_stall@8")
+    assert res.final_states == ["landed"] * 9 and _modes(radio) == ["LANDED"] * 9 and res.outcome == "aborted"
 
 
 # ------------------------------------------------------------------------------------------ separation
@@ -351,7 +362,7 @@ class LostNotifyRadio:
 
 
 def test_a_land_held_by_a_lost_notify_is_handed_over_again() -> None:
-    m = load_mission(HOVER9)
+    m = load_mission(HOVER9, overrides=STREAMED)  # only a streamed drone needs a notify before its land
     clock = SimClock()
     radio = LostNotifyRadio(MockRadio(m, clock), k=4, lose=3)  # every copy of the first handover
     res, spy, _ = _fly(m, radio=radio, clock=clock)

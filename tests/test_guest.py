@@ -66,8 +66,10 @@ PLUGIN = textwrap.dedent('''
 
     class Writes(BaseController):
         def step(self, obs):
-            obs.views[:, 2] += 100.0  # fakes every estimate, if it could
-            return obs.own()
+            out = obs.own().copy()
+            obs.views[:, 2] += 100.0  # would fake every estimate the fleet logs and judges, if it could
+            obs.obstacles[:, 2] = 0.0
+            return out
 
 
     class BadInit(BaseController):
@@ -156,12 +158,21 @@ def test_a_controller_that_keeps_missing_its_rate_lands_the_flock(plugin):
 
 
 def test_a_controller_cannot_write_into_the_fleets_arrays(plugin):
-    res, _, modes = _fly(plugin, "Writes", realtime=False)
-    assert res.outcome == "aborted" and "read-only" in res.reason, res.reason
-    assert modes == ["LANDED"] * 9
+    seen = []
+
+    class Heights(Observer):
+        def on_tick(self, rec):
+            if rec.t > 2.0 and rec.members.any():
+                seen.append(float(np.abs(rec.est[:, 2] - rec.truth[:, 2]).max()))
+
+    m = load_mission(_mission(plugin, "Writes"), overrides={"timeline": QUICK})
+    run = wire(m, RunOptions(mode="sim", log_dir=None, observers=[Heights()]))
+    res = run.loop.run()
+    assert res.outcome == "completed" and res.final_states == ["landed"] * 9, res.reason
+    assert seen and max(seen) < 1.0  # the fleet's estimates stayed the drones' (LPS noise), never +100 m
 
 
-def test_every_array_a_step_gets_is_a_read_only_copy():
+def test_every_array_a_step_gets_is_a_copy():
     seen = []
 
     def ctl(t, idx, views, target, obstacles):
@@ -173,9 +184,8 @@ def test_every_array_a_step_gets_is_a_read_only_copy():
     res = g.step(0.0, np.arange(3), est, np.ones(3), np.zeros((1, 3)))
     g.close()
     assert res.setpoints is not None and res.setpoints.shape == (3, 3)
-    for a in seen[0]:
-        assert not a.flags.writeable
-    assert not np.shares_memory(seen[0][1], est)
+    idx, views, _, _ = seen[0]
+    assert not np.shares_memory(views, est) and (views == est).all()
 
 
 def test_a_late_answer_holds_and_is_dropped():

@@ -275,7 +275,8 @@ def test_frozen_estimate_lands_the_drone(mission):
     assert acts == [("land", 0, "estimate")]
 
 
-def test_keepalives_at_keepalive_hz_only_for_drones_that_flew(mission):
+def test_keepalives_at_keepalive_hz_only_for_drones_that_flew():
+    mission = load_mission(HOVER9, overrides={"safety.watchdog": True})  # the lab flies without it (issue 20)
     s = SafetyLayer(mission)
     hz = mission.spec.safety.keepalive_hz
     states = ["flock", "ground", "landing", "lost", "landed", "estop", "takeoff", "hover", "flock"]

@@ -11,7 +11,7 @@ air. So the loop hands each step to a worker thread and waits at most `wait_s`:
 * a step that has not returned after `hang_s`, or a controller that missed more than `MISS_SHARE` of the
   ticks in the last `MISS_WINDOW_S`, is reported (`StepResult.land`) and the loop lands the flock;
 * anything a step raises, `BaseException` included, comes back as a reason to land (`StepResult.land`);
-* every array it is given is a read-only copy.
+* every array it is given is a copy: writing into one changes nothing of the fleet's.
 
 In simulated time a deadline would make results depend on the machine's speed, so there the loop waits up to
 `hang_s` (at least `SIM_HANG_S` of wall time) and only a step that never returns changes the flight.
@@ -42,13 +42,10 @@ class StepResult:
     note: str | None = None  # said once when the holds begin
 
 
-def _frozen(a: Any) -> Any:
-    """A read-only copy of an array argument (None and scalars as they are)."""
-    if a is None:
-        return None
-    out = np.array(a, copy=True)
-    out.setflags(write=False)
-    return out
+def _copy(a: Any) -> Any:
+    """A copy of an array argument (None as it is): what a step writes into stays its own. A copy, not a
+    read-only view: compiled kernels with explicit signatures (numba) take writeable arrays only."""
+    return None if a is None else np.array(a, copy=True)
 
 
 class GuestController:
@@ -116,7 +113,7 @@ class GuestController:
             self._busy_since = None  # its answer came too late: dropped
         self._start()
         self._done.clear()
-        self._job = (float(t), _frozen(idx), _frozen(views), _frozen(target), _frozen(obstacles))
+        self._job = (float(t), _copy(idx), _copy(views), _copy(target), _copy(obstacles))
         self._busy_since = time.perf_counter()
         self._go.set()
         if not self._done.wait(self.wait_s):

@@ -34,8 +34,8 @@ STALLS = (0.25, 0.6, 1.0, 3.0)
 STALL_PHASES = {"takeoff": 0.5, "climb": 1.5, "hover": 6.0, "landing": 9.0}
 OBS11 = ROOT / "missions" / "paper_obs11.yaml"
 #: the lab's flight (HL go_to moves, no dead-man: the missions' default), and the one before issue 20
-LAB = {"radio": {"setpoints": "go_to", "go_to_s": 0.25}, "safety": {"watchdog": False}}
-STREAMED = {"radio": {"setpoints": "stream"}, "safety": {"watchdog": True}}
+LAB = {"radio.setpoints": "go_to", "radio.go_to_s": 0.25, "safety.watchdog": False}
+STREAMED = {"radio.setpoints": "stream", "safety.watchdog": True}
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ def run(flight: str, kind: str, t: float, duration: float, config: str = "lab", 
     fl = FLIGHTS[flight]
     conf = LAB if config == "lab" else STREAMED
     m = load_mission(fl.mission, drones=fl.drones, seed=seed,
-                     overrides={"timeline": fl.timeline, "radio": conf["radio"], "safety": conf["safety"]})
+                     overrides={"timeline": fl.timeline, **conf})
     if kind == "loop_stall":
         spec = FaultSpec(kind=kind, t=t, magnitude=duration)
     else:

@@ -110,10 +110,17 @@ class Expect:
     faulty_final: tuple[str, ...]  # allowed ground-station final states of the faulty drone(s)
     locked: bool = False  # the faulty drone(s) must be LOCKED in ground truth (stopped by the firmware)
     outcome: str = "aborted"  # a flock-wide fault's verdict: aborted, or crashed where the drones are stopped
+    hovers: bool = False  # the faulty drone may still hold in the air in truth (no dead-man, never heard again)
 
 
-def expect(kind: str) -> Expect:
-    """The rule for each fault (docs/safety.md explains why)."""
+def expect(kind: str, watchdog: bool = True) -> Expect:
+    """The rule for each fault (docs/safety.md explains why); `watchdog`: the mission arms the firmware's 1 s
+    emergency-stop watchdog (the paper missions), or flies without it (the lab's missions: go_to moves)."""
+    if not watchdog and kind in ("link_drop", "silent_link"):
+        # no dead-man: a drone that hears nothing more holds where its last move ended, its fate unknown
+        return Expect("drone", ("link",), ("lost", "landed"), hovers=True)
+    if not watchdog and kind == "dead_man":  # a 3 s hang: everyone holds, then the overrun rule lands them
+        return Expect("flock", ("overrun",), ("landed",))
     return {
         # longer than the 1 s e-stop watchdog: the drone's own dead-man switch stops it
         "link_drop": Expect("drone", ("link",), ("estop", "lost", "landed"), locked=True),
@@ -242,11 +249,12 @@ class Case:
     events: tuple[str, ...]
 
 
-def case(kind: str, ph: Phase, ids: list[str]) -> Case:
+def case(kind: str, ph: Phase, ids: list[str], watchdog: bool = True) -> Case:
     """The promises of `kind` ("a" or "a+b") in phase `ph` (see `COMBOS`)."""
     parts = [(k, ph.drone if n == 0 else ph.second) for n, k in enumerate(kind.split("+"))]
     idle = Expect("none", (), ("landed",))  # a controller fault while no controller runs changes nothing
-    rules = [(idle if k in CONTROLLER_KINDS and not ph.controller else expect(k), ids.index(d)) for k, d in parts]
+    rules = [(idle if k in CONTROLLER_KINDS and not ph.controller else expect(k, watchdog), ids.index(d))
+             for k, d in parts]
     faulty: dict[int, Expect] = {}
     for e, _ in rules:  # a flock-wide fault hits every drone; a drone's own fault refines its rule
         if e.scope == "flock":
@@ -275,7 +283,7 @@ def run_case(kind: str, phase: str, seed: int, *, wrap: Callable[[Controller], C
     drones = [ph.drone, ph.second]
     specs = [FaultSpec(**f) for n, k in enumerate(kinds) for f in fault_specs(k, ph.t, drones[n])]
     ids = [d.id for d in mission.drones]
-    promise = case(kind, ph, ids)
+    promise = case(kind, ph, ids, mission.spec.safety.watchdog)
     controller = mission_controller(mission)
     for n, k in enumerate(kinds):
         if k == "nonfinite_controller":
@@ -338,7 +346,7 @@ def check(r: CaseResult, c: Case, ids: list[str]) -> list[str]:
     if r.max_excursion > FENCE_LIMIT_M:
         bad.append(f"a drone {r.max_excursion:.2f} m outside the fence (limit {FENCE_LIMIT_M} m)")
     for i, m in enumerate(r.truth_modes):
-        if m not in ("LANDED", "LOCKED"):
+        if m not in ("LANDED", "LOCKED") and not (i in c.faulty and c.faulty[i].hovers and m == "HL"):
             bad.append(f"{ids[i]} ends {m} in ground truth")
     named = {ev["drone"] for ev in r.events}
     for i, s in enumerate(r.final_states):

@@ -26,6 +26,8 @@ controller:
   rate_hz: 20                 # radio budget (docs/hardware.md): 3 drones/radio x 40 packets/s each way
 
 radio:
+  setpoints: go_to             # the flock flies HL go_to moves: a drone that loses its link holds (docs/safety.md)
+  go_to_s: 0.25                # the move each tick: shorter tracks tighter, with a harder feed-forward
   log_rate_hz: 20
   connect_timeout_s: 10
   positioning: tdoa3
@@ -49,6 +51,7 @@ geofence:                     # lab volume; keep >= 0.5 m inside the anchors' co
   on_breach: land_drone
 
 safety:
+  watchdog: false             # no 1 s dead-man: it dropped drones for 1 s link gaps (docs/safety.md)
   r_safety: 0.06
   comp_thr: 4.0
   max_step: 0.5

@@ -66,6 +66,8 @@ controller:
     w_obs: 12.0
   rate_hz: 20
 radio:
+  setpoints: go_to
+  go_to_s: 0.25
   log_rate_hz: 20
   connect_timeout_s: 10
   positioning: tdoa3
@@ -120,6 +122,7 @@ geofence:
   outside_tolerance: 0.3
   on_breach: land_drone
 safety:
+  watchdog: false
   r_safety: 0.06
   comp_thr: 4.0
   max_step: 0.5

@@ -68,6 +68,7 @@ controller:
   preset: auto
   rate_hz: 50
 radio:
+  setpoints: stream
   log_rate_hz: 50
 timeline:
 - t: 0.0
@@ -127,6 +128,7 @@ geofence:
   outside_tolerance: 0.3
   on_breach: land_drone
 safety:
+  watchdog: true
   r_safety: 0.06
   comp_thr: 4.0
   max_step: 3.0
