@@ -29,9 +29,10 @@ TIMELINE = [{"t": 0.0, "action": "takeoff", "height": 1.2, "duration": 2.0},
             {"t": 2.5, "action": "set_target", "target": [0.0, 0.0, 1.4]},
             {"t": 5.0, "action": "set_target", "target": [0.0, 0.5, 1.4]},
             {"t": 8.0, "action": "land", "duration": 2.0}]
-#: ground-station pauses (s) injected as loop_stall faults: in the take-off, the flocking, the landing
-PAUSES = [(0.4, 0.25), (4.0, 0.6), (8.5, 0.6)]
-SHORT_PAUSES = [(0.4, 0.25), (4.0, 0.6)]
+#: ground-station pauses (s) injected as loop_stall faults: in the take-off and the flocking under the loop-overrun
+#: limit (0.3 s: the flight goes on, and no drone may be taken for lost), and a longer one while landing
+PAUSES = [(0.4, 0.25), (4.0, 0.25), (8.5, 0.6)]
+SHORT_PAUSES = [(0.4, 0.25), (4.0, 0.25)]
 
 
 def _mission(tmp: Path, base: int) -> Path:
