@@ -190,3 +190,21 @@ def test_a_drone_still_in_the_air_at_the_end_is_stopped_on_purpose_and_said_so()
     ending.stop_airborne(f)
     ev = run.loop.journal.events[-1]
     assert ev["kind"] == "estop" and ev["drone"] == "cf05" and "before its link is closed" in ev["reason"]
+
+
+@pytest.mark.parametrize("sup, state, fate", [(0x31E, "landing", None), (0x244, "estop", "fell")])
+def test_a_drone_judged_landed_but_seen_in_the_air_is_judged_again(sup, state, fate):
+    """Defence in depth: packets that show a `landed` drone flying high (or locked there) are believed."""
+    m = load_mission(HOVER9)
+    run = wire(m, RunOptions(mode="sim", log_dir=None))
+    f = run.loop.fleet
+    f.t_start = 0.0
+    f.state[3] = "landed"
+    f.est[3] = f.est_smooth[3] = [0.0, 0.0, 1.2]
+    f.est_t[3] = f.pkt_t[3] = 5.0
+    f.sup[3] = sup
+    run.loop.journal.t = 5.0
+    f.update(5.0)
+    assert f.state[3] == state
+    assert f.fate[3] == fate
+    assert run.loop.journal.events[-1]["drone"] == "cf04"

@@ -125,7 +125,7 @@ class Handover:
         command lifted it, or the landing was misjudged): it is landed again through its HL commander."""
         z = float(self.est_smooth[i, 2])
         if sup & SUP_LOCKED:
-            self._stopped_by_firmware(i, LANDED, sup)
+            self.stopped_by_firmware(i, LANDED, sup)
             return
         self.state[i] = HOVER  # airborne; `land_drone` hands it over (notify first if it was streamed)
         self.land_drone(i, f"judged landed, but flying at z {z:.2f} m: landing it again", kind="landed_airborne")
