@@ -125,6 +125,8 @@ def fates(fleet: FleetState) -> list[dict[str, Any]]:
             fate = Fate.GROUND
         elif s == ESTOP:
             fate, why = fleet.fate[i] or Fate.UNKNOWN, fleet.fate_why[i]
+            if fleet.fate_zt[i] is not None:
+                z, seen = fleet.fate_zt[i]
         elif s == LOST:
             fate = Fate.UNKNOWN
             seen = None if fleet.lost_seen_t[i] != fleet.lost_seen_t[i] else float(fleet.lost_seen_t[i])

@@ -110,6 +110,7 @@ class FleetState(Handover, LandingQueue):
         self.blind_t = np.full(n, np.inf)  # a lost streaming drone's blind handover (cfflock.flight.ending)
         self.fate: list[Fate | None] = [None] * n  # what is known of a drone its firmware or the operator stopped
         self.fate_why = [""] * n
+        self.fate_zt: list[tuple[float, float] | None] = [None] * n  # ... and its height and mission time then
 
     def members(self) -> np.ndarray:
         key = tuple(self.state)  # states change a few times per flight; this is asked several times a tick

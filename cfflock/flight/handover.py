@@ -141,13 +141,18 @@ class Handover:
                else "set-points or keep-alives stopped reaching it (firmware watchdog)")
         crashed = bool(sup & SUP_CRASHED)
         t = self.journal.t
-        if z >= DOWN_Z_M or crashed:
+        zt = (z, t)  # what is known of it: where it was when it was stopped
+        if was == LOST and self.lost_z[i] == self.lost_z[i]:  # stopped while out of contact: where last seen
+            zt = (float(self.lost_z[i]), float(self.lost_seen_t[i]))
+            seen = (f"last known at z {zt[0]:.2f} m at {zt[1]:.1f} s, heard again at {t:.1f} s locked on the "
+                    f"ground (z {z:.2f} m)")
+            fate, fell = ((Fate.FELL, f"it fell and crashed while out of contact: {seen}") if crashed else
+                          (Fate.UNKNOWN, f"{seen}: it landed or fell meanwhile"))
+        elif z >= DOWN_Z_M or crashed:
             fate, fell = Fate.FELL, f"it fell{' and crashed' if crashed else ''} from z {z:.2f} m at {t:.1f} s"
-        elif was == LOST:
-            fate, fell = Fate.UNKNOWN, (f"heard again at {t:.1f} s on the ground (z {z:.2f} m), locked, after "
-                                        f"{t - self.lost_t[i]:.1f} s out of contact: it landed or fell meanwhile")
         else:
             fate, fell = Fate.STOPPED, f"on the ground (z {z:.2f} m) at {t:.1f} s"
+        self.fate_zt[i] = zt
         self.fate[i], self.fate_why[i] = fate, fell
         self.journal.event("watchdog", "stopped", f"motors stopped by its firmware while {was}, {fell} "
                            f"(supervisor locked): {why}", i)
@@ -215,6 +220,7 @@ class Handover:
             return
         self.radio.emergency_stop(i)
         z, t = float(self.est[i, 2]), self.journal.t
+        self.fate_zt[i] = (z, t)
         if self.state[i] == LOST:
             self.fate[i], self.fate_why[i] = Fate.UNKNOWN, f"emergency-stopped at {t:.1f} s while out of contact " \
                                                            f"(last known z {z:.2f} m)"
