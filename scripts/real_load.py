@@ -72,14 +72,15 @@ def one_run(k: int, pauses: list[tuple[float, float]], tmp: Path) -> dict:
 
     logs_found = list(logs.glob("*.mcap"))
     summ = summarize(logs_found[0]) if logs_found else {}
-    fell = sorted({e.split()[1] for e in events if "-> FALLING" in e} | {n for n, c in zip(tr["names"],
-                                                                                          tr["crashes"]) if c})
-    landed = [n for n, m in zip(tr["names"], tr["mode"]) if m == "LANDED"]
+    crashed = {n for n, c in zip(tr["names"], tr["crashes"], strict=True) if c}
+    fell = sorted({e.split()[1] for e in events if "-> FALLING" in e} | crashed)
+    modes = list(zip(tr["names"], tr["mode"], strict=True))
+    landed = [n for n, m in modes if m == "LANDED"]
     problems = []
     if fell:
         problems.append(f"fell in truth: {', '.join(fell)}")
     if len(landed) != 9:
-        problems.append(f"not LANDED in truth: {[(n, m) for n, m in zip(tr['names'], tr['mode']) if m != 'LANDED']}")
+        problems.append(f"not LANDED in truth: {[(n, m) for n, m in modes if m != 'LANDED']}")
     if closest.get("min_dist", 9.0) < 0.14:
         problems.append(f"true airborne pair {closest['min_dist']:.3f} m")
     outcome = summ.get("outcome", "no log")
