@@ -33,9 +33,18 @@ COMPILING_NOTICE = ("cfflock: compiling its numba kernels (the first run after a
 
 
 def with_notice(fn: Any, after_s: float, text: str) -> Any:
-    """fn(), and `text` on stderr if it is still running after `after_s`: a silent minute looks like a hang."""
+    """fn(), and `text` on stderr first if numba's cache misses a kernel (it will compile: a silent minute looks
+    like a hang); nothing on a warm cache, however long a busy machine takes. Where the cache cannot be read,
+    `text` once fn() has run for `after_s`."""
     import threading
 
+    from cfflock import kernel_cache
+
+    state = kernel_cache.cold()
+    if state is not None:
+        if state:
+            print(text, file=sys.stderr, flush=True)
+        return fn()
     timer = threading.Timer(after_s, lambda: print(text, file=sys.stderr, flush=True))
     timer.daemon = True
     timer.start()

@@ -21,7 +21,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("cfflock.safety", "cfflock.sim", "cfflock.radio", "cfflock.log", "cfflock.dashboard"),
     ("cfflock.flight", "cfflock.sim.vcf"),
     ("cfflock.lab",),
-    ("cfflock.cli", "cfflock.__main__"),
+    ("cfflock.cli", "cfflock.kernel_cache", "cfflock.__main__"),
 ]
 #: pure functions of arrays: no radio, recorder, CLI, loop, and no time, threads, sockets or files
 PURE = ("cfflock.controller", "cfflock.metrics", "cfflock.landing", "cfflock.safety.rules", "cfflock.vocab")
@@ -136,14 +136,36 @@ def test_the_command_line_starts_without_the_compiled_kernels() -> None:
     assert out.stdout.strip() == "[]"
 
 
-def test_a_slow_start_says_why_and_a_quick_one_says_nothing(capsys) -> None:
-    """A cold numba cache compiles a flight's kernels for ~50 s before anything prints: the CLI says so then."""
+def test_the_compiling_notice_comes_on_a_cache_miss_only(capsys, monkeypatch) -> None:
+    """A cold numba cache compiles a flight's kernels for ~50 s before anything prints: the CLI says so at once.
+    A warm start that takes 2 s on a busy machine says nothing (the notice used to land in tests' output)."""
     import time
 
+    from cfflock import kernel_cache
     from cfflock.cli import COMPILING_NOTICE, with_notice
 
-    assert with_notice(lambda: time.sleep(0.4) or 7, 0.05, COMPILING_NOTICE) == 7
-    assert capsys.readouterr().err == COMPILING_NOTICE + "\n"
-    assert with_notice(lambda: 8, 0.2, COMPILING_NOTICE) == 8
-    time.sleep(0.3)  # past the bound: a cancelled notice never prints
+    monkeypatch.setattr(kernel_cache, "cold", lambda: False)
+    assert with_notice(lambda: time.sleep(0.3) or 7, 0.05, COMPILING_NOTICE) == 7
     assert capsys.readouterr().err == ""
+    monkeypatch.setattr(kernel_cache, "cold", lambda: True)
+    assert with_notice(lambda: 8, 5.0, COMPILING_NOTICE) == 8
+    assert capsys.readouterr().err == COMPILING_NOTICE + "\n"
+    monkeypatch.setattr(kernel_cache, "cold", lambda: None)  # cannot tell: after the bound, as before
+    assert with_notice(lambda: time.sleep(0.4) or 9, 0.05, COMPILING_NOTICE) == 9
+    assert capsys.readouterr().err == COMPILING_NOTICE + "\n"
+
+
+def test_the_cache_check_tells_a_cold_cache_from_a_warm_one(tmp_path) -> None:
+    """On numba's own locators: an empty NUMBA_CACHE_DIR is cold, the one this session compiled into is not."""
+    import os
+    import subprocess
+    import sys
+
+    code = "from cfflock import kernel_cache; print(kernel_cache.cold())"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cold = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          env={**env, "NUMBA_CACHE_DIR": str(tmp_path / "empty")})
+    assert cold.stdout.strip() == "True", cold.stderr
+    warm = subprocess.run([sys.executable, "-c", "import cfflock.flight.session, cfflock.log.fastjson; " + code],
+                          capture_output=True, text=True, cwd=ROOT, env=env)
+    assert warm.stdout.strip() == "False", warm.stderr

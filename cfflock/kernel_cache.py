@@ -1,0 +1,67 @@
+"""Whether the numba kernels' cache is warm, without compiling anything: so the CLI says "compiling" only
+when numba will really compile (a cache miss), not whenever a warm start on a busy machine takes 2 s.
+
+Numba keeps one index file per cached function, named `<module>.<qualname>-<first line>.py<XY>.nbi`, in the
+directory its cache locator picks (NUMBA_CACHE_DIR, the source's `__pycache__`, or a per-user cache), and
+recompiles when the source file is newer than what the index was written for. This reads the package's
+sources for `cache=True` kernels (their decorator's line is the function's first line) and looks for each
+index with numba's own locators; no kernel module is imported.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+PACKAGE = Path(__file__).resolve().parent
+
+
+def _cached_kernels(path: Path) -> list[tuple[str, int]]:
+    """(qualname, first line) of every top-level function decorated with a numba jit, an explicit signature
+    and `cache=True`: numba compiles those at import, which is the wait the notice is for (a kernel without a
+    signature compiles when first called, an `inline="always"` one never on its own)."""
+    out = []
+    for node in ast.parse(path.read_text()).body:
+        if not isinstance(node, ast.FunctionDef):
+            continue
+        for dec in node.decorator_list:
+            call = dec if isinstance(dec, ast.Call) else None
+            name = getattr(getattr(call, "func", None), "id", None) or getattr(getattr(call, "func", None), "attr", None)
+            cached = call is not None and bool(call.args) and any(
+                k.arg == "cache" and getattr(k.value, "value", False) for k in call.keywords)
+            if name in ("njit", "jit") and cached:
+                out.append((node.name, node.decorator_list[0].lineno))
+                break
+    return out
+
+
+def cold(package: Path = PACKAGE) -> bool | None:
+    """True if some cached kernel of the package has no index, or one older than its source: numba will
+    compile at import. False if every one is there. None if it cannot tell (numba's locators changed)."""
+    try:
+        from numba.core.caching import CacheImpl
+    except ImportError:
+        return None
+    tag = f"py{sys.version_info.major}{sys.version_info.minor}"
+    for src in sorted(package.rglob("*.py")):
+        text = src.read_text()
+        if "cache=True" not in text or "jit" not in text:
+            continue
+        for qualname, line in _cached_kernels(src):
+            fake = SimpleNamespace(__code__=SimpleNamespace(co_firstlineno=line), __qualname__=qualname)
+            locator = None
+            for cls in CacheImpl._locator_classes:  # numba's own order: the first that applies is used
+                try:
+                    locator = cls.from_function(fake, str(src))
+                except Exception:  # noqa: BLE001 - a locator that cannot handle the fake: try the next
+                    locator = None
+                if locator is not None:
+                    break
+            if locator is None:
+                return None
+            index = Path(locator.get_cache_path()) / f"{src.stem}.{qualname}-{line}.{tag}.nbi"
+            if not index.exists() or index.stat().st_mtime < src.stat().st_mtime:
+                return True
+    return False
