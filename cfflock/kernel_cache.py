@@ -28,7 +28,8 @@ def _cached_kernels(path: Path) -> list[tuple[str, int]]:
             continue
         for dec in node.decorator_list:
             call = dec if isinstance(dec, ast.Call) else None
-            name = getattr(getattr(call, "func", None), "id", None) or getattr(getattr(call, "func", None), "attr", None)
+            func = getattr(call, "func", None)
+            name = getattr(func, "id", None) or getattr(func, "attr", None)
             cached = call is not None and bool(call.args) and any(
                 k.arg == "cache" and getattr(k.value, "value", False) for k in call.keywords)
             if name in ("njit", "jit") and cached:
