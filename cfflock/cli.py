@@ -44,6 +44,7 @@ def with_notice(fn: Any, after_s: float, text: str) -> Any:
     if state is not None:
         if state:
             print(text, file=sys.stderr, flush=True)
+            kernel_cache.warm_up()  # two processes side by side: half the wait on 2 cores
         return fn()
     timer = threading.Timer(after_s, lambda: print(text, file=sys.stderr, flush=True))
     timer.daemon = True

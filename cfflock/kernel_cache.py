@@ -11,11 +11,17 @@ index with numba's own locators; no kernel module is imported.
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
 import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 PACKAGE = Path(__file__).resolve().parent
+#: the kernel modules in two groups of about equal cold compile time (on 2 cores: 24 s for both at once, 50 s
+#: one after the other); each process imports its group and writes numba's cache for the next import
+GROUPS = (("cfflock.controller.kernel", "cfflock.metrics", "cfflock.safety.rules"),
+          ("cfflock.landing_spots", "cfflock.landing", "cfflock.log.fastjson", "cfflock.sim.kernels"))
 
 
 def _cached_kernels(path: Path) -> list[tuple[str, int]]:
@@ -66,3 +72,13 @@ def cold(package: Path = PACKAGE) -> bool | None:
             if not index.exists() or index.stat().st_mtime < src.stat().st_mtime:
                 return True
     return False
+
+
+def warm_up(groups: tuple[tuple[str, ...], ...] = GROUPS) -> bool:
+    """Compile the kernels into numba's cache in one process per group, side by side (a cold start's wait
+    halved on 2 cores); True if every process succeeded. Whatever is left compiles at the next import."""
+    path = (str(PACKAGE.parent), os.environ.get("PYTHONPATH", ""))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in path if p)}
+    procs = [subprocess.Popen([sys.executable, "-c", "import " + ", ".join(g)], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL) for g in groups]
+    return all(p.wait() == 0 for p in procs)

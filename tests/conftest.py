@@ -14,6 +14,20 @@ ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """A cold numba cache is compiled once, here, before any worker starts (two processes side by side, about
+    25 s on 2 cores): not once per xdist worker, and never inside a test that captures its output."""
+    if hasattr(config, "workerinput"):
+        return  # an xdist worker: the controller warmed the cache before it started
+    from cfflock import kernel_cache
+
+    if kernel_cache.cold():
+        t0 = __import__("time").monotonic()
+        ok = kernel_cache.warm_up()
+        print(f"\nnumba kernels compiled into the cache in {__import__('time').monotonic() - t0:.0f} s"
+              + ("" if ok else " (a group failed: it compiles on import)"), flush=True)
+
+
 def cli_env(**extra: str) -> dict[str, str]:
     """The environment for a `python -m cfflock.cli` subprocess: this checkout first on the path."""
     path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)

@@ -169,3 +169,21 @@ def test_the_cache_check_tells_a_cold_cache_from_a_warm_one(tmp_path) -> None:
     warm = subprocess.run([sys.executable, "-c", "import cfflock.flight.session, cfflock.log.fastjson; " + code],
                           capture_output=True, text=True, cwd=ROOT, env=env)
     assert warm.stdout.strip() == "False", warm.stderr
+
+
+def test_the_warm_up_groups_hold_every_module_with_a_compiled_kernel() -> None:
+    """Every module with kernels compiled at import is in a warm-up group, or imported by one (house imports)."""
+    from cfflock import kernel_cache
+
+    grouped = {m for g in kernel_cache.GROUPS for m in g}
+    reached = set(grouped)
+    for m in grouped:  # what the groups import, transitively
+        todo = [m]
+        while todo:
+            for dep in _imports(todo[0], MODULES[todo.pop(0)]):
+                if dep in MODULES and dep not in reached:
+                    reached.add(dep)
+                    todo.append(dep)
+    with_kernels = {name for name, p in MODULES.items() if "cache=True" in p.read_text() and
+                    kernel_cache._cached_kernels(p)}
+    assert with_kernels <= reached, with_kernels - reached
