@@ -244,9 +244,12 @@ class Handover:
         drone on its HL commander: nothing to hand over, and a silent drone holds where its last move ends."""
         cfg = self.m.spec.radio
         if cfg.setpoints == "go_to":
-            d = cfg.go_to_s
+            go_tos = getattr(self.radio, "go_tos", None)  # the mock takes a tick's moves in one call
+            if go_tos is not None:
+                go_tos(idx, xyz, cfg.go_to_s)
+                return
             for k, i in enumerate(np.asarray(idx).tolist()):
-                self.radio.go_to(i, xyz[k], d)
+                self.radio.go_to(i, xyz[k], cfg.go_to_s)
             return
         self.radio.send_positions(idx, xyz)
         self.streaming[idx] = True

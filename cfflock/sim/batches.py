@@ -9,8 +9,9 @@ keyed by a lower bound of its items' times, runs only the items that precede the
 the next log sample, and the present), then goes back into the heap keyed by its next item.
 
 Items of one substep (the fleet's integration step) that commute are applied in one vectorised call:
-streamed set-points of distinct drones and keep-alives (neither changes what the other checks). Any other
-command (HL commands, notify, stop) is applied alone, in its place, after advancing the fleet to its time.
+streamed set-points of distinct drones and keep-alives (neither changes what the other checks), and a flock's
+go_to moves of distinct drones (`GOTO`, never in one call with set-points). Any other command (HL take-off
+and land, notify, stop) is applied alone, in its place, after advancing the fleet to its time.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from cfflock.radio.base import EstimateBatch
 if TYPE_CHECKING:
     from cfflock.sim.fleet import SimFleet
 
-POSITION, KEEPALIVE, OTHER = 0, 1, 2
+POSITION, KEEPALIVE, OTHER, GOTO = 0, 1, 2, 3  # a GOTO item's xyz is (x, y, z, duration)
 
 
 def _first_after(t: np.ndarray, seq: np.ndarray, start: int, key: tuple[float, int] | None) -> int:
@@ -86,7 +87,8 @@ class Commands:
         # a run ends where the substep changes or an OTHER item stands alone
         brk = np.ones(len(t), bool)
         if len(t) > 1:
-            brk[1:] = (self._kend[1:] != self._kend[:-1]) | (self.kind[1:] == OTHER) | (self.kind[:-1] == OTHER)
+            brk[1:] = ((self._kend[1:] != self._kend[:-1]) | (self.kind[1:] == OTHER) | (self.kind[:-1] == OTHER)
+                       | ((self.kind[1:] == GOTO) != (self.kind[:-1] == GOTO)))
         starts = np.flatnonzero(brk)
         self._run_end = np.empty(len(t), np.int64)
         ends = np.append(starts[1:], len(t))
@@ -117,7 +119,7 @@ class Commands:
     def _apply_run(self, fleet: SimFleet, a: int, b: int) -> None:
         kind, drone = self.kind[a:b], self.drone[a:b]
         fleet.advance_to(float(self.t[b - 1]))  # one substep: nothing is integrated between these items
-        for which in (POSITION, KEEPALIVE):
+        for which in (POSITION, GOTO, KEEPALIVE):
             sel = np.flatnonzero(kind == which)
             if not len(sel):
                 continue
@@ -126,10 +128,14 @@ class Commands:
                 for k, i, tk in zip(sel.tolist(), idx.tolist(), ts.tolist(), strict=True):
                     if which == POSITION:
                         fleet.position_setpoints_at(np.array([i]), self.xyz[a + k][None, :], np.array([tk]))
+                    elif which == GOTO:
+                        fleet.hl_gotos_at(np.array([i]), self.xyz[a + k][None, :], np.array([tk]))
                     else:
                         fleet.estop_watchdogs(np.array([i]), np.array([tk]))
             elif which == POSITION:
                 fleet.position_setpoints_at(idx, np.array([self.xyz[a + k] for k in sel.tolist()]), ts)
+            elif which == GOTO:
+                fleet.hl_gotos_at(idx, np.array([self.xyz[a + k] for k in sel.tolist()]), ts)
             else:
                 fleet.estop_watchdogs(idx, ts)
 

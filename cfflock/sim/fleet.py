@@ -109,11 +109,15 @@ class SimFleet(Supervisor, HLPlanner):
                 self._handle_events(tk)
             elif self._landing_poll:
                 self._touchdowns(tk)
-            # an HL trajectory moves the reference every substep: one substep at a time while one runs
-            stop = self._k + 1 if self._hl_idx.size else k_end
-            if self._hl_idx.size:
-                self._update_hl_ref(tk, self._hl_idx)
-            self._substeps(stop, min(self._next_event, tk + 0.5 * self.dt) if self._landing_poll else self._next_event)
+            if self._hl_idx.size and not self._landing_poll:  # HL plans move references every substep: compiled
+                self._substeps_hl(k_end, self._next_event, np.ascontiguousarray(self._hl_idx, np.int64), self._hl_t0,
+                                  self._hl_T, self._hl_p0, self._hl_dp, self._hl_carry, self._hl_c)
+            else:  # a touchdown is polled every substep (and a plan's reference moved) in Python
+                stop = self._k + 1 if self._hl_idx.size else k_end
+                if self._hl_idx.size:
+                    self._update_hl_ref(tk, self._hl_idx)
+                self._substeps(stop, min(self._next_event, tk + 0.5 * self.dt) if self._landing_poll
+                               else self._next_event)
             z = self.pos[:, 2]
             if z.min() < self.ground_z:
                 self._ground_contact(np.flatnonzero(z < self.ground_z))

@@ -63,6 +63,47 @@ def integrate(k: int, k_end: int, dt: float, next_event: float, pos, vel, ref, k
     return k
 
 
+_HSIG = (f"int64(int64, int64, float64, float64, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, "
+         f"boolean, {_F2}, {_F2}, {_F2}, {_F2}, float64[:, :, ::1], int64, float64[::1], float64[::1], float64, "
+         f"int64[::1], float64[::1], float64[::1], {_F2}, {_F2}, boolean[::1], float64[:, :, ::1])")
+
+
+@njit(_HSIG, cache=True, nogil=True)
+def integrate_hl(k: int, k_end: int, dt: float, next_event: float, pos, vel, ref, kp_dt, kd_dt, amax_dt, namax_dt,
+                 bias_on: bool, bias_dt, nstd_dt, vmax, nvmax, noise, noise_at: int, charge, drain_dt, ground_z: float,
+                 hl_idx, t0, T, p0, dp, carry, coef) -> int:  # pragma: no cover - compiled
+    """`integrate` while HL plans fly drones `hl_idx`: each substep first moves their reference along the plan
+    (HLPlanner._update_hl_ref's arithmetic: the quintic from rest, or Σ c_k s^k from a moving reference), then
+    integrates it. The same stops as `integrate`: a timer deadline, a ground contact, the noise rows used up."""
+    k0 = k
+    while k < k_end:
+        if k > k0 and k * dt >= next_event:
+            break
+        tk = k * dt
+        for j in range(hl_idx.shape[0]):
+            i = hl_idx[j]
+            s = min(max((tk - t0[i]) / T[i], 0.0), 1.0)
+            if carry[i]:
+                for c in range(3):
+                    ref[i, c] = p0[i, c] + s * (coef[i, 0, c] + s * (coef[i, 1, c] + s * (coef[i, 2, c] + s * (
+                        coef[i, 3, c] + s * coef[i, 4, c]))))
+            else:
+                q = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+                for c in range(3):
+                    ref[i, c] = p0[i, c] + dp[i, c] * q
+        k1 = integrate(k, k + 1, dt, next_event, pos, vel, ref, kp_dt, kd_dt, amax_dt, namax_dt, bias_on, bias_dt,
+                       nstd_dt, vmax, nvmax, noise, noise_at + (k - k0), charge, drain_dt, ground_z)
+        if k1 == k:  # the pre-drawn noise rows are used up: Python draws more
+            break
+        k = k1
+        below = False
+        for i in range(pos.shape[0]):
+            below = below or pos[i, 2] < ground_z
+        if below:
+            break
+    return k
+
+
 _TSIG = ("void(int64[::1], boolean[::1], float64[::1], boolean[::1], boolean[::1], boolean[::1], "
          "boolean[::1], float64[::1], boolean[::1], float64, boolean, float64[::1], float64[::1], float64, float64, "
          "float64, float64[::1], int64[::1])")

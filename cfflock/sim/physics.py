@@ -17,7 +17,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from cfflock.sim.kernels import integrate
+from cfflock.sim.kernels import integrate, integrate_hl
 from cfflock.sim.llc import LLC_MODELS, LLCModel
 from cfflock.sim.noise import LpsNoise
 
@@ -163,6 +163,22 @@ class FleetPhysics:
             self._ref, self._kp_dt, self._kd_dt, self._amax_dt, self._namax_dt, self._bias_on, self._bias_dt,
             self._nstd_dt, self._vmax, self._nvmax, self._nbuf, self._nrow, self.charge, self._drain_dt,
             self.ground_z)
+        if self._noise_on:
+            self._nrow += self._k - k0
+
+    def _substeps_hl(self, k_stop: int, next_event: float, hl_idx: np.ndarray, t0: np.ndarray, T: np.ndarray,
+                     p0: np.ndarray, dp: np.ndarray, carry: np.ndarray, coef: np.ndarray) -> None:
+        """`_substeps` while HL plans move drones `hl_idx`' references (`kernels.integrate_hl`): one call for
+        many substeps instead of one call and one reference update per substep."""
+        if self._noise_on and self._nrow >= len(self._nbuf):
+            self.rng.standard_normal(out=self._nbuf)
+            self._nrow = 0
+        k0 = self._k
+        self._k = integrate_hl(
+            k0, k_stop, self.dt, next_event, self.pos, self.vel,
+            self._ref, self._kp_dt, self._kd_dt, self._amax_dt, self._namax_dt, self._bias_on, self._bias_dt,
+            self._nstd_dt, self._vmax, self._nvmax, self._nbuf, self._nrow, self.charge, self._drain_dt,
+            self.ground_z, hl_idx, t0, T, p0, dp, carry, coef)
         if self._noise_on:
             self._nrow += self._k - k0
 

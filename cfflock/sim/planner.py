@@ -102,7 +102,7 @@ class HLPlanner(FleetPhysics):
         """Plan a trajectory from the planner's position; fly it unless the streaming priority holds. `carry`
         (a go_to): from the planner's current velocity and acceleration too, as the firmware's plan_go_to,
         so go_tos sent every control tick make one smooth reference instead of a stop every tick."""
-        v0, a0 = self._reference_rates(i) if carry else (None, None)
+        v0, a0 = (r[0] for r in self._rates_at(np.array([i]), np.array([self.t]))) if carry else (None, None)
         p0 = self._planner_pos(i)
         T = max(float(duration), 1e-3)
         self._hl_p0[i] = p0
@@ -111,7 +111,7 @@ class HLPlanner(FleetPhysics):
         self._hl_T[i] = T
         self._hl_carry[i] = v0 is not None and bool(np.any(v0) or np.any(a0))
         if self._hl_carry[i]:
-            self._hl_c[i] = _quintic_coefficients(self._hl_dp[i], v0 * T, 0.5 * a0 * T * T)
+            self._hl_c[i] = _quintic_coefficients(self._hl_dp[i][None], (v0 * T)[None], (0.5 * a0 * T * T)[None])[0]
         self._hl_running[i] = True
         self._hl_land[i] = land
         if self._crtp[i]:  # commander.c: the HL set-points have a lower priority than the streamed one
@@ -119,6 +119,40 @@ class HLPlanner(FleetPhysics):
             self._any_hidden = True
         else:
             self._fly_plan(i)
+        self._next_event = -math.inf
+
+    def hl_gotos_at(self, idx, xyzd, t) -> None:
+        """`hl_goto(idx[k], xyzd[k, :3], xyzd[k, 3])` for distinct drones, each received at `t[k]` within the
+        current substep (the mock's batched commands, cfflock.sim.batches): the drones an HL plan flies (the
+        flock's go_to every tick) are planned in one vectorised pass with `_plan`'s arithmetic, any other one
+        alone."""
+        idx = np.asarray(idx, dtype=np.intp).reshape(-1)
+        xyzd = np.asarray(xyzd, dtype=float).reshape(-1, 4)
+        t = np.asarray(t, dtype=float).reshape(-1)
+        fast = (self.mode[idx] == _HL) & ~self._crtp[idx] & ~self._hl_hidden[idx]
+        fast &= np.array([self._can_fly(int(i)) for i in idx[fast]], bool) if fast.any() else fast
+        now = self.t
+        for k in np.flatnonzero(~fast).tolist():  # one at a time, at its own time (within this substep)
+            self.t = float(t[k])
+            self.hl_goto(int(idx[k]), xyzd[k, :3], float(xyzd[k, 3]))
+        self.t = now
+        if not fast.any():
+            return
+        j, tj = idx[fast], t[fast]
+        T = np.maximum(xyzd[fast, 3], 1e-3)
+        v0, a0 = self._rates_at(j, tj)
+        p0 = self._ref[j].copy()  # an HL-flown drone's planner position: its reference
+        dp = xyzd[fast, :3] - p0
+        self._hl_p0[j], self._hl_dp[j], self._hl_t0[j], self._hl_T[j] = p0, dp, tj, T
+        carry = v0.any(axis=1) | a0.any(axis=1)
+        self._hl_carry[j] = carry
+        if carry.any():
+            c, Tc = j[carry], T[carry][:, None]
+            self._hl_c[c] = _quintic_coefficients(dp[carry], v0[carry] * Tc, 0.5 * a0[carry] * Tc * Tc)
+        self._hl_running[j] = True
+        self._hl_land[j] = False
+        self._relax_t[j] = math.inf
+        self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
         self._next_event = -math.inf
 
     def _fly_plan(self, i: int) -> None:
@@ -146,20 +180,21 @@ class HLPlanner(FleetPhysics):
         s = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
         self._ref[idx] = self._hl_p0[idx] + self._hl_dp[idx] * s[:, None]
 
-    def _reference_rates(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """The HL reference's velocity and acceleration now (zero unless a plan flies the drone and runs)."""
-        if self.mode[i] != _HL or not self._hl_running[i]:
-            return np.zeros(3), np.zeros(3)
-        T = float(self._hl_T[i])
-        s = min(1.0, max(0.0, (self.t - self._hl_t0[i]) / T))
-        if self._hl_carry[i]:
-            c = self._hl_c[i]
-            d1 = c[0] + s * (2.0 * c[1] + s * (3.0 * c[2] + s * (4.0 * c[3] + s * 5.0 * c[4])))
-            d2 = 2.0 * c[1] + s * (6.0 * c[2] + s * (12.0 * c[3] + s * 20.0 * c[4]))
-        else:
-            d1 = self._hl_dp[i] * (30.0 * s * s * (1.0 - s) ** 2)
-            d2 = self._hl_dp[i] * (60.0 * s * (1.0 - s) * (1.0 - 2.0 * s))
-        return d1 / T, d2 / (T * T)
+    def _rates_at(self, idx: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The HL reference's velocity and acceleration (m, 3) of drones `idx` at times `t` (zero unless a plan
+        flies the drone and runs)."""
+        T = self._hl_T[idx][:, None]
+        s = np.minimum(1.0, np.maximum(0.0, (t - self._hl_t0[idx]) / self._hl_T[idx]))[:, None]
+        c = self._hl_c[idx]
+        dp = self._hl_dp[idx]
+        d1 = np.where(self._hl_carry[idx][:, None],
+                      c[:, 0] + s * (2.0 * c[:, 1] + s * (3.0 * c[:, 2] + s * (4.0 * c[:, 3] + s * 5.0 * c[:, 4]))),
+                      dp * (30.0 * s * s * ((1.0 - s) * (1.0 - s))))
+        d2 = np.where(self._hl_carry[idx][:, None],
+                      2.0 * c[:, 1] + s * (6.0 * c[:, 2] + s * (12.0 * c[:, 3] + s * 20.0 * c[:, 4])),
+                      dp * (60.0 * s * (1.0 - s) * (1.0 - 2.0 * s)))
+        on = ((self.mode[idx] == _HL) & self._hl_running[idx])[:, None]
+        return np.where(on, d1 / T, 0.0), np.where(on, d2 / (T * T), 0.0)
 
     # ------------------------------------------------------------------ commands (reply codes as the firmware's)
     def hl_takeoff(self, i: int, height: float, duration: float) -> int:
@@ -203,7 +238,8 @@ class HLPlanner(FleetPhysics):
 
 
 def _quintic_coefficients(dp: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
-    """(5, 3) coefficients c1..c5 of the quintic offset Σ c_k s^k, s in [0, 1], that starts with the
-    normalised velocity c1 and half-acceleration c2 and ends at dp at rest (zero velocity and acceleration)."""
-    return np.array([c1, c2, 10.0 * dp - 6.0 * c1 - 3.0 * c2, -15.0 * dp + 8.0 * c1 + 3.0 * c2,
-                     6.0 * dp - 3.0 * c1 - c2])
+    """(m, 5, 3) coefficients c1..c5 of each quintic offset Σ c_k s^k, s in [0, 1], that starts with the
+    normalised velocity c1 and half-acceleration c2 (m, 3) and ends at dp at rest (zero velocity and
+    acceleration)."""
+    return np.stack([c1, c2, 10.0 * dp - 6.0 * c1 - 3.0 * c2, -15.0 * dp + 8.0 * c1 + 3.0 * c2,
+                     6.0 * dp - 3.0 * c1 - c2], axis=1)

@@ -17,7 +17,7 @@ import numpy as np
 
 from cfflock.clock import Clock
 from cfflock.radio.base import Estimate, EstimateBatch, LinkInfo, LinkState
-from cfflock.sim.batches import KEEPALIVE, OTHER, POSITION, Commands, Packets
+from cfflock.sim.batches import GOTO, KEEPALIVE, OTHER, POSITION, Commands, Packets
 from cfflock.sim.fleet import SimFleet
 from cfflock.sim.llc import LLC_MODELS, LLCModel
 from cfflock.sim.noise import LpsNoise
@@ -360,6 +360,29 @@ class MockRadio:
         self.sent["hl"] += 1
         p = np.array(xyz, float)
         self._schedule(i, lambda: self.fleet.hl_goto(i, p, duration_s))
+
+    def go_tos(self, idx: np.ndarray, xyz: np.ndarray, duration_s: float) -> None:
+        """`go_to(i, xyz[k], duration_s)` for every i = idx[k], in that order: the flock's moves of a tick. Distinct
+        drones without faults join one batch entry with the draws one call at a time would make (a jitter
+        draw per drone whose link is up, no loss draw: HL commands are not lossy here)."""
+        idx = np.asarray(idx, dtype=np.intp)
+        xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
+        if self.faults is not None or not len(idx) or len(np.unique(idx)) < len(idx):
+            for k, i in enumerate(idx.tolist()):
+                self.go_to(i, xyz[k], duration_s)
+            return
+        self.sent["hl"] += len(idx)
+        up = self._up_mask()[idx]
+        ids, p = idx[up], xyz[up]
+        m = len(ids)
+        if not m:
+            return
+        u = self._jitter * self._doubles(m) if self._jitter else np.zeros(m)
+        now = self.clock.now()
+        t = np.maximum(((now + self._sp_lat) + u) + 0.0, self._last_cmd_t[ids])  # in send order per link
+        self._last_cmd_t[ids] = t
+        seq = self._next_seq(m)
+        self._entry(now, float(t.min())).add_many(t, seq, GOTO, ids, np.column_stack([p, np.full(m, duration_s)]))
 
     def notify_setpoint_stop(self, i: int) -> None:
         self._schedule(i, lambda: self.fleet.notify_setpoint_stop(i))
