@@ -43,6 +43,10 @@ class OneByOne(MockRadio):
             else:
                 self.keepalive(int(i))
 
+    def go_tos(self, idx: np.ndarray, xyz: np.ndarray, duration_s: float) -> None:
+        for k, i in enumerate(np.asarray(idx).tolist()):
+            self.go_to(i, xyz[k], duration_s)
+
     def _push_packets(self, b: EstimateBatch, seq: np.ndarray) -> None:
         for k in range(len(b)):
             one = EstimateBatch(b.drone[k:k + 1], b.t_recv[k:k + 1], b.t_drone[k:k + 1], b.pos[k:k + 1],
@@ -54,7 +58,7 @@ class OneByOne(MockRadio):
 def _fly(m, one_by_one, faults, monkeypatch):
     with monkeypatch.context() as mp:
         if one_by_one:
-            for name in ("_entry", "_schedule", "_send_drawn", "_push_packets"):
+            for name in ("_entry", "_schedule", "_send_drawn", "go_tos", "_push_packets"):
                 mp.setattr(MockRadio, name, getattr(OneByOne, name))
         r = run_mission(m, RunOptions(log_dir=None, faults=[parse_fault_option(f) for f in faults or []],
                                       observers=[last := _LastTruth()]))
@@ -78,6 +82,7 @@ class _LastTruth:
     ("swarm.yaml", 30, {}, None),  # jitter 10 ms, no loss
     ("swarm.yaml", 30, {"sim.loss": 0.05, "sim.latency.jitter_s": 0.03}, None),
     ("hover9.yaml", None, {}, ["link_drop@20:cf03:duration=0.5", "latency_spike@30:cf05"]),
+    ("hover9.yaml", None, {"sim.loss": 0.05}, None),  # the flock's go_to moves, batched and planned together
     ("paper_obs3.yaml", 9, {"sim.latency.jitter_s": 0.004, "sim.latency.setpoint_s": 0.0}, None),
 ])
 def test_batched_entries_fly_the_one_by_one_flights(name, drones, overrides, faults, monkeypatch):
