@@ -1,5 +1,6 @@
 """Every fault kind, in hover, in transit, passing obstacles, during the take-off and during the landing, and
-pairs of faults at once, over several seeds, judged on ground truth.
+pairs of faults at once, judged on ground truth: each case on one seed here (the seeds only redraw the noise of
+the same case); `python scripts/fault_matrix.py` flies the whole matrix on 3 seeds and writes docs/safety.md.
 
 The scenarios and the promises live in cfflock.lab.matrix (shared with scripts/fault_matrix.py, which
 writes the table in docs/safety.md): no pair of flying drones closer than 2 r_drone, no drone beyond the
@@ -26,32 +27,31 @@ def _case(kind: str, phase: str, seed: int):
     return r
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+#: one seed per case, a different one per phase (the full matrix: scripts/fault_matrix.py, seeds 0-2)
+SEED = {"hover": 0, "transit": 1, "obstacles": 2, "takeoff": 1, "landing": 0}
+
+
 @pytest.mark.parametrize("phase", ["hover", "transit"])
 @pytest.mark.parametrize("kind", KINDS)
-def test_fault_hover9(kind, phase, seed):
-    _case(kind, phase, seed)
+def test_fault_hover9(kind, phase):
+    _case(kind, phase, SEED[phase])
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("kind", KINDS)
-def test_fault_passing_obstacles(kind, seed):
-    _case(kind, "obstacles", seed)
+def test_fault_passing_obstacles(kind):
+    _case(kind, "obstacles", SEED["obstacles"])
 
 
-@pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("phase", ["takeoff", "landing"])
 @pytest.mark.parametrize("kind", KINDS)
-def test_fault_during_takeoff_and_landing(kind, phase, seed):
-    _case(kind, phase, seed)
+def test_fault_during_takeoff_and_landing(kind, phase):
+    _case(kind, phase, SEED[phase])
 
 
-@pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("phase", M.COMBO_PHASES)
 @pytest.mark.parametrize("kind", M.COMBOS)
-def test_two_faults_at_once(kind, phase, seed):
-    r = _case(kind, phase, seed)
+def test_two_faults_at_once(kind, phase):
+    r = _case(kind, phase, (SEED[phase] + 1) % 3)
     assert len(r.faulty) >= 2  # both faults hit a drone (or the whole flock)
 
 

@@ -19,10 +19,12 @@ landing); crash on hard ground contact.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cfflock.sim.llc import LLCModel
+from cfflock.sim.llc import LLC_MODELS, LLCModel
+from cfflock.sim.noise import LpsNoise
 from cfflock.sim.physics import (  # noqa: F401 - DroneMode: imported from here by every user of the fleet
     _FALLING,
     _HL,
@@ -47,6 +49,9 @@ from cfflock.sim.supervisor import (  # noqa: F401 - re-exported
     _lock_time,
     _sup_tick_at,
 )
+
+if TYPE_CHECKING:
+    from cfflock.mission import Mission
 
 WDT_LEVEL_OUT_S = 0.5  # COMMANDER_WDT_TIMEOUT_STABILIZE
 WDT_SHUTDOWN_S = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
@@ -305,3 +310,25 @@ class SimFleet(Supervisor, HLPlanner):
         self._motors_off(i)
 
 
+def build_fleet(mission: Mission, rng: np.random.Generator, llc: LLCModel | None = None) -> SimFleet:
+    """The simulated drones of a mission, on the ground at their spawn points.
+
+    `llc` replaces the mission's `sim.llc` table entry (the bench's "what if the LLC overshot more"); the
+    mission's `sim.accel_noise` still applies on top. The sensor gets its own generator (spawned from
+    `rng`), so the noise mode never changes the LLC's process-noise draws and paper-vs-lps comparisons stay
+    paired per seed."""
+    sim = mission.spec.sim
+    llc = LLC_MODELS[sim.llc] if llc is None else llc
+    if sim.accel_noise is not None:
+        from dataclasses import replace
+
+        llc = replace(llc, accel_noise=sim.accel_noise)
+    starts = np.array([d.spawn for d in mission.drones], float)
+    fleet = SimFleet(starts, llc, rng, dt=sim.dt)
+    noise = sim.noise
+    if noise.mode == "lps" and noise.sigma > 0:
+        fleet.sensor = LpsNoise(
+            mission.n, sigma=noise.sigma, sigma_z=noise.sigma * 1.2, tau=noise.tau,
+            outlier_rate=noise.outlier_rate, bias=noise.bias, rng=rng.spawn(1)[0],
+        )
+    return fleet

@@ -18,37 +18,12 @@ import numpy as np
 from cfflock.clock import Clock
 from cfflock.radio.base import Estimate, EstimateBatch, LinkInfo, LinkState
 from cfflock.sim.batches import GOTO, KEEPALIVE, OTHER, POSITION, Commands, Packets
-from cfflock.sim.fleet import SimFleet
-from cfflock.sim.llc import LLC_MODELS, LLCModel
-from cfflock.sim.noise import LpsNoise
+from cfflock.sim.fleet import build_fleet
+from cfflock.sim.llc import LLCModel
 
 if TYPE_CHECKING:
     from cfflock.mission import Mission
     from cfflock.sim.faults import FaultInjector
-
-
-def build_fleet(mission: Mission, rng: np.random.Generator, llc: LLCModel | None = None) -> SimFleet:
-    """The simulated drones of a mission, on the ground at their spawn points.
-
-    `llc` replaces the mission's `sim.llc` table entry (the bench's "what if the LLC overshot more"); the
-    mission's `sim.accel_noise` still applies on top. The sensor gets its own generator (spawned from
-    `rng`), so the noise mode never changes the LLC's process-noise draws and paper-vs-lps comparisons stay
-    paired per seed."""
-    sim = mission.spec.sim
-    llc = LLC_MODELS[sim.llc] if llc is None else llc
-    if sim.accel_noise is not None:
-        from dataclasses import replace
-
-        llc = replace(llc, accel_noise=sim.accel_noise)
-    starts = np.array([d.spawn for d in mission.drones], float)
-    fleet = SimFleet(starts, llc, rng, dt=sim.dt)
-    noise = sim.noise
-    if noise.mode == "lps" and noise.sigma > 0:
-        fleet.sensor = LpsNoise(
-            mission.n, sigma=noise.sigma, sigma_z=noise.sigma * 1.2, tau=noise.tau,
-            outlier_rate=noise.outlier_rate, bias=noise.bias, rng=rng.spawn(1)[0],
-        )
-    return fleet
 
 
 class MockRadio:

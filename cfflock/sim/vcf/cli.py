@@ -38,7 +38,7 @@ def cmd_vcf(args: argparse.Namespace) -> int:
     mission = None
     if args.mission:
         from cfflock.mission import load_mission
-        from cfflock.sim.radio import build_fleet
+        from cfflock.sim.fleet import build_fleet
 
         mission = load_mission(args.mission, llc=args.llc, seed=args.seed)
         count = args.count if args.count is not None else mission.n
