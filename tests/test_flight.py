@@ -23,6 +23,15 @@ from cfflock.sim.radio import MockRadio
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
+#: a paper mission's first target in short (take-off, the start, 12 s of flocking, land): for the tests that
+#: compare runs with each other, not the mission's route
+PAPER_SHORT = ["--set", "timeline=" + json.dumps([
+    {"t": 0.0, "action": "takeoff", "height": 2.0, "duration": 4.0},
+    {"t": 5.0, "action": "goto_start", "duration": 2.5},
+    {"t": 8.0, "action": "enable_controller"},
+    {"t": 9.0, "action": "set_target", "target": [0.0, 5.0, 2.0]},
+    {"t": 12.0, "action": "metrics_start"}, {"t": 20.0, "action": "metrics_stop"},
+    {"t": 20.0, "action": "land", "duration": 4.0}])]
 
 
 class TruthSpy(Observer):
@@ -91,7 +100,7 @@ def test_paper_flock_reaches_the_last_target():
 
 
 def test_sim_is_deterministic(capsys):
-    base = ["sim", str(MISSIONS / "paper_obs3.yaml"), "--drones", "4", "--json", "--no-log"]
+    base = ["sim", str(MISSIONS / "paper_obs3.yaml"), "--drones", "4", "--json", "--no-log", *PAPER_SHORT]
     args = base + ["--seed", "3"]
     outs = []
     for _ in range(2):
@@ -107,7 +116,7 @@ def test_sim_is_deterministic(capsys):
 
 
 def test_pfc_and_llc_b_flags_change_the_run(capsys):
-    base = ["sim", str(MISSIONS / "paper_obs0.yaml"), "--drones", "4", "--json", "--no-log"]
+    base = ["sim", str(MISSIONS / "paper_obs0.yaml"), "--drones", "4", "--json", "--no-log", *PAPER_SHORT]
     results = {}
     for extra in ([], ["--controller", "pfc"], ["--llc", "B"]):
         assert main(base + extra) == 0
