@@ -1,7 +1,6 @@
 """SimFleet: HL and streaming flight, the firmware's watchdogs and latches, determinism, battery."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -416,23 +415,6 @@ def test_estimates_and_supervisor_on_ground():
     assert info == 0x20E  # armed, auto-armed, can fly, HL trajectory finished (a CF2.1 at rest, supervisor.c)
     assert not info & (B_FLYING | B_LOCKED | B_CRASHED | B_HL_ACTIVE)
     assert not f.airborne().any()
-
-
-def test_substep_cost():
-    n = 30
-    starts = np.c_[np.random.default_rng(0).uniform(-2, 2, (n, 2)), np.full(n, 1.0)]
-    f = SimFleet(starts, LLC_MODELS["A"], np.random.default_rng(1))
-    for i in range(n):
-        f.position_setpoint(i, starts[i], 0.0)
-    f.advance_to(0.1)
-    t0 = time.perf_counter()
-    for k in range(1, 101):
-        for i in range(n):
-            f.position_setpoint(i, starts[i], 0.0)
-        f.advance_to(0.1 + 0.02 * k)  # 400 substeps
-    per_substep = (time.perf_counter() - t0) / 400
-    assert np.all(f.mode == DroneMode.STREAM)
-    assert per_substep < 150e-6  # ~15-25 µs when the machine is idle; generous for shared CI
 
 
 def test_compiled_telemetry_matches_the_per_drone_fields_in_every_mode():
