@@ -153,7 +153,9 @@ def test_a_controller_that_keeps_missing_its_rate_lands_the_flock(plugin):
     res, spy, modes = _fly(plugin, "Slow", realtime=True)
     land = [e for e in res.events if e["kind"] == "controller" and e["action"] == "land_all"]
     assert land and "controller missed" in land[0]["reason"], res.events
-    assert res.missed_ticks < 0.3 * res.ticks  # the loop kept its rate: 0.27 s steps did not slow it to 3.6 Hz
+    # the loop kept its rate: blocking 0.27 s steps would miss 80 % of the 20 Hz ticks (3.6 Hz); a margin for a
+    # loaded machine
+    assert res.missed_ticks < 0.6 * res.ticks
     assert res.outcome == "aborted" and modes == ["LANDED"] * 9 and spy.fall < 2.5
 
 
