@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import cli_env, run_cli
+from conftest import cli_env, grid, run_cli
 
 from cfflock.cli import main
 from cfflock.clock import SimClock
@@ -73,9 +73,13 @@ def test_hover9_flies_and_lands_without_violation():
     assert res.missed_ticks == 0
 
 
+#: every size and every obstacle layout flies in CI, each size once (the pairing walks the layouts); the 12
+#: pairs: CFFLOCK_FULL_GRIDS=1, and the paper's grid on 10 seeds: `cfflock bench` (docs/results.md)
+PAPER_SIZES = grid([(d, o) for d in (4, 9, 15, 30) for o in (0, 3, 11)], [(4, 11), (9, 3), (15, 0), (30, 11)])
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("obstacles", [0, 3, 11])
-@pytest.mark.parametrize("drones", [4, 9, 15, 30])
+@pytest.mark.parametrize("drones, obstacles", PAPER_SIZES)
 def test_paper_scenarios_run_at_every_size(obstacles, drones):
     m = load_mission(MISSIONS / f"paper_obs{obstacles}.yaml", drones=drones)
     res = run_mission(m, RunOptions(mode="sim", log_dir=None))

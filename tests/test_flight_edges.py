@@ -19,6 +19,7 @@ from cfflock.cli import main
 from cfflock.clock import SimClock
 from cfflock.flight.observers import Observer
 from cfflock.flight.session import RunOptions, wire
+from cfflock.lab.matrix import OBS3_TIMELINE, hover9_timeline
 from cfflock.mission import load_mission
 from cfflock.radio.base import HL_CMD_TAKEOFF2, HL_EBUSY
 from cfflock.sim.faults import parse_fault_option
@@ -30,6 +31,11 @@ MISSIONS = ROOT / "missions"
 HOVER9 = MISSIONS / "hover9.yaml"
 #: hover9 as it flew before issue 20: streamed set-points and the 1 s dead-man switch (cfflock.lab.edges)
 STREAMED = {"radio.setpoints": "stream", "safety.watchdog": True}
+
+
+def short9(land_at: float, move_at: float | None = None, **overrides) -> dict:
+    """hover9 cut to the phase a test is about (cfflock.lab.matrix.hover9_timeline), with `overrides`."""
+    return {"timeline": hover9_timeline(land_at, move_at), **overrides}
 
 
 class Truth(Observer):
@@ -106,11 +112,11 @@ def test_sigterm_and_sighup_land_the_flock_like_the_first_ctrl_c(tmp_path, sig):
 # ------------------------------------------------------------------------------------------ lost drones
 @pytest.mark.parametrize("config, fate_in_truth", [("streamed", "LOCKED"), ("lab", "HL")])
 def test_a_drone_lost_in_flight_never_holds_the_landing_queue(config, fate_in_truth):
-    m = load_mission(HOVER9, overrides=STREAMED if config == "streamed" else {})
+    m = load_mission(HOVER9, overrides=short9(26.0, 20.0, **(STREAMED if config == "streamed" else {})))
     res, spy, radio = _fly(m, "silent_link@20:cf03")
     # streamed: cf03 fell at ~21.3 s (its dead-man switch); go_to (the lab's default): it holds where it was.
-    # Before, cf04 waited above its last position until 107 s
-    assert res.mission_time < 75.0, res.reason
+    # Before, cf04 waited above its last position until the landing timeout (45 s after the land)
+    assert res.mission_time < 26.0 + 13.0, res.reason
     assert res.final_states == ["landed", "landed", "lost"] + ["landed"] * 6
     # silent both ways: the ground station cannot know what became of it, so its fate is unknown, not landed
     assert res.outcome == "lost" and res.reason.startswith("fate unknown: cf03 (lost at 20.3 s, last known z ")
@@ -122,8 +128,8 @@ def test_a_drone_lost_in_flight_never_holds_the_landing_queue(config, fate_in_tr
 
 @pytest.mark.slow
 def test_a_drone_lost_while_the_flock_lands_never_holds_the_queue():
-    m = load_mission(MISSIONS / "paper_obs3.yaml", drones=15)
-    res, spy, radio = _fly(m, "silent_link@65:cf07")
+    m = load_mission(MISSIONS / "paper_obs3.yaml", drones=15, overrides={"timeline": OBS3_TIMELINE})
+    res, spy, radio = _fly(m, "silent_link@16:cf07")  # silent for good: still lost when the flock lands at 19 s
     ids = [d.id for d in m.drones]
     assert res.final_states == ["lost" if i == "cf07" else "landed" for i in ids], res.reason
     assert [mo for i, mo in zip(ids, _modes(radio), strict=True) if i != "cf07"] == ["LANDED"] * 14
@@ -131,28 +137,28 @@ def test_a_drone_lost_while_the_flock_lands_never_holds_the_queue():
 
 
 def test_a_drone_whose_link_dies_while_it_lands_is_lost_and_reported():
-    m = load_mission(HOVER9, overrides=STREAMED)
-    res, _, radio = _fly(m, "link_drop@63:cf03:duration=2")  # landing started at 62 s; it falls from 0.6 m
+    m = load_mission(HOVER9, overrides=short9(22.0, **STREAMED))
+    res, _, radio = _fly(m, "link_drop@23:cf03:duration=2")  # landing started at 22 s; it falls from 0.6 m
     assert res.final_states[2] == "estop" and _modes(radio)[2] == "LOCKED"
     mine = [e for e in res.events if e["drone"] == "cf03"]
     assert [e["kind"] for e in mine] == ["link", "watchdog"], mine
     assert "fell" in mine[1]["reason"] and res.outcome == "crashed"
     _every_unlanded_drone_has_an_event(res, m)
     # without the dead-man (the lab's default) its HL land goes on on board, and it is heard again on the ground
-    res, _, radio = _fly(load_mission(HOVER9), "link_drop@63:cf03:duration=2")
+    res, _, radio = _fly(load_mission(HOVER9, overrides=short9(22.0)), "link_drop@23:cf03:duration=2")
     assert res.final_states[2] == "landed" and _modes(radio)[2] == "LANDED" and res.outcome == "completed"
     assert [e["kind"] for e in res.events if e["drone"] == "cf03"][:1] == ["link"]
 
 
 def test_every_drone_a_loop_stall_stops_has_an_event():
-    m = load_mission(HOVER9, overrides=STREAMED)
+    m = load_mission(HOVER9, overrides=short9(14.0, **STREAMED))
     res, _, _ = _fly(m, "loop_stall@8")  # 1 s without keep-alives: the firmware stops several drones
     stopped = [i for i, s in enumerate(res.final_states) if s == "estop"]
     assert len(stopped) >= 2
     _every_unlanded_drone_has_an_event(res, m)
     assert all(any(e["drone"] == m.drones[i].id and e["kind"] == "watchdog" for e in res.events) for i in stopped)
     # the lab's default flies through the same pause: nobody is stopped, the overrun rule lands the flock
-    res, _, radio = _fly(load_mission(HOVER9), "loop_stall@8")
+    res, _, radio = _fly(load_mission(HOVER9, overrides=short9(14.0)), "loop_stall@8")
     assert res.final_states == ["landed"] * 9 and _modes(radio) == ["LANDED"] * 9 and res.outcome == "aborted"
 
 
@@ -179,17 +185,17 @@ def test_dense_landings_keep_dist_thr(seed):
 # ------------------------------------------------------------------------------------------ estimates
 @pytest.mark.parametrize("seed", [4, 9])
 def test_lps_noise_at_takeoff_is_no_fence_breach(seed):
-    res, _, _ = _fly(load_mission(HOVER9, seed=seed))
+    res, _, _ = _fly(load_mission(HOVER9, seed=seed, overrides=short9(8.0)))  # the take-off, then land
     assert res.outcome == "completed" and res.reason == "", res.reason  # no drone safety-landed
     assert not [e for e in res.events if e["action"] in ("land", "land_all")]
 
 
 def test_a_frozen_estimate_cannot_block_a_landing():
-    m = load_mission(HOVER9, seed=9)
-    res, _, radio = _fly(m, "estimate_freeze@30:cf07")
+    m = load_mission(HOVER9, seed=9, overrides=short9(22.0, 12.0))
+    res, _, radio = _fly(m, "estimate_freeze@16:cf07")  # frozen for good: through the landing at 22 s
     assert res.outcome == "completed" and res.final_states == ["landed"] * 9, res.reason
     assert _modes(radio) == ["LANDED"] * 9
-    assert res.mission_time < 75.0  # not the landing timeout (107 s)
+    assert res.mission_time < 22.0 + 13.0  # not the landing timeout (45 s after the land)
     told = [e for e in res.events if e["drone"] == "cf07" and e["action"] == "landed"]
     assert len(told) == 1 and told[0]["reason"].startswith("landed (estimate frozen)")
 
@@ -199,8 +205,8 @@ def test_the_flight_ends_once_everyone_is_down_after_a_flock_wide_landing(tmp_pa
     m = load_mission(MISSIONS / "paper_obs3.yaml", drones=15)
     args = ["sim", str(MISSIONS / "paper_obs3.yaml"), "--drones", "15", "--fault",
             "controller_exception@12:duration=0.5", "--log-dir", str(tmp_path)]
-    rcs = [main(args) for _ in range(3)]
-    assert rcs == [1, 1, 1]  # the same exit code every time: aborted, with a complete log
+    rcs = [main(args) for _ in range(2)]
+    assert rcs == [1, 1]  # the same exit code every time: aborted, with a complete log
     from cfflock.log.reader import load
 
     for path in sorted(tmp_path.glob("*.mcap")):
@@ -227,7 +233,8 @@ def test_an_early_battery_landing_of_everyone_is_not_completed():
 
 
 def test_a_seeded_run_gives_the_same_exit_code_every_time(tmp_path, capsys):
-    args = ["sim", str(HOVER9), "--fault", "silent_link@20:cf03", "--json", "--log-dir", str(tmp_path)]
+    args = ["sim", str(HOVER9), "--fault", "silent_link@20:cf03", "--json", "--log-dir", str(tmp_path),
+            "--set", "timeline=" + json.dumps(hover9_timeline(26.0, 20.0))]
     outs = []
     for _ in range(2):
         rc = main(args)
@@ -247,7 +254,7 @@ class AllTicks(Observer):
 
 
 def test_whole_flight_truth_is_in_sim_json_and_the_log_summary(tmp_path, capsys):
-    m = load_mission(MISSIONS / "paper_obs3.yaml", drones=4)
+    m = load_mission(MISSIONS / "paper_obs3.yaml", drones=4, overrides={"timeline": OBS3_TIMELINE})  # past (0, 3)
     tape = AllTicks()
     res, spy, _ = _fly(m, observers=[tape])
     f = res.to_json()
@@ -264,7 +271,8 @@ def test_whole_flight_truth_is_in_sim_json_and_the_log_summary(tmp_path, capsys)
         max(0.0, float(np.where(air[..., None], m.obstacles[:, 2] + m.params.r_drone - c, -np.inf).max())), abs=1e-4)
     # take-off and landing count: the whole flight's closest pair is no larger than the window's
     assert f["flight_min_pair_m"] <= f["min_dist_min"] + 1e-9
-    assert main(["sim", str(MISSIONS / "paper_obs3.yaml"), "--drones", "4", "--json", "--log-dir", str(tmp_path)]) == 0
+    assert main(["sim", str(MISSIONS / "paper_obs3.yaml"), "--drones", "4", "--json", "--log-dir", str(tmp_path),
+                 "--set", "timeline=" + json.dumps(OBS3_TIMELINE)]) == 0
     j = json.loads(capsys.readouterr().out)
     assert {k: j[k] for k in f if k.startswith("flight_")} == {k: v for k, v in f.items() if k.startswith("flight_")}
     from cfflock.log.reader import load
@@ -312,7 +320,7 @@ def test_a_drone_joins_the_flock_only_once_its_takeoff_is_confirmed():
 
 @pytest.mark.parametrize("height, state, action", [(None, "ground", "stay_on_ground"), (0.5, "landed", "land")])
 def test_a_drone_that_does_not_take_off_stays_out_and_is_reported(height, state, action):
-    m = load_mission(HOVER9)
+    m = load_mission(HOVER9, overrides=short9(10.0))
     clock = SimClock()
     inner = MockRadio(m, clock)
     res, spy, _ = _fly(m, radio=Takeoffs(inner, 4, height), clock=clock)
@@ -335,7 +343,7 @@ class RefusedTakeoff(Takeoffs):
 
 
 def test_a_refused_takeoff_is_reported_with_the_firmwares_answer():
-    m = load_mission(HOVER9)
+    m = load_mission(HOVER9, overrides=short9(10.0))
     clock = SimClock()
     res, _, _ = _fly(m, radio=RefusedTakeoff(MockRadio(m, clock), 4, None), clock=clock)
     (told,) = [e for e in res.events if e["drone"] == "cf05"]
@@ -362,7 +370,7 @@ class LostNotifyRadio:
 
 
 def test_a_land_held_by_a_lost_notify_is_handed_over_again() -> None:
-    m = load_mission(HOVER9, overrides=STREAMED)  # only a streamed drone needs a notify before its land
+    m = load_mission(HOVER9, overrides=short9(12.0, **STREAMED))  # only a streamed drone needs a notify
     clock = SimClock()
     radio = LostNotifyRadio(MockRadio(m, clock), k=4, lose=3)  # every copy of the first handover
     res, spy, _ = _fly(m, radio=radio, clock=clock)

@@ -87,11 +87,13 @@ class _LastTruth:
 ])
 def test_batched_entries_fly_the_one_by_one_flights(name, drones, overrides, faults, monkeypatch):
     m = load_mission(ROOT / "missions" / name, drones=drones, overrides=overrides or None)
-    if name != "hover9.yaml":  # a short route: take-off, flock, land
-        tl = [e.model_dump() for e in m.spec.timeline]
-        m = load_mission(ROOT / "missions" / name, drones=drones,
-                         overrides={**overrides, "timeline": [e for e in tl if e["t"] <= 25.0] +
-                                    [{"t": 26.0, "action": "land", "duration": 4.0}]})
+    # a short route: take-off, flock, a target move (hover9: the faults at 20 s and 30 s), land
+    cut = 32.0 if name == "hover9.yaml" else 25.0
+    tl = [e.model_dump() for e in m.spec.timeline]
+    m = load_mission(ROOT / "missions" / name, drones=drones,
+                     overrides={**overrides, "timeline": [e for e in tl if e["t"] <= cut] +
+                                [{"t": cut + 1.0, "action": "metrics_stop"},
+                                 {"t": cut + 1.0, "action": "land", "duration": 4.0}]})
     got, got_pos = _fly(m, False, faults, monkeypatch)
     want, want_pos = _fly(m, True, faults, monkeypatch)
     assert got == want

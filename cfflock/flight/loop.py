@@ -226,7 +226,8 @@ class FlightLoop:
     def run(self) -> RunResult:
         wall0 = time.perf_counter()
         period = 1.0 / self.m.rate_hz
-        gc.collect()  # now, not between preflight and the first tick: the drones' silence is timed from there
+        if self.clock.realtime:  # simulated time has no pauses to avoid: a collection per flight is pure cost
+            gc.collect()  # now, not between preflight and the first tick: the drones' silence is timed from there
         reason, self.preflight_report = run_preflight(self.m, self.radio, self.clock, self.fleet, self.safety,
                                                       self.journal, self.on_preflight)
         if reason is not None:
@@ -236,7 +237,8 @@ class FlightLoop:
             return self._result("aborted", f"preflight: {reason}", Ticks(), wall0, ending.fates(self.fleet))
         # everything built so far (mission, radio, cflib, numba) lives for the whole flight: out of the collector's
         # reach, so a full collection mid-flight scans only what the flight itself allocates (no collection here)
-        gc.freeze()
+        if self.clock.realtime:
+            gc.freeze()
         self.t_start = self.fleet.t_start = self.safety.t_offset = self.clock.now()
         for ob in self.observers:
             ob.on_start(self.t_start)

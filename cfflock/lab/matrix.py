@@ -20,18 +20,16 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cfflock.flight.control import Controller
 from cfflock.flight.observers import Observer, TickRecord
+from cfflock.lab.phases import HOVER9, HOVER9_TIMELINE, OBS3, OBS3_TIMELINE, PHASES, ROOT, Phase, hover9_timeline
 from cfflock.vocab import FAULT_KINDS, GROUND, LANDED
 
-ROOT = Path(__file__).resolve().parents[2]
-HOVER9 = ROOT / "missions" / "hover9.yaml"
-OBS3 = ROOT / "missions" / "paper_obs3.yaml"
+__all__ = ["HOVER9", "HOVER9_TIMELINE", "OBS3", "OBS3_TIMELINE", "PHASES", "ROOT", "Phase", "hover9_timeline"]
 
 #: ground-station scenarios that are not FaultInjector kinds
 EXTRA_KINDS = ("battery_critical", "dead_man", "operator_abort", "operator_abort_twice", "nonfinite_controller")
@@ -44,55 +42,6 @@ FALL_BASE_S = 0.1  # ... over this long (a fall from 1 m passes 2.5 m/s after 0.
 SNAP_Z = 0.05  # the mock snaps a touching-down drone to the ground from this height (sim.planner.LANDED_Z)
 OUTCOME_ORDER = ("completed", "aborted", "lost", "crashed")
 
-# Each phase: mission, the time the fault starts, the drone it hits, and a shortened timeline (land a few
-# seconds after the fault) so a case runs in about a second.
-HOVER9_TIMELINE = [
-    {"t": 0.0, "action": "takeoff", "height": 1.2, "duration": 3.0},
-    {"t": 4.0, "action": "enable_controller"},
-    {"t": 4.0, "action": "set_target", "target": [0.0, 0.0, 1.4]},
-    {"t": 6.0, "action": "metrics_start"},
-    {"t": 12.0, "action": "set_target", "target": [0.0, 1.0, 1.4]},
-    {"t": 22.0, "action": "metrics_stop"},
-    {"t": 22.0, "action": "land", "duration": 3.0},
-]
-OBS3_TIMELINE = [
-    {"t": 0.0, "action": "takeoff", "height": 2.0, "duration": 4.0},
-    {"t": 5.0, "action": "goto_start", "duration": 2.5},
-    {"t": 8.0, "action": "enable_controller"},
-    {"t": 9.0, "action": "set_target", "target": [0.0, 5.0, 2.0]},
-    {"t": 12.0, "action": "metrics_start"},
-    {"t": 24.0, "action": "metrics_stop"},
-    {"t": 24.0, "action": "land", "duration": 4.0},
-]
-
-
-@dataclass(frozen=True)
-class Phase:
-    name: str
-    mission: Path
-    t: float
-    drone: str
-    drones: int | None
-    timeline: list[dict[str, Any]]
-    second: str = "cf04"  # the second drone of a two-fault case (a neighbour of `drone`)
-    events: bool = True  # the per-drone faults' own events are promised (not while the flock lands)
-    controller: bool = True  # the controller runs at `t` (not during the take-off nor the landing)
-
-
-PHASES = {
-    # hover9: flocking on the start target, before the first target move at 12 s
-    "hover": Phase("hover", HOVER9, 8.0, "cf05", None, HOVER9_TIMELINE),
-    # hover9: 1 s into the move to (0, 1, 1.4)
-    "transit": Phase("transit", HOVER9, 13.0, "cf02", None, HOVER9_TIMELINE, second="cf03"),
-    # paper_obs3 with 4 drones heading for (0, 5, 2): the flock passes the obstacle at (0, 3) at 12-15 s
-    "obstacles": Phase("obstacles", OBS3, 12.5, "cf01", 4, OBS3_TIMELINE, second="cf02"),
-    # hover9, 1 s into the 3 s take-off (about 0.4 m up)
-    "takeoff": Phase("takeoff", HOVER9, 1.0, "cf05", None, HOVER9_TIMELINE, controller=False),
-    # hover9, 1 s after the land event: the first wave descends, the others wait in the queue. A drone's
-    # own event depends on where in the queue the fault finds it (queued: judged; descending on its HL land:
-    # a landing drone's link is still watched, nothing else), so only the flock-wide events are promised
-    "landing": Phase("landing", HOVER9, 23.0, "cf05", None, HOVER9_TIMELINE, events=False, controller=False),
-}
 #: two faults at once: the first kind on the phase's drone, the second on `Phase.second` (a drone fault) or on
 #: the ground station
 COMBOS = ("link_drop+battery_sag", "silent_link+estimate_freeze", "estimate_outliers+packet_loss",

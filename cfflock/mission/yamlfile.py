@@ -7,6 +7,8 @@ aliases expand to more nodes than any mission has (a "billion laughs" file). Eve
 
 from __future__ import annotations
 
+import copy
+import os
 from pathlib import Path
 from typing import Any
 
@@ -51,13 +53,32 @@ def _expanded_size(node: yaml.Node, memo: dict[int, int]) -> int:
     return memo[id(node)]
 
 
+#: the last files read, by (device, inode, size, mtime): a batch or a test suite loads the same mission hundreds
+#: of times, and parsing it is most of a load (pure-Python YAML, ~25 ms for hover9). Data goes out deep-copied.
+_CACHE: dict[tuple[int, int, int, int], tuple[str, yaml.Node | None, Any]] = {}
+_CACHE_FILES = 32
+
+
 def read_yaml(path: Path) -> tuple[str, yaml.Node | None, Any]:
     """(text, composed root node for line numbers, data); raises MissionError naming the file and line."""
     try:
         with path.open("rb") as fh:
+            st = os.fstat(fh.fileno())
+            key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+            if key in _CACHE:
+                text, root, data = _CACHE[key]
+                return text, root, copy.deepcopy(data)
             raw = fh.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise MissionError(f"{path}: cannot read mission file ({exc.strerror or exc})") from None
+    text, root, data = _parse(path, raw)
+    if len(_CACHE) >= _CACHE_FILES:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = (text, root, data)
+    return text, root, copy.deepcopy(data)
+
+
+def _parse(path: Path, raw: bytes) -> tuple[str, yaml.Node | None, Any]:
     if len(raw) > MAX_FILE_BYTES:
         raise MissionError(f"{path}: mission file is over {MAX_FILE_BYTES // 1_000_000} MB; expected a mission "
                            "of a few kB (is this the right file?)")
@@ -68,11 +89,15 @@ def read_yaml(path: Path) -> tuple[str, yaml.Node | None, Any]:
         raise MissionError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x}); save the file as "
                            "UTF-8") from None
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        if root is not None and _expanded_size(root, {}) > MAX_NODES:
-            raise MissionError(f"{path}: its aliases expand to more than {MAX_NODES} YAML nodes; expected a "
-                               "mission of a few thousand")
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        loader = _UniqueKeyLoader(text)  # composed once: the node tree gives line numbers and the data
+        try:
+            root = loader.get_single_node()
+            if root is not None and _expanded_size(root, {}) > MAX_NODES:
+                raise MissionError(f"{path}: its aliases expand to more than {MAX_NODES} YAML nodes; expected a "
+                                   "mission of a few thousand")
+            data = loader.construct_document(root) if root is not None else None
+        finally:
+            loader.dispose()
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark else str(path)
