@@ -69,14 +69,15 @@ def _load(args: argparse.Namespace, **kw: Any):
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
+
+    from cfflock.terminal import console
 
     m = _load(args)  # first: the schema's import compiles kernels on a cold cache, and _load says so
 
     from cfflock.mission.schema import RADIO_URI
-    con = Console(highlight=False)
+    con = console()
     p = m.params
     detail = (f"preset eps={p.eps} N*={p.n_star} r_H={p.r_neigh}" if hasattr(p, "n_star") else
               f"preset {m.controller_preset or 'defaults'}")
@@ -92,7 +93,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     con.print(escape(f"geofence: min {m.fence_min.tolist()} max {m.fence_max.tolist()} margin "
                      f"{m.spec.geofence.margin} m; {len(m.obstacles)} obstacles; thresholds dist "
                      f"{thr.dist_thr:.2f} clear {thr.clear_thr:.2f} comp {thr.comp_thr:.1f} m"))
-    t = Table("t [s]", "action", "detail", box=None)
+    t = Table(escape("t [s]"), "action", "detail", box=None)
     for e in m.timeline:
         detail = f"target {list(e.target)}" if e.target else (f"{e.duration:g} s" if e.action in (
             "takeoff", "goto_start", "land") else "")
@@ -105,10 +106,11 @@ def _print_result(res: Any, as_json: bool) -> None:
     if as_json:
         print(json.dumps(res.to_json(), sort_keys=True))
         return
-    from rich.console import Console
     from rich.table import Table
 
-    con = Console()
+    from cfflock.terminal import console
+
+    con = console()
     j = res.to_json()
     con.print(f"[bold]outcome: {res.outcome}[/bold]" + (f" — {res.reason}" if res.reason else ""), soft_wrap=True)
     tab = Table(box=None)
@@ -132,15 +134,15 @@ def _print_result(res: Any, as_json: bool) -> None:
                   + f"; deepest fence excursion {f(j.get('flight_max_fence_excursion_m'))}"
                   + ("" if j.get("flight_max_obstacle_excursion_m") is None else
                      f"; deepest obstacle excursion {f(j['flight_max_obstacle_excursion_m'])}"), soft_wrap=True)
-    con.print(f"window {j['window'][0]:g}–{j['window'][1]:g} s; {j['ticks']} ticks, {j['missed_ticks']} missed, "
+    from cfflock.log.render import events_table, fates_table, window_words
+
+    con.print(f"{window_words(j['window'], j['mission_time_s'])}; {j['ticks']} ticks, {j['missed_ticks']} missed, "
               f"{j['late_ticks']} late; mission {j['mission_time_s']:.1f} s in {j['wall_time_s']:.2f} s wall "
               f"({j['realtime_factor']:.1f}× real time)")
-    from cfflock.log.render import fates_table
-
     if (fates := fates_table(res.fates)) is not None:
         con.print(fates)
     if res.events:
-        con.print(f"{len(res.events)} safety events; first: {res.events[0]}")
+        con.print(events_table(res.events, limit=12))
     if res.log_path:
         con.print(f"log: {res.log_path}" + ("" if res.log_complete else "  [red](incomplete: records dropped)[/red]"))
     if res.log_note:
@@ -210,18 +212,18 @@ def _run(args: argparse.Namespace, mode: str) -> int:
               "docs/foxglove-layout.json)" + (", paced to real time" if mode == "sim" else ""),
               file=sys.stderr, flush=True)
     live = None
+    as_json = bool(getattr(args, "json", False))  # stdout carries the one JSON object; the rest goes to stderr
     opts = session.RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
                       handle_sigint=mode != "sim", live=server)
     if mode != "sim":
-        from rich.console import Console
-
         from cfflock.radio.preflight import render
+        from cfflock.terminal import console
 
         def on_preflight(report: Any) -> None:
-            (live.console if live is not None else Console()).print(render(report))
+            (live.console if live is not None else console(stderr=as_json)).print(render(report))
 
         opts.on_preflight = on_preflight
-    if mode != "sim" and not args.no_dashboard and sys.stdout.isatty():
+    if mode != "sim" and not args.no_dashboard and not as_json and sys.stdout.isatty():
         from rich.live import Live
 
         from cfflock.dashboard import render_frame
@@ -238,7 +240,7 @@ def _run(args: argparse.Namespace, mode: str) -> int:
             if int(frame["t"] * 4) % 4 == 0:
                 mm = frame["metrics"] or {}
                 print(f"t={frame['t']:6.1f}s phase={frame['phase']} dist_min={mm.get('dist_min', float('nan')):.2f}",
-                      flush=True)
+                      flush=True, file=sys.stderr if as_json else sys.stdout)
 
         opts.on_frame = on_frame
     try:
@@ -246,7 +248,7 @@ def _run(args: argparse.Namespace, mode: str) -> int:
     finally:
         if live is not None:
             live.stop()
-    _print_result(res, getattr(args, "json", False))
+    _print_result(res, as_json)
     from cfflock.vocab import OUTCOMES
 
     code = OUTCOMES[res.outcome]
@@ -315,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
                         help="serve the run to Foxglove over WebSocket (default 127.0.0.1:8765; sim: paced to "
                              "real time); docs/logging.md")
+        sp.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout (the "
+                        "preflight table and status lines go to stderr)")
 
     f = sub.add_parser("fly", help="fly a mission in real time (real Crazyflies, or --mock)")
     common(f)
@@ -329,7 +333,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="controller: spc, pfc, reynolds, olfati, an installed plug-in, or package.module:Name / "
                         "path/to/file.py:Name (docs/controllers.md)")
     s.add_argument("--llc", choices=["A", "B"])
-    s.add_argument("--json", action="store_true", help="print the result as one JSON object")
     s.set_defaults(func=cmd_sim, no_dashboard=True)
 
     r = sub.add_parser("replay", help="summarise logs: a directory (table of runs) or one MCAP file")

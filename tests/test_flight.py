@@ -151,9 +151,18 @@ def test_fly_mock_real_time_lands_and_logs(tmp_path):
     mission = _short_mission(tmp_path)
     logs = tmp_path / "logs"
     t0 = time.monotonic()
-    out = run_cli("fly", str(mission), "--mock", "--no-dashboard", "--log-dir", str(logs))
+    env = {k: v for k, v in cli_env().items() if k != "COLUMNS"}  # xdist's workers export COLUMNS=80
+    out = run_cli("fly", str(mission), "--mock", "--no-dashboard", "--log-dir", str(logs), "--json", env=env)
     wall = time.monotonic() - t0
     assert out.returncode == 0, out.stderr
+    # --json: stdout is the result alone, as `sim --json` prints it; the preflight table went to stderr, off a
+    # terminal one full line a drone (no header cut short)
+    j = json.loads(out.stdout)
+    assert j["outcome"] == "completed" and j["final_states"] == ["landed"] * 9
+    assert [f["fate"] for f in j["fates"]] == ["landed"] * 9
+    rows = [ln for ln in out.stderr.splitlines() if ln.startswith("│ cf")]
+    assert len(rows) == 9 and all("radio://" in r and r.rstrip().endswith("│") for r in rows), out.stderr
+    assert "…" not in out.stderr and "battery" in out.stderr
     files = list(logs.glob("*.mcap"))
     assert len(files) == 1 and not list(logs.glob("*.part"))
     from cfflock.log.reader import summarize

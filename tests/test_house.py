@@ -18,7 +18,7 @@ LAYERS: list[tuple[str, ...]] = [
      "cfflock.radio.base"),  # the seam's records and protocols
     ("cfflock.controllers_registry",),  # controllers by name: reads package metadata, imports plug-ins
     ("cfflock.mission",),
-    ("cfflock.safety", "cfflock.sim", "cfflock.radio", "cfflock.log", "cfflock.dashboard"),
+    ("cfflock.safety", "cfflock.sim", "cfflock.radio", "cfflock.log", "cfflock.dashboard", "cfflock.terminal"),
     ("cfflock.flight", "cfflock.sim.vcf"),
     ("cfflock.lab",),
     ("cfflock.cli", "cfflock.kernel_cache", "cfflock.__main__"),

@@ -187,7 +187,6 @@ def write_outputs(out: Path, plan: Plan, rows: list[dict[str, Any]], meta: dict[
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from rich.console import Console
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -197,7 +196,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         TimeRemainingColumn,
     )
 
-    con = Console(stderr=True)
+    from cfflock.terminal import console
+
+    con = console(stderr=True)
     out = Path(args.out or Path("bench-out") / time.strftime("%Y%m%d-%H%M%S"))
     command = "cfflock bench " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["bench"] else "cfflock bench"
     if args.from_runs:
@@ -240,7 +241,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 "cpu_count": os.cpu_count(), "started": started, "run_wall_s_by_drones": _cost_by_size(rows),
                 **code}
     aggs = write_outputs(out, plan, rows, meta, figure=not args.no_figure)
-    wide = Console() if sys.stdout.isatty() else Console(width=200)
+    wide = console()
     when = f" in {wall:.1f} s" if wall is not None else ""
     wide.print(rich_table(aggs, f"cfflock bench: {len(rows)} runs{when} ({where})"))
     wide.print(claims_markdown(aggs))

@@ -23,9 +23,9 @@ def replay_command(args) -> int:
     log (read as far as it goes, the report says what is missing), a log the recorder dropped records from, a
     directory holding such or unreadable files, a repaired copy of a damaged log. An unreadable input raises
     LogError (the CLI prints it as one line, exit 2)."""
-    from rich.console import Console
+    from cfflock.terminal import console
 
-    con = Console()
+    con = console()
     try:
         target = Path(args.target)
         if target.is_dir():

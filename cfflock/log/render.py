@@ -157,6 +157,31 @@ def _worst_drones(stats: dict[str, dict], k: int) -> dict[str, dict]:
     return {did: d for did, d in stats.items() if did in chosen}
 
 
+def window_words(window: tuple[float, float] | list[float], ended: float) -> str:
+    """The metrics window as the flight had it: whole, cut short by an early end, or never reached."""
+    a, b = float(window[0]), float(window[1])
+    if ended < a:
+        return f"metrics window {a:g}–{b:g} s not reached (the flight ended at {ended:.1f} s)"
+    if ended < b:
+        return f"metrics window {a:g}–{b:g} s, cut at {ended:.1f} s (the flight ended early)"
+    return f"metrics window {a:g}–{b:g} s"
+
+
+def events_table(events: list[dict[str, Any]], limit: int = MAX_EVENTS):
+    """The safety events, one row each (the first `limit`, then a count of all by kind and action)."""
+    from rich.text import Text
+
+    ev = _table(f"safety events ({len(events)}" + (f", the first {limit}" if len(events) > limit else "") + ")",
+                "t [s]", "drone", "kind", "action", "reason")
+    for e in events[:limit]:
+        ev.add_row(_f(num(e.get("t"))), *(Text(str(v)) for v in (e.get("drone") or "–", e.get("kind"),
+                                                                   e.get("action"), e.get("reason"))))
+    if len(events) > limit:
+        counts = Counter(f"{e.get('kind')} {e.get('action')}" for e in events)
+        ev.caption = "all: " + ", ".join(f"{k} {v}" for k, v in counts.most_common())
+    return ev
+
+
 def fates_table(fates: list[dict]):
     """The drones that did not simply land, with what is known of each (cfflock.vocab.Fate), or None."""
     from rich.text import Text
@@ -206,16 +231,7 @@ def render_summary(s: dict):
         ph.add_row(_f(p.get("t")), Text(str(p.get("phase"))), _f(p.get("duration_s")),
                    Text(str(p.get("detail") or "")))
     parts.append(ph)
-    events = s.get("events", [])
-    ev = _table(f"safety events ({len(events)}" + (f", the first {MAX_EVENTS}" if len(events) > MAX_EVENTS else "")
-                + ")", "t [s]", "drone", "kind", "action", "reason")
-    for e in events[:MAX_EVENTS]:
-        ev.add_row(_f(num(e.get("t"))), *(Text(str(v)) for v in (e.get("drone") or "–", e.get("kind"),
-                                                                   e.get("action"), e.get("reason"))))
-    if len(events) > MAX_EVENTS:
-        counts = Counter(f"{e.get('kind')} {e.get('action')}" for e in events)
-        ev.caption = "all: " + ", ".join(f"{k} {v}" for k, v in counts.most_common())
-    parts.append(ev)
+    parts.append(events_table(s.get("events", [])))
     mt = _table("metrics (evaluation window)", "metric", "min", "max", "threshold", "violations")
     for k, m in s.get("metrics", {}).items():
         iv = ", ".join(f"{a:.2f}–{b:.2f}" for a, b in m["violations"][:6]) + (
