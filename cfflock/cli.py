@@ -106,6 +106,7 @@ def _print_result(res: Any, as_json: bool) -> None:
     if as_json:
         print(json.dumps(res.to_json(), sort_keys=True))
         return
+    from rich.markup import escape
     from rich.table import Table
 
     from cfflock.terminal import console
@@ -144,7 +145,8 @@ def _print_result(res: Any, as_json: bool) -> None:
     if res.events:
         con.print(events_table(res.events, limit=12))
     if res.log_path:
-        con.print(f"log: {res.log_path}" + ("" if res.log_complete else "  [red](incomplete: records dropped)[/red]"))
+        why = escape(res.log_problem or "records dropped")
+        con.print(f"log: {escape(res.log_path)}" + ("" if res.log_complete else f"  [red](incomplete: {why})[/red]"))
     if res.log_note:
         con.print(f"[yellow]{res.log_note}[/yellow]", soft_wrap=True)
 

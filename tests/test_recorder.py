@@ -217,30 +217,47 @@ def test_full_disk_counts_errors_and_keeps_part(tmp_path):
     assert rec.errors and "No space left" in rec.errors[0]
     dropped = rec.dropped["/drone/state"]
     assert 5000 <= dropped and rec.messages_written + dropped == 10_000 and not rec.complete
+    assert rec.disk_full and rec.problem.startswith("disk full")  # said as what it is, not "records dropped"
 
 
-def _block_rename(part: Path) -> Path:
-    """Take the log's final name with a non-empty directory, so renaming the .part onto it fails, for root too
-    (chmod 555 on the log directory, the case of issue 13, does not stop root)."""
-    final = part.with_name(part.name.removesuffix(".part"))
-    final.mkdir()
-    (final / "occupant").write_text("x")
-    return final
+def _block_rename(monkeypatch) -> None:
+    """Make publishing the finished .part fail (a directory the user may write into but not rename in, a
+    file system that refuses): chmod does not stop root, so the rename itself is made to fail."""
+    import errno
+
+    from cfflock.log import writer
+
+    def refuse(part: Path, final: Path) -> Path:
+        raise PermissionError(errno.EACCES, "Permission denied", str(final))
+
+    monkeypatch.setattr(writer, "_publish", refuse)
 
 
-def test_failed_rename_keeps_a_complete_part_and_is_not_dropped_records(tmp_path, caplog):
+def test_a_finished_log_is_never_overwritten_by_a_recorder_of_the_same_name(tmp_path):
+    """Two recorders in the same second: the first renames its .part away, the second claims the same .part
+    name; when the second finishes, the first's log must still be there, and the second gets the next name."""
+    rec = Recorder(tmp_path, "same", start_unix_ns=START)
+    taken = rec.path.with_name(rec.path.name.removesuffix(".part"))
+    taken.write_bytes(b"the other recorder's finished log")
+    path = rec.close({"outcome": "completed"})
+    assert taken.read_bytes() == b"the other recorder's finished log"
+    assert path.name == taken.name.replace(".mcap", "_2.mcap") and path.exists() and not rec._part.exists()
+    _read_all(path)  # a whole MCAP file under the next name
+
+
+def test_failed_rename_keeps_a_complete_part_and_is_not_dropped_records(tmp_path, caplog, monkeypatch):
     from cfflock.log.summary import summarize
 
     rec = Recorder(tmp_path, "blocked", start_unix_ns=START)
-    final = _block_rename(rec.path)
+    _block_rename(monkeypatch)
     for k in range(50):
         rec.log("/metrics", k * 0.02, {"t": k * 0.02, "dist_min": 1.0, "comp_max": 1.0, "clear_obj": 1.0,
                                        "in_window": True, "n_members": 3})
     with caplog.at_level("WARNING", logger="cfflock.log"):
         path = rec.close({"outcome": "completed"})
-    assert path == rec.path and path.name.endswith(".mcap.part") and path.exists() and final.is_dir()
+    assert path == rec.path and path.name.endswith(".mcap.part") and path.exists()
     assert rec.complete and rec.errors == [] and rec.dropped == {}  # nothing was lost, so nothing says so
-    assert str(path) in rec.kept_as_part and "Is a directory" in rec.kept_as_part
+    assert str(path) in rec.kept_as_part and "Permission denied" in rec.kept_as_part
     assert rec.kept_as_part in caplog.text  # where and why, at once
     summary, msgs = _read_all(path)  # a finished, indexed file under the .part name
     assert summary.statistics.message_count == len(msgs) == 51  # the 50 metrics and /summary
@@ -249,16 +266,17 @@ def test_failed_rename_keeps_a_complete_part_and_is_not_dropped_records(tmp_path
     assert "under its .part name" in s["note"]
 
 
-def test_failed_rename_mid_flight_keeps_exit_and_result_truthful(tmp_path):
+def test_failed_rename_mid_flight_keeps_exit_and_result_truthful(tmp_path, monkeypatch):
     from cfflock.flight.session import RunOptions, run_mission
     from cfflock.mission import load_mission
 
     logs = tmp_path / "logs"
     blocked: list[Path] = []
 
-    def on_frame(frame: dict) -> None:  # mid-flight: the final name gets taken
+    def on_frame(frame: dict) -> None:  # mid-flight: the log directory stops taking renames
         if not blocked:
-            blocked.append(_block_rename(next(logs.glob("*.mcap.part"))))
+            blocked.append(next(logs.glob("*.mcap.part")))
+            _block_rename(monkeypatch)
 
     m = load_mission(Path(__file__).resolve().parents[1] / "missions" / "hover9.yaml")
     res = run_mission(m, RunOptions(mode="sim", log_dir=str(logs), on_frame=on_frame))

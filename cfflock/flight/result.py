@@ -28,6 +28,7 @@ class RunResult:
     log_path: str | None = None
     log_complete: bool = True
     log_note: str | None = None  # the log is finished and complete but its rename failed: where and why
+    log_problem: str | None = None  # why the log is incomplete (disk full, a write failed, records dropped)
     flight: dict[str, Any] = field(default_factory=dict)  # whole-flight truth (cfflock.flight.truth)
     fates: list[dict[str, Any]] = field(default_factory=list)  # per drone: state, fate, z, t, why (ending.fates)
 
@@ -54,6 +55,7 @@ class RunResult:
             "log": self.log_path,
             "log_complete": self.log_complete,
             **({"log_note": self.log_note} if self.log_note else {}),
+            **({"log_problem": self.log_problem} if self.log_problem else {}),
             **self.flight,
         }
 

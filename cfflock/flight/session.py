@@ -171,5 +171,6 @@ def run_mission(mission: Mission, opts: RunOptions) -> RunResult:
                 result.log_path = str(path)
                 result.log_complete = bool(rec.complete)
                 result.log_note = getattr(rec, "kept_as_part", None)
+                result.log_problem = getattr(rec, "problem", None)
         if run.live is not None:
             run.live.close()

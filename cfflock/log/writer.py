@@ -27,6 +27,7 @@ message indexes of the open chunk, i.e. ~100-150 bytes per closed chunk (one per
 from __future__ import annotations
 
 import collections
+import errno
 import json
 import logging
 import os
@@ -83,6 +84,27 @@ def _claim_path(directory: Path, stem: str) -> tuple[Path, Path]:
     raise FileExistsError(f"no free log name for {stem} in {directory}")
 
 
+def _publish(part: Path, final: Path) -> Path:
+    """Rename `part` to `final`, or to the next free name, never over an existing file: another recorder that
+    claimed the same .part name after this one's was renamed away would otherwise overwrite a finished log.
+    A hard link fails if the name exists (atomic on the local file systems a ground station writes to)."""
+    stem = final.name[: -len(".mcap")]
+    for k in range(1, 10_000):
+        name = final if k == 1 else final.with_name(f"{stem}_{k}.mcap")
+        try:
+            os.link(part, name)
+        except FileExistsError:
+            continue
+        except OSError:  # no hard links here (some network or FAT file systems): the best without them
+            if name.exists():
+                continue
+            os.replace(part, name)
+            return name
+        os.unlink(part)
+        return name
+    raise FileExistsError(f"no free log name for {final.name} in {final.parent}")
+
+
 class Recorder:
     """MCAP flight recorder; see module docstring. Not reusable after ``close()``."""
 
@@ -108,6 +130,7 @@ class Recorder:
         self._dropped_loop: dict[str, int] = {}
         self._dropped_writer: dict[str, int] = {}
         self.errors: list[str] = []
+        self.disk_full = False  # an ENOSPC: said as "disk full", not "records dropped"
         self.kept_as_part: str | None = None  # finished and complete, but the rename to .mcap failed: why
         self.messages_written = 0
         self._closing = False
@@ -173,6 +196,17 @@ class Recorder:
         return not self.errors and not any(self.dropped.values())
 
     @property
+    def problem(self) -> str | None:
+        """Why the log is incomplete, in the words a user acts on (None: it is complete)."""
+        if self.disk_full:
+            return "disk full: the log stops where the disk filled up"
+        if self.errors:
+            return f"writing failed ({self.errors[0]})"
+        if any(self.dropped.values()):
+            return f"records dropped ({sum(self.dropped.values())}: the disk did not keep up)"
+        return None
+
+    @property
     def queued(self) -> int:
         return len(self._q)
 
@@ -211,6 +245,7 @@ class Recorder:
     def _fail(self, what: str, e: BaseException) -> None:
         if not self._broken:
             self.errors.append(f"{what}: {type(e).__name__}: {e}")
+        self.disk_full = self.disk_full or getattr(e, "errno", None) == errno.ENOSPC
         self._broken = True
 
     def _channel(self, topic: str) -> int:
@@ -309,8 +344,7 @@ class Recorder:
             self._fail("close", e)
         if finished:
             try:
-                os.replace(self._part, self._final)
-                self.path = self._final
+                self.path = self._final = _publish(self._part, self._final)
             except OSError as e:  # every record is in the file: report the name, not a loss
                 self.kept_as_part = (f"the log is finished and complete but kept as {self._part}: renaming it to "
                                      f"{self._final.name} failed ({type(e).__name__}: {e.strerror or e})")
