@@ -68,6 +68,13 @@ def _load(args: argparse.Namespace, **kw: Any):
     return with_notice(load, 2.0, COMPILING_NOTICE)
 
 
+CHECK_ROWS = 30  # drones listed by `check`; a larger flock is summarised after them
+
+
+def _xyz(p: Any) -> str:
+    return "(" + ", ".join(f"{float(v):.2f}" for v in p) + ")"
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
@@ -84,11 +91,19 @@ def cmd_check(args: argparse.Namespace) -> int:
     con.print(f"[bold]{escape(m.name)}[/bold] ({escape(str(m.path))}): OK — {m.n} drones, controller "
               f"{escape(m.controller)} at {m.rate_hz:g} Hz, {escape(detail)}")
     radios: dict[str, int] = {}
-    for d in m.drones:
+    dt = Table("drone", "URI", "radio", escape("initial position [m]"), escape("start [m]"), box=None)
+    for i, d in enumerate(m.drones):
         r = RADIO_URI.match(d.uri)
         key = f"Crazyradio {r['dongle']}" if r else d.uri.split("://")[0]
         radios[key] = radios.get(key, 0) + 1
+        if i < CHECK_ROWS or m.n <= CHECK_ROWS + 2:
+            dt.add_row(escape(d.id), escape(d.uri), escape(key), _xyz(d.spawn), _xyz(d.hover))
+    if m.n > CHECK_ROWS + 2:
+        dt.caption = f"the first {CHECK_ROWS} of {m.n} drones"
+    con.print(dt)
     con.print(escape("radios: " + ", ".join(f"{k}: {v} drones" for k, v in radios.items())))
+    for note in m.notes:
+        con.print(escape(note))
     thr = m.thresholds
     con.print(escape(f"geofence: min {m.fence_min.tolist()} max {m.fence_max.tolist()} margin "
                      f"{m.spec.geofence.margin} m; {len(m.obstacles)} obstacles; thresholds dist "

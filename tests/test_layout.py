@@ -111,3 +111,23 @@ def test_a_size_without_a_paper_layout_flies(capsys):
     assert main(["sim", "missions/paper_obs3.yaml", "--drones", "400", "--no-log"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "geofence" in err and "Traceback" not in err
+
+
+def test_every_seed_of_a_paper_mission_starts_clear_of_its_obstacles():
+    """Issue 26: the seeded hover jitter put a start inside an obstacle's clearance for 35 of the first 200 seeds
+    of paper_obs3 at 15 drones (seed 102: cf13 0.21 m from obstacle 0), so the seed decided whether the scenario
+    ran. Now every seed loads, and only the drones that were inside moved: a seed that flew flies the same."""
+    from cfflock.mission.drones import _clear_of_obstacles
+
+    for name in ("paper_obs3", "paper_obs11"):
+        for seed in (*range(0, 200, 7), 102):
+            m = load_mission(ROOT / "missions" / f"{name}.yaml", drones=15, seed=seed)
+            need = m.obstacles[:, 2] + m.r_drone + m.spec.safety.r_safety
+            hover = np.array([d.hover for d in m.drones])
+            d = np.hypot(hover[:, None, 0] - m.obstacles[None, :, 0], hover[:, None, 1] - m.obstacles[None, :, 1])
+            assert (d >= need).all(), (name, seed)
+    obstacles = np.array([[0.0, 0.0, 0.15]])
+    grid = np.array([[0.0, 0.5], [0.0, -0.6], [3.0, 3.0]])
+    jitter = np.array([[0.0, -0.2, 0.01], [0.05, 0.05, -0.02], [0.3, -0.3, 0.0]])
+    out = _clear_of_obstacles(grid, jitter, obstacles, clear=0.32)  # 0.47 m from the obstacle's centre
+    assert np.array_equal(out[1:], jitter[1:]) and np.array_equal(out[0], [0.0, -0.025, 0.01])  # 0.475 m: clear

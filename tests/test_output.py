@@ -39,3 +39,16 @@ def test_window_words():
     assert window_words((10, 62), 70.0) == "metrics window 10–62 s"
     assert window_words([10, 62], 35.25) == "metrics window 10–62 s, cut at 35.2 s (the flight ended early)"
     assert window_words((10, 62), 8.0) == "metrics window 10–62 s not reached (the flight ended at 8.0 s)"
+
+
+def test_check_lists_every_drone_and_what_a_crazyswarm_file_left_out(capsys, monkeypatch):
+    monkeypatch.delenv("COLUMNS", raising=False)
+    assert main(["check", str(ROOT / "missions" / "lab-crazyswarm.yaml")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = {ln.split()[0]: ln.split() for ln in lines if ln.strip().startswith("cf") and "radio://" in ln}
+    assert sorted(rows) == ["cf01", "cf02", "cf03", "cf04", "cf06", "cf07", "cf08", "cf09"]
+    assert rows["cf04"][1:4] == ["radio://1/90/2M/E7E7E7E704", "Crazyradio", "1"]
+    assert "(-0.50, 0.00, 0.00)" in " ".join(rows["cf04"]) and "(-0.50, 0.00, 1.20)" in " ".join(rows["cf04"])
+    assert "crazyflies.yaml: robot cf05 left out (enabled: false)" in lines
+    assert any(ln.startswith("crazyflies.yaml: not used by cfflock: all (") and "firmware_params" in ln
+               for ln in lines)

@@ -50,8 +50,13 @@ def _explain(err: dict[str, Any], key: str) -> str:
     return f"{what}: " + err["msg"].removeprefix("Value error, ").removeprefix("Input should be ")
 
 
-def load_robots(mission_path: Path, ref: str) -> tuple[Path, list[DroneSpec]]:
-    """The enabled robots of the Crazyswarm2 file `ref` (relative to the mission) as DroneSpecs."""
+#: the keys of a Crazyswarm2 file cfflock reads; any other is named by `check` as not used
+USED_KEYS = {"fileversion", "robots", "robot_types"}
+
+
+def load_robots(mission_path: Path, ref: str) -> tuple[Path, list[DroneSpec], list[str]]:
+    """The enabled robots of the Crazyswarm2 file `ref` (relative to the mission) as DroneSpecs, and notes on
+    what was left out (disabled robots) or is not used (the file's other sections)."""
     path = (mission_path.parent / ref) if not Path(ref).is_absolute() else Path(ref)
     _, root, data = read_yaml(path)
     if not isinstance(data, dict):
@@ -63,6 +68,11 @@ def load_robots(mission_path: Path, ref: str) -> tuple[Path, list[DroneSpec]]:
         raise MissionError(f"{locate(path, tuple(err['loc']), root)}: {err['msg'].removeprefix('Input should be ')}"
                            ) from None
     out = []
+    notes = [f"{path.name}: robot {name} left out (enabled: false)" for name, r in f.robots.items() if not r.enabled]
+    unused = sorted(f"{k} ({', '.join(map(str, data[k]))})" if isinstance(data[k], dict) and data[k] else str(k)
+                    for k in data if k not in USED_KEYS)
+    if unused:
+        notes.append(f"{path.name}: not used by cfflock: {', '.join(unused)}")
     for name, robot in f.robots.items():
         if not robot.enabled:
             continue
@@ -84,4 +94,4 @@ def load_robots(mission_path: Path, ref: str) -> tuple[Path, list[DroneSpec]]:
     if not out:
         raise MissionError(f"{locate(path, ('robots',), root)}: no enabled robot; expected at least one with "
                            "enabled: true")
-    return path, out
+    return path, out, notes

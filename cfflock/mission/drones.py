@@ -21,10 +21,13 @@ Where = Callable[[int, str], str]
 
 
 def make_drones(path: Path, spec: MissionFile, root: yaml.Node | None, dist_thr: float, clear: float,
-                inner_lo: np.ndarray, inner_hi: np.ndarray, obstacles: np.ndarray) -> tuple[tuple[Drone, ...], Where]:
+                inner_lo: np.ndarray, inner_hi: np.ndarray, obstacles: np.ndarray
+                ) -> tuple[tuple[Drone, ...], Where, list[str]]:
+    """The drones, where an error about each points, and notes for `check` (what a Crazyswarm2 file left out)."""
+    notes: list[str] = []
     takeoff = next((e.height for e in spec.timeline if e.action == "takeoff" and e.height), 1.0)
     if isinstance(spec.drones, CrazyswarmDrones):
-        cs_path, specs = load_robots(path, spec.drones.crazyswarm)
+        cs_path, specs, notes = load_robots(path, spec.drones.crazyswarm)
         _, cs_root, _ = read_yaml(cs_path)
         names = [d.id for d in specs]
 
@@ -36,10 +39,10 @@ def make_drones(path: Path, spec: MissionFile, root: yaml.Node | None, dist_thr:
         def where(i: int, key: str) -> str:
             return locate(path, ("drones", i, key), root)
     else:
-        return _generated(path, spec, root, dist_thr, clear, inner_lo, inner_hi, obstacles)
+        return (*_generated(path, spec, root, dist_thr, clear, inner_lo, inner_hi, obstacles), notes)
     drones = tuple(Drone(d.id, d.uri, np.array(d.initial_position, float),
                          np.array([*d.initial_position[:2], takeoff])) for d in specs)
-    return drones, where
+    return drones, where, notes
 
 
 def _generated(path: Path, spec: MissionFile, root: yaml.Node | None, dist_thr: float, clear: float,
@@ -52,7 +55,7 @@ def _generated(path: Path, spec: MissionFile, root: yaml.Node | None, dist_thr: 
     spawn_xy, hover_xy = flock_grid(f, inner_lo[:2], inner_hi[:2], centre, obstacles, clear, dist_thr,
                                     locate(path, ("flock", "size"), root))
     rng = np.random.default_rng(spec.sim.seed + 7919)  # the start jitter is part of the seeded scenario
-    jitter = rng.uniform(-f.jitter, f.jitter, size=(f.size, 3))
+    jitter = _clear_of_obstacles(hover_xy, rng.uniform(-f.jitter, f.jitter, size=(f.size, 3)), obstacles, clear)
     out = []
     for i in range(f.size):
         hover = np.array([*(hover_xy[i] + jitter[i, :2]), f.hover_z + f.z_alternate * (i % 2) + jitter[i, 2]])
@@ -62,3 +65,21 @@ def _generated(path: Path, spec: MissionFile, root: yaml.Node | None, dist_thr: 
     def where(i: int, _: str) -> str:
         return locate(path, key, root)
     return tuple(out), where
+
+
+def _clear_of_obstacles(hover_xy: np.ndarray, jitter: np.ndarray, obstacles: np.ndarray, clear: float) -> np.ndarray:
+    """The seeded start jitter, with each start it would put inside an obstacle's clearance (radius + r_drone +
+    r_safety) pulled back towards its layout point, halving its xy jitter until it is clear: a seed must not
+    decide whether the scenario runs. Only those drones change, so every seed that flew before flies the same."""
+    if not len(obstacles):
+        return jitter
+    out = jitter.copy()
+    for i in range(len(out)):
+        for _ in range(8):  # 1/256 of the jitter left, then none: the layout point itself is clear
+            p = hover_xy[i] + out[i, :2]
+            if np.all(np.hypot(p[0] - obstacles[:, 0], p[1] - obstacles[:, 1]) >= obstacles[:, 2] + clear):
+                break
+            out[i, :2] *= 0.5
+        else:
+            out[i, :2] = 0.0
+    return out

@@ -42,6 +42,7 @@ class Mission:
     controller_class: type = SPC  # resolved from spec.controller.type (cfflock.controllers_registry)
     controller_preset: str | None = None  # the preset `params` started from (None: the Params defaults)
     controller_source: str = "builtin"  # builtin | entry point <dist> <version> | module <file>
+    notes: tuple[str, ...] = ()  # what loading left out or does not use, said by `check` (a Crazyswarm2 file's)
 
     @property
     def name(self) -> str:

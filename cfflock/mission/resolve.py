@@ -43,7 +43,7 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
     fence = spec.geofence
     lo, hi = np.array(fence.min, float), np.array(fence.max, float)
     inner_lo, inner_hi = lo + fence.margin, hi - fence.margin
-    drones, where = make_drones(path, spec, root, thresholds.dist_thr, r_drone + spec.safety.r_safety,
+    drones, where, notes = make_drones(path, spec, root, thresholds.dist_thr, r_drone + spec.safety.r_safety,
                                 inner_lo, inner_hi, obstacles)
 
     ids: dict[str, int] = {}
@@ -115,7 +115,7 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
     _check_radio_budget(spec, drones, fail)
 
     return Mission(path, text, spec, drones, params, thresholds, obstacles, lo, hi, tuple(spec.timeline), entry.cls,
-                   used_preset, entry.source)
+                   used_preset, entry.source, tuple(notes))
 
 
 def _check_obstacles(spec: MissionFile, drones: tuple[Drone, ...], r_drone: float, where: Where) -> None:
