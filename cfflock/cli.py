@@ -55,19 +55,30 @@ def with_notice(fn: Any, after_s: float, text: str) -> Any:
         timer.cancel()
 
 
-def _load(args: argparse.Namespace, **kw: Any):
+def _code_policy(args: argparse.Namespace, overrides: dict[str, Any], named_only: str) -> str:
+    """A controller that is a module or a file runs code: imported when the user said so (--allow-code, or
+    naming it on the command line: --controller, --set controller.type), else `named_only` (check: "name",
+    sim/fly: "refuse"), never on the mission file's word alone (docs/controllers.md, Security)."""
+    said = getattr(args, "allow_code", False) or getattr(args, "controller", None) or "controller.type" in overrides
+    return "import" if said else named_only
+
+
+def _load(args: argparse.Namespace, named_only: str = "refuse", **kw: Any):
     from cfflock.mission.overrides import parse_overrides
 
     overrides = parse_overrides(getattr(args, "set", None))
+    code = _code_policy(args, overrides, named_only)
 
     def load() -> Any:
         from cfflock.mission import load_mission  # with the schema: the controllers' kernels, 20 s on a cold cache
 
-        return load_mission(args.mission, overrides=overrides, **kw)
+        return load_mission(args.mission, overrides=overrides, code=code, **kw)
 
     return with_notice(load, 2.0, COMPILING_NOTICE)
 
 
+ALLOW_CODE_HELP = ("import the controller the mission file names when it is a module or a .py file (that runs "
+                   "its code; built-ins and installed plug-ins need no flag)")
 CHECK_ROWS = 30  # drones listed by `check`; a larger flock is summarised after them
 
 
@@ -81,13 +92,16 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     from cfflock.terminal import console
 
-    m = _load(args)  # first: the schema's import compiles kernels on a cold cache, and _load says so
+    m = _load(args, named_only="name")  # first: the schema's import compiles kernels on a cold cache
 
     from cfflock.mission.schema import RADIO_URI
     con = console()
     p = m.params
     detail = (f"preset eps={p.eps} N*={p.n_star} r_H={p.r_neigh}" if hasattr(p, "n_star") else
               f"preset {m.controller_preset or 'defaults'}")
+    if m.controller_source.startswith("not imported"):  # a plug-in the mission names, checked by name only
+        detail = (f"{m.controller_source}; its parameters are checked when it is imported: "
+                  "cfflock check --allow-code")
     con.print(f"[bold]{escape(m.name)}[/bold] ({escape(str(m.path))}): OK — {m.n} drones, controller "
               f"{escape(m.controller)} at {m.rate_hz:g} Hz, {escape(detail)}")
     radios: dict[str, int] = {}
@@ -321,6 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a mission file and print its summary")
     c.add_argument("mission")
     c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a mission key (dotted path)")
+    c.add_argument("--allow-code", action="store_true", help=ALLOW_CODE_HELP)
     c.set_defaults(func=cmd_check)
 
     def common(sp: argparse.ArgumentParser) -> None:
@@ -334,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
                         help="serve the run to Foxglove over WebSocket (default 127.0.0.1:8765; sim: paced to "
                              "real time); docs/logging.md")
+        sp.add_argument("--allow-code", action="store_true", help=ALLOW_CODE_HELP)
         sp.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout (the "
                         "preflight table and status lines go to stderr)")
 

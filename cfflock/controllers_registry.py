@@ -8,10 +8,17 @@ or parameter is the same one-line error as every other mission key.
 
 Resolution order: a built-in name, then an installed entry point, then a ``module:Name`` spec. Built-in names
 are reserved: an installed entry point with a built-in's name is never used (`available` reports it).
+
+A ``module:Name`` or ``file.py:Name`` runs that code when it is imported. What `lookup` does with one is the
+caller's `code_policy`: ``import`` it (the Python API's default: the caller chose the file), check its ``name``
+only (`cfflock check`), or ``refuse`` it (`cfflock sim`/`fly` when only the mission file names it: a mission from
+someone else must not run code without the user saying so). Built-ins and installed entry points are trusted.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import hashlib
 import importlib
@@ -29,7 +36,8 @@ from typing import Any, Literal
 
 from cfflock.controller import PFC, SPC, OlfatiSaber, Reynolds
 
-__all__ = ["GROUP", "BUILTINS", "Entry", "lookup", "available", "check_params", "make_params", "describe"]
+__all__ = ["GROUP", "BUILTINS", "Entry", "lookup", "available", "check_params", "make_params", "describe",
+           "code_policy", "CodePolicy"]
 
 GROUP = "cfflock.controllers"
 BUILTINS: Mapping[str, type] = types.MappingProxyType(
@@ -38,13 +46,30 @@ _SPEC = re.compile(r"^(?P<module>[^:]+):(?P<attr>[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-
 _MODULE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 
 
+CodePolicy = Literal["import", "name", "refuse"]
+_POLICY: contextvars.ContextVar[str] = contextvars.ContextVar("cfflock_code_policy", default="import")
+
+
+@contextlib.contextmanager
+def code_policy(policy: CodePolicy):
+    """What `lookup` does, inside this block, with a controller that is a module or a file (see the docstring)."""
+    if policy not in ("import", "name", "refuse"):
+        raise ValueError(f"code policy {policy!r}: expected import, name or refuse")
+    token = _POLICY.set(policy)
+    try:
+        yield
+    finally:
+        _POLICY.reset(token)
+
+
 @dataclass(frozen=True)
 class Entry:
     """A resolved controller: the name the mission uses, its class and where it came from (for the log)."""
 
     name: str
     cls: type
-    source: str  # "builtin", "entry point <dist> <version>", "module <file>"
+    source: str  # "builtin", "entry point <dist> <version>", "module <file>", "not imported: ..."
+    imported: bool = True  # False: named only (code_policy "name"); `cls` is then SPC, standing in
 
 
 def describe() -> str:
@@ -75,15 +100,36 @@ def lookup(name: str) -> Entry:
         ep = eps[name]
         try:
             cls = ep.load()
-        except Exception as exc:  # noqa: BLE001 - any import failure of a plug-in is one line
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - any import failure of a plug-in is one line
             raise ValueError(f"controller {name!r} (entry point {ep.value}) cannot be loaded: "
                              f"{type(exc).__name__}: {exc}") from None
         return Entry(name, _checked(cls, name), f"entry point {_dist(ep)}")
     m = _SPEC.match(name)
     if m is None:
         raise ValueError(f"unknown controller {name!r}; expected {describe()}")
+    policy = _POLICY.get()
+    if policy == "refuse":
+        raise ValueError(f"controller {name!r} is code that the mission file names; cfflock imports it only when "
+                         f"you say so: add --allow-code (or name it yourself: --controller {name})")
+    if policy == "name":
+        return Entry(name, SPC, f"not imported: {_findable(m['module'], name)}", imported=False)
     cls, where = _load_spec(m["module"], m["attr"], name)
     return Entry(name, _checked(cls, name), where)
+
+
+def _findable(module: str, spec: str) -> str:
+    """Where `module` would be imported from, found without running any of its code (ValueError if nowhere)."""
+    if module.endswith(".py"):
+        if not Path(module).is_file():
+            raise ValueError(f"controller {spec!r}: no file {module!r}")
+        return f"file {module}"
+    if not _MODULE.match(module):
+        raise ValueError(f"controller {spec!r}: {module!r} is neither a module name nor a .py file")
+    top = module.split(".")[0]  # finding a submodule would import its package: only the top is looked up
+    found = importlib.util.find_spec(top) is not None or Path(top + ".py").exists() or Path(top).is_dir()
+    if not found:
+        raise ValueError(f"controller {spec!r}: no module {top!r} on the path")
+    return f"module {module}"
 
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:
@@ -118,7 +164,7 @@ def _load_spec(module: str, attr: str, spec: str) -> tuple[Any, str]:
             obj = getattr(obj, part)
     except ValueError as exc:
         raise ValueError(f"controller {spec!r}: {exc}") from None
-    except Exception as exc:  # noqa: BLE001 - the user's module failing to import is one line
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - a failing (or exiting) import is one line
         raise ValueError(f"controller {spec!r} cannot be loaded: {type(exc).__name__}: {exc}") from None
     return obj, f"module {getattr(mod, '__file__', None) or module}"
 

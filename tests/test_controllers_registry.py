@@ -15,6 +15,7 @@ import pytest
 from conftest import MISSIONS, ROOT, cli_env, run_cli
 
 from cfflock import controllers_registry as registry
+from cfflock.cli import main
 from cfflock.controller import PFC, SPC, OlfatiSaber, Reynolds, controller_batch
 from cfflock.errors import MissionError
 from cfflock.flight.control import RegisteredController, mission_controller
@@ -260,3 +261,47 @@ def test_cli_sim_with_a_file_and_with_an_entry_point(tmp_path: Path) -> None:
     assert q.returncode == 0, q.stderr
     bad = run_cli("sim", str(OBS0), "--controller", "towardz", env=env)
     assert bad.returncode == 2 and "'towards'" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+# ------------------------------------------------------------------------------------------ code a mission names
+def test_a_mission_file_runs_no_code_unless_the_user_says_so(tmp_path, capsys, monkeypatch):
+    """Issue 26: `controller.type: file.py:Name` imports (runs) that file. check validates the name without
+    importing it; sim refuses it in one line (exit 2); --allow-code, or the user naming it with --controller,
+    imports it. Built-ins and installed entry points need nothing."""
+    marker = tmp_path / "ran"
+    plugin = tmp_path / "marks.py"
+    plugin.write_text(f"import pathlib\npathlib.Path({str(marker)!r}).write_text('x')\n"
+                      "from cfflock.controller import SPC\n\nclass Mine(SPC):\n    pass\n")
+    mission = tmp_path / "m.yaml"
+    mission.write_text(OBS0.read_text().replace("type: spc", f"type: {plugin}:Mine", 1))
+    assert f"type: {plugin}:Mine" in mission.read_text()
+    monkeypatch.delenv("COLUMNS", raising=False)
+    short = ["--set", "timeline=" + json.dumps(SHORT_TIMELINE), "--no-log", "--drones", "4"]
+
+    assert main(["check", str(mission)]) == 0
+    assert f"not imported: file {plugin}" in capsys.readouterr().out and not marker.exists()
+    assert main(["sim", str(mission), *short]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is code that the mission file names" in err[0] and "--allow-code" in err[0], err
+    assert err[0].startswith(f"cfflock: error: {mission}:") and not marker.exists()
+    assert main(["check", str(mission.with_name("nope.yaml"))]) == 2  # (the file's own errors are unchanged)
+    capsys.readouterr()
+    missing = tmp_path / "gone.yaml"
+    missing.write_text(OBS0.read_text().replace("type: spc", "type: gone.py:Mine", 1))
+    assert main(["check", str(missing)]) == 2 and "no file 'gone.py'" in capsys.readouterr().err
+    assert main(["sim", str(mission), *short, "--allow-code"]) == 0 and marker.exists()
+    capsys.readouterr()
+    assert main(["check", str(mission), "--allow-code"]) == 0  # imported: its parameters are checked
+    assert "not imported" not in capsys.readouterr().out
+    # the user's own words on the command line are consent; a built-in never needed any
+    assert main(["sim", str(OBS0), *short, "--controller", f"{plugin}:Mine"]) == 0
+    assert main(["sim", str(OBS0), *short]) == 0
+
+
+def test_a_plugin_that_exits_at_import_is_an_error_not_a_pass(tmp_path, capsys):
+    plugin = tmp_path / "quits.py"
+    plugin.write_text("import sys\nsys.exit(0)\n")
+    mission = tmp_path / "m.yaml"
+    mission.write_text(OBS0.read_text().replace("type: spc", f"type: {plugin}:Mine", 1))
+    assert main(["check", str(mission), "--allow-code"]) == 2
+    assert "cannot be loaded: SystemExit: 0" in capsys.readouterr().err

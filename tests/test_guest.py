@@ -131,7 +131,8 @@ def test_a_plugin_that_exits_or_interrupts_lands_the_flock(plugin, name, why):
 
 
 def test_sim_exits_with_the_verdicts_code_not_the_plugins(plugin, capsys):
-    rc = main(["sim", str(_mission(plugin, "Exits")), "--no-log", "--json", "--set", "timeline=" + json.dumps(QUICK)])
+    rc = main(["sim", str(_mission(plugin, "Exits")), "--no-log", "--json", "--allow-code",
+               "--set", "timeline=" + json.dumps(QUICK)])
     out = json.loads(capsys.readouterr().out)
     assert rc == 1 and out["outcome"] == "aborted" and out["final_states"] == ["landed"] * 9
 
@@ -210,7 +211,7 @@ def test_a_late_answer_holds_and_is_dropped():
 
 
 def test_a_constructor_that_raises_is_one_line_and_exit_2(plugin, capsys):
-    rc = main(["sim", str(_mission(plugin, "BadInit")), "--no-log"])
+    rc = main(["sim", str(_mission(plugin, "BadInit")), "--no-log", "--allow-code"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "Traceback" not in err[0]
     assert err[0] == ("cfflock: error: controller 'cfflock_guest_plugin:BadInit': its constructor raised "
@@ -227,7 +228,7 @@ def test_ctrl_c_and_sigterm_work_while_a_step_hangs(plugin, tmp_path, sig):
     logs = tmp_path / "logs"
     env = {**__import__("os").environ, "PYTHONPATH": str(plugin)}
     proc = subprocess.Popen([sys.executable, "-m", "cfflock.cli", "fly", str(mission), "--mock", "--no-dashboard",
-                             "--log-dir", str(logs), "--set", "timeline=" + json.dumps(QUICK)],
+                             "--allow-code", "--log-dir", str(logs), "--set", "timeline=" + json.dumps(QUICK)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline and proc.poll() is None:  # the go/no-go table ends as the take-off starts

@@ -11,6 +11,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from cfflock.controllers_registry import CodePolicy, code_policy
 from cfflock.errors import MissionError
 from cfflock.mission.model import Mission
 from cfflock.mission.overrides import apply_overrides, override_at
@@ -46,8 +47,17 @@ def load_mission(
     llc: str | None = None,
     seed: int | None = None,
     overrides: dict[str, Any] | None = None,
+    code: CodePolicy = "import",
 ) -> Mission:
-    """Load and validate a mission; command-line flags override the file. Raises MissionError/UsageError."""
+    """Load and validate a mission; command-line flags override the file. Raises MissionError/UsageError.
+    `code`: what to do with a controller that is a module or a file (cfflock.controllers_registry.code_policy):
+    a caller loading a mission it did not write passes "refuse" (or "name" to validate it without running it)."""
+    with code_policy(code):
+        return _load(Path(path), drones, controller, llc, seed, overrides)
+
+
+def _load(path: Path, drones: int | None, controller: str | None, llc: str | None, seed: int | None,
+          overrides: dict[str, Any] | None) -> Mission:
     path = Path(path)
     text, root, data = read_yaml(path)
     if not isinstance(data, dict):

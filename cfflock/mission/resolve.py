@@ -33,7 +33,10 @@ def resolve(path: Path, text: str, spec: MissionFile, root: yaml.Node | None) ->
     c = spec.controller
     try:
         entry = registry.lookup(c.type)
-        params, used_preset = registry.make_params(entry.cls, c.preset, spec.sim.llc, c.params)
+        if entry.imported:
+            params, used_preset = registry.make_params(entry.cls, c.preset, spec.sim.llc, c.params)
+        else:  # named only (cfflock check): the thresholds from SPC's defaults, the plug-in's params unchecked
+            params, used_preset = registry.make_params(entry.cls, "auto", spec.sim.llc, {})
     except (TypeError, ValueError) as exc:
         raise fail(("controller", "params"), str(exc)) from None
     r_drone = float(getattr(params, "r_drone", R_DRONE))

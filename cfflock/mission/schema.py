@@ -152,16 +152,18 @@ class ControllerConfig(_Model):
     @classmethod
     def _preset(cls, v: str, info: ValidationInfo) -> str:
         name = info.data.get("type")
-        if name is not None:  # else the type's own error is the one to report
-            registry.check_preset(registry.lookup(name).cls, v, name)
+        entry = registry.lookup(name) if name is not None else None  # None: the type's own error is reported
+        if entry is not None and entry.imported:  # a plug-in named only (check): its presets are unknown
+            registry.check_preset(entry.cls, v, name)
         return v
 
     @field_validator("params")
     @classmethod
     def _params(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
         name = info.data.get("type")
-        if name is not None:
-            registry.check_params(registry.lookup(name).cls, v, name)
+        entry = registry.lookup(name) if name is not None else None
+        if entry is not None and entry.imported:
+            registry.check_params(entry.cls, v, name)
         return v
 
 
