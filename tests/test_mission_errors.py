@@ -149,3 +149,25 @@ def test_good_missions_check(capsys):
         assert main(["check", str(ROOT / "missions" / f"{name}.yaml")]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "hover9" in out and "9 drones" in out
+
+
+# ------------------------------------------------------------------------------------------ inputs that bit (issue 26)
+def test_a_fifo_as_the_crazyswarm_file_is_refused_not_waited_on(tmp_path, capsys):
+    import os
+
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)
+    lab = (ROOT / "missions" / "lab-crazyswarm.yaml").read_text()
+    mission = tmp_path / "lab.yaml"
+    mission.write_text(lab.replace("crazyswarm: crazyflies.yaml", f"crazyswarm: {fifo}"))
+    assert main(["check", str(mission)]) == 2  # before: blocked for ever in open()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"cfflock: error: {fifo}: not a regular file (a pipe or a device); expected a YAML file"]
+
+
+def test_an_alias_bomb_in_a_set_value_is_one_short_line(capsys):
+    bomb = "[&a [1,1,1,1,1,1,1,1,1]" + "".join(f",&{c} [{','.join([f'*{p}'] * 9)}]" for p, c in zip("abcde", "bcdef",
+                                                                                              strict=True)) + "]"
+    assert main(["check", str(ROOT / "missions" / "hover9.yaml"), "--set", f"controller.rate_hz={bomb}"]) == 2
+    err = capsys.readouterr().err
+    assert len(err) < 200 and "aliases expand to more than 20000 YAML nodes" in err, err[:300]

@@ -52,3 +52,13 @@ def test_check_lists_every_drone_and_what_a_crazyswarm_file_left_out(capsys, mon
     assert "crazyflies.yaml: robot cf05 left out (enabled: false)" in lines
     assert any(ln.startswith("crazyflies.yaml: not used by cfflock: all (") and "firmware_params" in ln
                for ln in lines)
+
+
+def test_replay_labels_the_whole_flight_by_its_source():
+    """A real-mode (vcf) log's whole-flight figures are estimates: replay said "(truth)" for them."""
+    from cfflock.log.render import _flight_line
+
+    fl = {"flight_truth": "estimate", "flight_min_pair_m": 0.3, "flight_min_pair_drones": ["cf01", "cf02"],
+          "flight_min_pair_t": 4.0, "flight_max_fence_excursion_m": 0.0}
+    assert _flight_line(fl).startswith("whole flight (estimate): closest airborne pair 0.300 m")
+    assert _flight_line({**fl, "flight_truth": "truth"}).startswith("whole flight (truth):")

@@ -25,7 +25,7 @@ def _flight_line(fl: dict) -> str:
     """The whole flight in truth (take-off and landing included), as `sim` prints it after the run."""
     pair = fl.get("flight_min_pair_m")
     who = "–".join(fl.get("flight_min_pair_drones") or [])
-    line = ("whole flight (truth): closest airborne pair "
+    line = (f"whole flight ({fl.get('flight_truth') or 'truth'}): closest airborne pair "
             + (f"{pair:.3f} m ({who} at {_f(fl.get('flight_min_pair_t'), '.1f')} s)" if pair is not None else "–"))
     fence = fl.get("flight_max_fence_excursion_m")
     if fence is not None:

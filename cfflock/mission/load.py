@@ -35,7 +35,8 @@ def _explain(err: dict[str, Any]) -> str:
     msg = msg.removeprefix("Value error, ").removeprefix("Input should be ")
     got = err.get("input")
     if typ not in ("value_error", "assertion_error") and not isinstance(got, dict | list):
-        return f"expected {msg}, got {got!r}"
+        shown = repr(got)
+        return f"expected {msg}, got {shown if len(shown) <= 80 else shown[:77] + '...'}"
     return msg
 
 

@@ -8,6 +8,10 @@ from typing import Any
 import yaml
 
 from cfflock.errors import MissionError, UsageError
+from cfflock.mission.yamlfile import _expanded_size
+
+MAX_VALUE_CHARS = 100_000  # a --set value: a timeline of a few hundred events fits
+MAX_VALUE_NODES = 20_000  # YAML nodes after alias expansion (the mission file's own cap is 200 000)
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, Any]:
@@ -18,7 +22,14 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
         key = key.strip()
         if not eq or not key or any(not part for part in key.split(".")):
             raise UsageError(f"--set {item!r}: expected KEY=VALUE with a dotted key, e.g. --set controller.rate_hz=50")
+        if len(value) > MAX_VALUE_CHARS:
+            raise UsageError(f"--set {key}=...: the value is {len(value)} characters; expected at most "
+                             f"{MAX_VALUE_CHARS} (put a long value in the mission file)")
         try:
+            root = yaml.compose(value, Loader=yaml.SafeLoader)
+            if root is not None and _expanded_size(root, {}) > MAX_VALUE_NODES:  # an alias bomb
+                raise UsageError(f"--set {key}=...: its aliases expand to more than {MAX_VALUE_NODES} YAML nodes; "
+                                 "expected a value of a few")
             out[key] = yaml.safe_load(value)
         except yaml.YAMLError as exc:
             problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +63,9 @@ _CACHE_FILES = 32
 def read_yaml(path: Path) -> tuple[str, yaml.Node | None, Any]:
     """(text, composed root node for line numbers, data); raises MissionError naming the file and line."""
     try:
+        mode = path.stat().st_mode if path.exists() else 0
+        if mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):  # a FIFO or a device would block in open()
+            raise MissionError(f"{path}: not a regular file (a pipe or a device); expected a YAML file")
         with path.open("rb") as fh:
             st = os.fstat(fh.fileno())
             key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
