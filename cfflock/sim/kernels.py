@@ -9,6 +9,7 @@ and `integrate` stops where Python has work to do: a timer deadline or a ground 
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 _F2 = "float64[:, ::1]"
@@ -135,3 +136,51 @@ def telemetry(mode, on, fly_until, crashed, hl_running, hl_hidden, doomed, lock_
             bits |= 1 << 9
         sup_out[i] = bits
 
+
+
+_GSIG = (f"void(int64[::1], float64[::1], float64[::1], {_F2}, {_F2}, float64[::1], float64[::1], "
+         f"float64[:, :, ::1], {_F2}, {_F2}, boolean[::1], boolean[::1])")
+
+
+@njit(_GSIG, cache=True, nogil=True)
+def plan_gotos(idx, t, T, goal, ref, t0, hl_T, coef, p0, dp, carry, running) -> None:  # pragma: no cover - compiled
+    """The flock's go_tos of one substep, for drones `idx` that fly HL plans (HLPlanner.hl_gotos_at's fast path):
+    each new plan starts at the reference with its velocity and acceleration (`_rates_at`), as plan_go_to does.
+    The same element-wise operations in the same order as the numpy code (bit-identical)."""
+    v0 = np.empty(3)
+    a0 = np.empty(3)
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        Ti = hl_T[i]
+        s = min(1.0, max(0.0, (t[k] - t0[i]) / hl_T[i]))
+        on = running[i]  # the drone flies HL (the fast path's condition): its rates count while the plan runs
+        for c in range(3):
+            if carry[i]:
+                d1 = coef[i, 0, c] + s * (2.0 * coef[i, 1, c] + s * (3.0 * coef[i, 2, c] + s * (
+                    4.0 * coef[i, 3, c] + s * 5.0 * coef[i, 4, c])))
+                d2 = 2.0 * coef[i, 1, c] + s * (6.0 * coef[i, 2, c] + s * (12.0 * coef[i, 3, c] + s * 20.0 * coef[
+                    i, 4, c]))
+            else:
+                d1 = dp[i, c] * (30.0 * s * s * ((1.0 - s) * (1.0 - s)))
+                d2 = dp[i, c] * (60.0 * s * (1.0 - s) * (1.0 - 2.0 * s))
+            v0[c] = d1 / Ti if on else 0.0
+            a0[c] = d2 / (Ti * Ti) if on else 0.0
+        Tk = T[k]
+        moving = False
+        for c in range(3):
+            p0[i, c] = ref[i, c]
+            dp[i, c] = goal[k, c] - ref[i, c]
+            moving = moving or v0[c] != 0.0 or a0[c] != 0.0
+        t0[i] = t[k]
+        hl_T[i] = Tk
+        carry[i] = moving
+        if moving:
+            for c in range(3):
+                c1 = v0[c] * Tk
+                c2 = 0.5 * a0[c] * Tk * Tk
+                coef[i, 0, c] = c1
+                coef[i, 1, c] = c2
+                coef[i, 2, c] = 10.0 * dp[i, c] - 6.0 * c1 - 3.0 * c2
+                coef[i, 3, c] = -15.0 * dp[i, c] + 8.0 * c1 + 3.0 * c2
+                coef[i, 4, c] = 6.0 * dp[i, c] - 3.0 * c1 - c2
+        running[i] = True

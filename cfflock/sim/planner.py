@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from cfflock.sim.kernels import plan_gotos
 from cfflock.sim.llc import LLCModel
 from cfflock.sim.physics import _HL, _LANDED, _MOTORS_ON, BatteryModel, FleetPhysics
 
@@ -138,22 +139,18 @@ class HLPlanner(FleetPhysics):
         self.t = now
         if not fast.any():
             return
-        j, tj = idx[fast], t[fast]
+        j, tj = np.ascontiguousarray(idx[fast], np.int64), np.ascontiguousarray(t[fast])
         T = np.maximum(xyzd[fast, 3], 1e-3)
-        v0, a0 = self._rates_at(j, tj)
-        p0 = self._ref[j].copy()  # an HL-flown drone's planner position: its reference
-        dp = xyzd[fast, :3] - p0
-        self._hl_p0[j], self._hl_dp[j], self._hl_t0[j], self._hl_T[j] = p0, dp, tj, T
-        carry = v0.any(axis=1) | a0.any(axis=1)
-        self._hl_carry[j] = carry
-        if carry.any():
-            c, Tc = j[carry], T[carry][:, None]
-            self._hl_c[c] = _quintic_coefficients(dp[carry], v0[carry] * Tc, 0.5 * a0[carry] * Tc * Tc)
-        self._hl_running[j] = True
+        # from the reference (an HL-flown drone's planner position), its velocity and acceleration: `_plan`'s
+        # arithmetic (`_rates_at`, `_quintic_coefficients`), compiled for the flock's go_to every tick
+        plan_gotos(j, tj, T, np.ascontiguousarray(xyzd[fast, :3]), self._ref, self._hl_t0, self._hl_T, self._hl_c,
+                   self._hl_p0, self._hl_dp, self._hl_carry, self._hl_running)
         self._hl_land[j] = False
         self._relax_t[j] = math.inf
         self._hl_idx = np.flatnonzero(self._hl_running & (self.mode == _HL))
-        self._next_event = -math.inf
+        # these drones already fly HL plans: their modes and watchdogs are as they were, a relax timer only went
+        # away, so the one new deadline is the new plans' end (the old next event stays a lower bound)
+        self._next_event = min(self._next_event, float((tj + T).min()))
 
     def _fly_plan(self, i: int) -> None:
         """The planner's set-points drive drone i from now on (HL mode)."""
