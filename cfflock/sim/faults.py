@@ -51,6 +51,14 @@ class FaultInjector:
         self.rng = np.random.default_rng(np.random.SeedSequence([mission.seed, 0xFA17]))
         self._frozen: dict[int, np.ndarray] = {}
         self._stalled: set[int] = set()
+        # per kind, in the faults' order: (fault, its drone's index or None, start, end). Asked per packet and
+        # per drone for every kind, most of which a run does not inject
+        self._by_kind: dict[str, list[tuple[FaultSpec, int | None, float, float]]] = {}
+        for f in self.faults:
+            idx = self.ids.index(f.drone) if f.drone is not None and f.drone in self.ids else (
+                None if f.drone is None else -1)
+            end = f.t + f.duration if f.duration is not None else math.inf
+            self._by_kind.setdefault(f.kind, []).append((f, idx, f.t, end))
 
     # ------------------------------------------------------------------ the loop's observer
     def on_start(self, t_start: float) -> None:
@@ -64,17 +72,11 @@ class FaultInjector:
         return t_clock - (self.t0 if self.t0 is not None else math.inf)
 
     def _active(self, kind: str, i: int | None, t_clock: float) -> list[FaultSpec]:
+        faults = self._by_kind.get(kind)
+        if not faults:
+            return []
         t = self._mt(t_clock)
-        out = []
-        for f in self.faults:
-            if f.kind != kind:
-                continue
-            if i is not None and f.drone is not None and f.drone != self.ids[i]:
-                continue
-            end = f.t + f.duration if f.duration is not None else math.inf
-            if f.t <= t < end:
-                out.append(f)
-        return out
+        return [f for f, d, t0, end in faults if (i is None or d is None or d == i) and t0 <= t < end]
 
     # ------------------------------------------------------------------ mock radio hooks
     def link_dead(self, i: int, t: float) -> bool:

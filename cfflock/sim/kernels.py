@@ -144,9 +144,12 @@ _GSIG = (f"void(int64[::1], float64[::1], float64[::1], {_F2}, {_F2}, float64[::
 
 @njit(_GSIG, cache=True, nogil=True)
 def plan_gotos(idx, t, T, goal, ref, t0, hl_T, coef, p0, dp, carry, running) -> None:  # pragma: no cover - compiled
-    """The flock's go_tos of one substep, for drones `idx` that fly HL plans (HLPlanner.hl_gotos_at's fast path):
-    each new plan starts at the reference with its velocity and acceleration (`_rates_at`), as plan_go_to does.
-    The same element-wise operations in the same order as the numpy code (bit-identical)."""
+    """go_tos received at times `t` by drones `idx` that HL flies (HLPlanner.hl_gotos_at, HLPlanner._plan): each
+    new plan starts at the reference with the running plan's velocity and acceleration there, as the firmware's
+    plan_go_to does. Those are the plan's first and second derivatives at s = (t - t0) / T, over T and T²: from
+    rest, dp·30s²(1-s)² and dp·60s(1-s)(1-2s); from a moving start, Σ k·c_k s^(k-1) and Σ k(k-1)·c_k s^(k-2).
+    The new quintic Σ c_k s^k reaches the goal at rest: c1 = v0·T, c2 = a0·T²/2, c3..c5 from dp (the numpy code
+    this replaced did the same operations in the same order: scripts/behaviour_check.py is bit-identical)."""
     v0 = np.empty(3)
     a0 = np.empty(3)
     for k in range(idx.shape[0]):

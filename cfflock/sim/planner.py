@@ -103,16 +103,18 @@ class HLPlanner(FleetPhysics):
         """Plan a trajectory from the planner's position; fly it unless the streaming priority holds. `carry`
         (a go_to): from the planner's current velocity and acceleration too, as the firmware's plan_go_to,
         so go_tos sent every control tick make one smooth reference instead of a stop every tick."""
-        v0, a0 = (r[0] for r in self._rates_at(np.array([i]), np.array([self.t]))) if carry else (None, None)
-        p0 = self._planner_pos(i)
         T = max(float(duration), 1e-3)
-        self._hl_p0[i] = p0
-        self._hl_dp[i] = np.asarray(goal, dtype=float) - p0
-        self._hl_t0[i] = self.t
-        self._hl_T[i] = T
-        self._hl_carry[i] = v0 is not None and bool(np.any(v0) or np.any(a0))
-        if self._hl_carry[i]:
-            self._hl_c[i] = _quintic_coefficients(self._hl_dp[i][None], (v0 * T)[None], (0.5 * a0 * T * T)[None])[0]
+        if carry and self.mode[i] == _HL:  # from the reference, with its velocity and acceleration (plan_gotos)
+            plan_gotos(np.array([i], np.int64), np.array([self.t]), np.array([T]),
+                       np.asarray(goal, dtype=float).reshape(1, 3), self._ref, self._hl_t0, self._hl_T, self._hl_c,
+                       self._hl_p0, self._hl_dp, self._hl_carry, self._hl_running)
+        else:  # from rest (a take-off, a land, a go_to of a drone HL does not fly: its rates are zero)
+            p0 = self._planner_pos(i)
+            self._hl_p0[i] = p0
+            self._hl_dp[i] = np.asarray(goal, dtype=float) - p0
+            self._hl_t0[i] = self.t
+            self._hl_T[i] = T
+            self._hl_carry[i] = False
         self._hl_running[i] = True
         self._hl_land[i] = land
         if self._crtp[i]:  # commander.c: the HL set-points have a lower priority than the streamed one
@@ -141,8 +143,8 @@ class HLPlanner(FleetPhysics):
             return
         j, tj = np.ascontiguousarray(idx[fast], np.int64), np.ascontiguousarray(t[fast])
         T = np.maximum(xyzd[fast, 3], 1e-3)
-        # from the reference (an HL-flown drone's planner position), its velocity and acceleration: `_plan`'s
-        # arithmetic (`_rates_at`, `_quintic_coefficients`), compiled for the flock's go_to every tick
+        # from the reference (an HL-flown drone's planner position), with its velocity and acceleration, compiled
+        # for the flock's go_to every tick
         plan_gotos(j, tj, T, np.ascontiguousarray(xyzd[fast, :3]), self._ref, self._hl_t0, self._hl_T, self._hl_c,
                    self._hl_p0, self._hl_dp, self._hl_carry, self._hl_running)
         self._hl_land[j] = False
@@ -176,22 +178,6 @@ class HLPlanner(FleetPhysics):
             idx, s = idx[~carry], s[~carry]
         s = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
         self._ref[idx] = self._hl_p0[idx] + self._hl_dp[idx] * s[:, None]
-
-    def _rates_at(self, idx: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The HL reference's velocity and acceleration (m, 3) of drones `idx` at times `t` (zero unless a plan
-        flies the drone and runs)."""
-        T = self._hl_T[idx][:, None]
-        s = np.minimum(1.0, np.maximum(0.0, (t - self._hl_t0[idx]) / self._hl_T[idx]))[:, None]
-        c = self._hl_c[idx]
-        dp = self._hl_dp[idx]
-        d1 = np.where(self._hl_carry[idx][:, None],
-                      c[:, 0] + s * (2.0 * c[:, 1] + s * (3.0 * c[:, 2] + s * (4.0 * c[:, 3] + s * 5.0 * c[:, 4]))),
-                      dp * (30.0 * s * s * ((1.0 - s) * (1.0 - s))))
-        d2 = np.where(self._hl_carry[idx][:, None],
-                      2.0 * c[:, 1] + s * (6.0 * c[:, 2] + s * (12.0 * c[:, 3] + s * 20.0 * c[:, 4])),
-                      dp * (60.0 * s * (1.0 - s) * (1.0 - 2.0 * s)))
-        on = ((self.mode[idx] == _HL) & self._hl_running[idx])[:, None]
-        return np.where(on, d1 / T, 0.0), np.where(on, d2 / (T * T), 0.0)
 
     # ------------------------------------------------------------------ commands (reply codes as the firmware's)
     def hl_takeoff(self, i: int, height: float, duration: float) -> int:
@@ -231,12 +217,3 @@ class HLPlanner(FleetPhysics):
         elif self._can_fly(i) and not self._crtp[i] and self.mode[i] in _MOTORS_ON:
             self._motors_off(i)
         return PLAN_OK
-
-
-
-def _quintic_coefficients(dp: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
-    """(m, 5, 3) coefficients c1..c5 of each quintic offset Σ c_k s^k, s in [0, 1], that starts with the
-    normalised velocity c1 and half-acceleration c2 (m, 3) and ends at dp at rest (zero velocity and
-    acceleration)."""
-    return np.stack([c1, c2, 10.0 * dp - 6.0 * c1 - 3.0 * c2, -15.0 * dp + 8.0 * c1 + 3.0 * c2,
-                     6.0 * dp - 3.0 * c1 - c2], axis=1)
