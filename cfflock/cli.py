@@ -28,8 +28,8 @@ def _parse_faults(items: list[str] | None) -> list[Any]:
     return out
 
 
-COMPILING_NOTICE = ("cfflock: compiling its numba kernels (the first run after an install or an upgrade: up to a "
-                    "minute; later runs load them from the cache in about a second)")
+COMPILING_NOTICE = ("cfflock: compiling its numba kernels (the first run after an install or an upgrade: about "
+                    "30 s on 2 cores; later runs load them from the cache in about a second)")
 
 
 def with_notice(fn: Any, after_s: float, text: str) -> Any:
