@@ -1,9 +1,10 @@
 """The live dashboard: one frame (a plain dict) rendered with rich, shared by `fly` and `replay --watch`.
 
 A frame is {t, phase, mission, controller, drones: [/drone/state payloads], metrics, thresholds, target,
-events}. Building frames is the loop's (or the replayer's) job; this module only draws them. A live frame of a
-large flock (`FrameSink`) carries only the drones it shows plus `counts` (drones per state) and `n_drones`:
-building 1000 payloads four times a second cost more than drawing them.
+events}, and for a live flight `loop` (ticks, missed, late: the loop's health) and `live` (the keys a live
+flight answers to are shown). Building frames is the loop's (or the replayer's) job; this module only draws
+them. A live frame of a large flock (`FrameSink`) carries only the drones it shows plus `counts` (drones per
+state) and `n_drones`: building 1000 payloads four times a second cost more than drawing them.
 """
 
 from __future__ import annotations
@@ -33,8 +34,20 @@ LOW_V = 3.4
 URGENT_STATES = (DroneState.LOST, DroneState.ESTOP)
 
 
+GROUNDED = (DroneState.LANDED, DroneState.GROUND)  # on the floor: an estimate's noise is not a speed
+KEYS_HINT = "Ctrl-C: land everyone · Ctrl-C again: emergency stop (motors off)"
+
+
 def _fmt_vec(v: list[float] | None) -> str:
-    return "—" if v is None else " ".join(f"{x:6.2f}" for x in v)
+    return "—" if v is None else " ".join(f"{x:5.2f}" for x in v)
+
+
+def _loop_health(loop: dict[str, Any]) -> Text:
+    """The loop's own health: a loaded ground station misses ticks, and the operator should see it."""
+    ticks, missed, late = int(loop.get("ticks", 0)), int(loop.get("missed", 0)), int(loop.get("late", 0))
+    share = missed / max(1, ticks + missed)
+    return Text(f"loop: {ticks} ticks, {missed} missed ({share:.0%}), {late} late",
+                style="bold red" if share > 0.1 else ("yellow" if missed or late else "dim"))
 
 
 def _metric(rule: MetricRule, value: float | None, thr: float) -> Text:
@@ -104,15 +117,18 @@ def render_frame(frame: dict[str, Any], max_rows: int = MAX_ROWS) -> Group:
                   title=f"the {len(shown)} drones that most need a look, of {n_all}" if summary else None)
     for col, just in (("drone", "left"), ("state", "left"), ("position", "right"), ("set-point", "right"),
                       ("speed", "right"), ("battery", "right"), ("age", "right"), ("link", "left")):
-        table.add_column(col, justify=just)  # type: ignore[arg-type]
+        table.add_column(col, justify=just, no_wrap=True)  # type: ignore[arg-type]
     for d in shown:
         age = d.get("age_s")
-        age_txt = Text("—" if age is None else f"{age * 1000:4.0f} ms",
+        # an estimate stamped a little after the tick that shows it reads as a negative age: it is fresh
+        age_txt = Text("—" if age is None else f"{max(age, 0.0) * 1000:4.0f} ms",
                        style="red" if age is None or age > STALE_S else "")
+        grounded = str(d.get("state")) in GROUNDED
         vb = d.get("vbat")
         table.add_row(
             str(d.get("drone")), Text(str(d.get("state")), style=STATE_STYLE.get(str(d.get("state")), "")),
-            _fmt_vec(d.get("pos")), _fmt_vec(d.get("setpoint")), f"{d.get('speed') or 0.0:4.2f}",
+            _fmt_vec(d.get("pos")), _fmt_vec(d.get("setpoint")),
+            "—" if grounded or d.get("speed") is None else f"{d['speed']:4.2f}",
             Text("—" if vb is None else f"{vb:4.2f} V", style="red" if vb is not None and vb < LOW_V else ""),
             age_txt, str(d.get("link", "")),
         )
@@ -122,4 +138,8 @@ def render_frame(frame: dict[str, Any], max_rows: int = MAX_ROWS) -> Group:
              style="yellow") for e in events[-5:]
     ) if events else Text("no safety events", style="dim")
     parts = [head, metrics] + ([state_counts(drones, counts)] if summary else [])
+    if frame.get("loop"):
+        parts.append(_loop_health(frame["loop"]))
+    if frame.get("live"):
+        parts.append(Text(KEYS_HINT, style="dim"))
     return Group(Panel(Group(*parts), padding=(0, 1)), table, Panel(ev_text, title="events", padding=(0, 1)))

@@ -83,3 +83,25 @@ def test_the_live_frame_of_a_large_flock_carries_only_its_shown_drones() -> None
     frames.clear()
     run_mission(m, RunOptions(log_dir=None, observers=[FrameSink(frames.append, m, max_rows=100)]))
     assert frames and all(len(f["drones"]) == 60 and "counts" not in f for f in frames)
+
+
+def test_a_live_frame_fits_80_columns_and_says_what_the_operator_needs() -> None:
+    """Issue 26: at 80 columns each drone's x y z wrapped onto two lines; nothing said what Ctrl-C does; the loop's
+    health was not shown; landed drones showed their estimate noise as speed, and fresh estimates read -1 ms."""
+    drones = [{"drone": f"cf0{i}", "state": "flock", "pos": [-1.23, 0.45, 1.4], "setpoint": [-1.2, 0.5, 1.4],
+               "speed": 0.31, "vbat": 3.87, "age_s": 0.012, "link": "up"} for i in range(1, 9)]
+    drones.append({"drone": "cf09", "state": "landed", "pos": [0.1, 0.2, 0.01], "setpoint": None, "speed": 0.55,
+                   "vbat": 4.0, "age_s": -0.001, "link": "up"})
+    frame = {"t": 12.5, "phase": "flock", "drones": drones, "live": True,
+             "loop": {"ticks": 250, "missed": 30, "late": 41}}
+    con = Console(width=80, record=True)
+    con.print(render_frame(frame))
+    lines = con.export_text().splitlines()
+    rows = [ln for ln in lines if ln.strip().startswith("cf0")]
+    assert len(rows) == 9 and all("-1.23  0.45  1.40" in r for r in rows[:8]), "\n".join(lines)
+    assert max(len(x) for x in lines) <= 80
+    landed = rows[8].split()
+    assert "—" in landed and "0.55" not in rows[8] and "-1 ms" not in rows[8] and "0 ms" in rows[8]
+    text = " ".join(lines)
+    assert "Ctrl-C: land everyone" in text and "emergency stop" in text
+    assert "loop: 250 ticks, 30 missed (11%), 41 late" in text

@@ -224,6 +224,7 @@ class FrameSink(Observer):
             "t": r.t, "phase": r.phase, "mission": self.m.name, "controller": self.m.controller,
             "metrics": r.metrics, "thresholds": dict(self._thresholds),
             "target": None if r.target is None else r.target.tolist(), "events": r.events[-6:],
+            "loop": {"ticks": r.tick, "missed": r.missed, "late": r.late}, "live": True,
         }
         n = len(self.ids)
         if n <= self.max_rows:
