@@ -141,6 +141,11 @@ def test_claims_on_hand_made_rows() -> None:
     assert claims[1]["holds"] is True  # one bad scenario of two is allowed
     assert claims[3]["holds"] is False and claims[4]["holds"] is False
     assert "| **no** |" in bench_report.claims_markdown(aggregate(rows))
+    # a grid without LLC B (the quick grid) cannot test claim 2: "not tested", never "no"
+    only_a = [r for r in rows if r["llc"] == "A"]
+    claims = {c["claim"]: c for c in bench_report.check_claims(aggregate(only_a))}
+    assert claims[2]["holds"] is None and "needs SPC and PFC runs with both LLC A and B" in claims[2]["evidence"]
+    assert "| not tested |" in bench_report.claims_markdown(aggregate(only_a))
 
 
 def test_llc_model_changes_the_run_and_leaves_the_table_alone() -> None:

@@ -165,9 +165,11 @@ def check_claims(aggs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if b_worse is not None:
             parts.append(f"PFC with LLC B {'worse' if b_worse else 'NOT worse'} than with LLC A "
                          f"({pfc_by_llc['B']} vs {pfc_by_llc['A']} violations)")
-        add(2, (ok2 and b_worse is not False) if obst and spc and pfc else None,
+        testable = bool(obst and spc and pfc and b_worse is not None)  # both LLCs are part of the claim
+        add(2, (ok2 and bool(b_worse)) if testable else None,
             "in obstacle scenarios PFC violates dist_thr/clear_thr more often than SPC, for both LLCs, worse with B",
-            "; ".join(parts) if obst else "no obstacle scenarios in this bench")
+            "; ".join(parts + ([] if testable or not obst else ["needs SPC and PFC runs with both LLC A and B"]))
+            if obst else "no obstacle scenarios in this bench")
 
         s3 = [a for a in spc if a["obstacles"] == 3]
         bad3 = [a for a in s3 if _viol("min_clear_obj", a["min_clear_obj_median"], a["clear_thr"])]
@@ -199,7 +201,7 @@ def check_claims(aggs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def claims_markdown(aggs: list[dict[str, Any]]) -> str:
     lines = ["| variant | claim | holds | evidence |", "|---|---|---|---|"]
     for c in check_claims(aggs):
-        holds = {True: "yes", False: "**no**", None: "n/a"}[c["holds"]]
+        holds = {True: "yes", False: "**no**", None: "not tested"}[c["holds"]]
         lines.append(f"| {c['variant']} | ({c['claim']}) {c['summary']} | {holds} | {c['evidence']} |")
     return "\n".join(lines) + "\n"
 
