@@ -217,6 +217,9 @@ class SafetyConfig(_Model):
     link_timeout_s: Annotated[float, Field(gt=0, le=2)] = 0.3
     max_speed: Annotated[float, Field(gt=0, le=20)] = 4.0
     max_variance: Annotated[float, Field(gt=0, le=1)] = 0.05
+    # preflight: a drone's converged estimate farther than this from its initial_position is no-go (a swapped
+    # address or placement, a wrong anchor position); null: not checked
+    placement_m: Annotated[float, Field(gt=0, le=5)] | None = 0.3
     battery_launch_v: Annotated[float, Field(ge=2.5, le=4.5)] = 3.8
     battery_land_v: Annotated[float, Field(ge=2.5, le=4.5)] = 3.3
     battery_critical_v: Annotated[float, Field(ge=2.5, le=4.5)] = 3.1

@@ -13,6 +13,12 @@ the default, not persistent) and the log variable the *running* one. The paramet
 mode; any other request is rewritten to the wanted mode before the estimator reset. The logged mode must
 be the wanted one (auto finds TDoA3 within about two seconds of power-on).
 
+Placement: once the estimator has settled, each drone's median position estimate must lie within
+`safety.placement_m` of its mission `initial_position`, horizontally (on the floor the height says little, and
+LPS is noisiest in z). A converged TDoA3 estimate only says that packets
+arrive, not that the drone is the one the mission put there: a swapped address or placement, or a wrong anchor
+position, passes every other check. Two drones each estimated at the other's place are named together.
+
 Works with any `Radio`. The estimator reset, parameter reads, the logged positioning mode and the power
 state are optional capabilities, each its own Protocol in `cfflock.radio.base` (`EstimatorReset`,
 `ParamAccess`, `PositioningMode`, `PowerState`, `Arming`: `CflibRadio` has them all); a check a radio cannot
@@ -68,7 +74,8 @@ MIN_LISTEN_S = 0.5
 PM_STATES = {0: "battery", 1: "charging", 2: "charged", 3: "low power", 4: "shutdown"}
 #: The supervisor moves PreFlChecksPassed -> Arming -> ReadyToFly on its 25 Hz ticks: a few ticks, plus the link.
 ARM_TIMEOUT_S = 1.5
-CHECKS = ("link", "battery", "estimator", "supervisor", "positioning", "arming")
+CHECKS = ("link", "battery", "estimator", "placement", "supervisor", "positioning", "arming")
+PLACEMENT_SAMPLES = 20  # the newest position estimates whose median judges the placement
 
 
 @dataclass(frozen=True)
@@ -153,6 +160,7 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
     vbat: list[list[float]] = [[] for _ in range(n)]
     sup = [None] * n
     var_samples: list[list[tuple[float, np.ndarray]]] = [[] for _ in range(n)]
+    pos_samples: list[list[np.ndarray]] = [[] for _ in range(n)]  # after the reset settled
     last_var: list[Any] = [None] * n
     conv = [False] * n
 
@@ -161,6 +169,9 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
             i = e.drone
             vbat[i].append(e.vbat)
             sup[i] = e.supervisor
+            if np.isnan(t_reset[i]) or e.t_recv >= t_reset[i] + RESET_SETTLE_S:
+                pos_samples[i].append(np.asarray(e.pos, float))
+                del pos_samples[i][:-PLACEMENT_SAMPLES]
             if e.var is not None and e.var is not last_var[i]:
                 last_var[i] = e.var
                 if np.isnan(t_reset[i]) or e.t_recv >= t_reset[i] + RESET_SETTLE_S:
@@ -192,12 +203,14 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
                                          safety.battery_launch_v)
         rep.checks["estimator"] = _estimator(i, t_reset[i], conv[i], var_samples[i], last_var[i],
                                              safety.max_variance, rcfg.estimator_timeout_s)
+        rep.checks["placement"] = _placement(pos_samples[i], d.spawn, safety.placement_m)
         rep.checks["supervisor"] = _supervisor(sup[i])
         rep.checks["positioning"] = _positioning(params.param(i, "loco.mode") if params is not None else "n/a",
                                                  modes.loco_mode(i) if modes is not None else "n/a",
                                                  rcfg.positioning, was[i])
         rep.checks["arming"] = Check(None, "—")
         drones.append(rep)
+    _swaps(drones, pos_samples, mission)
     report = PreflightReport(drones, clock.now() - t0)
     if report.go:
         _arm(radio, report, sup, clock)
@@ -272,6 +285,48 @@ def _estimator(i: int, t_reset: float, converged: bool, samples: list, last_var:
         return Check(False, "no variance", f"estimator: no variance data within {timeout_s:g} s of the reset")
     worst = float(np.max(samples[-1][1]))
     return Check(False, f"var {worst:.1e}", f"estimator not converged within {timeout_s:g} s (var {worst:.1e})")
+
+
+def _xyz(p: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:.2f}" for v in p) + ")"
+
+
+def _placement(samples: list[np.ndarray], initial: np.ndarray, tol: float | None) -> Check:
+    """The median of the newest estimates against the mission's initial position, horizontally."""
+    good = [p for p in samples if np.all(np.isfinite(p))]
+    if not good:
+        return Check(False, "no estimate", "no finite position estimate during preflight")
+    est = np.median(np.array(good), axis=0)
+    off = float(np.linalg.norm(est[:2] - initial[:2]))
+    if tol is None:
+        return Check(None, f"{off:.2f} m")
+    if off > tol:
+        return Check(False, f"{off:.2f} m off", f"estimated at {_xyz(est[:2])}, {off:.2f} m from its initial position "
+                     f"{_xyz(initial[:2])} (more than {tol:g} m: a swapped address or placement, or a wrong anchor?)")
+    return Check(True, f"{off:.2f} m")
+
+
+def _swaps(drones: list[DroneReport], samples: list[list[np.ndarray]], mission: Mission) -> None:
+    """Two misplaced drones each estimated at the other's initial position: one line naming both."""
+    tol = mission.spec.safety.placement_m
+    bad = [i for i, r in enumerate(drones) if r.checks.get("placement", Check(None, "")).ok is False]
+    est = {}
+    for i in bad:
+        good = [p for p in samples[i] if np.all(np.isfinite(p))]
+        if good:
+            est[i] = np.median(np.array(good), axis=0)
+    spawn = [d.spawn for d in mission.drones]
+    done: set[int] = set()
+    for i in est:
+        for j in est:
+            if i < j and not {i, j} & done and tol is not None and np.linalg.norm(est[i][:2] - spawn[j][:2]) <= tol \
+                    and np.linalg.norm(est[j][:2] - spawn[i][:2]) <= tol:
+                a, b = drones[i].id, drones[j].id
+                why = (f"{a} and {b} look swapped: {a} is estimated at {b}'s initial position and {b} at {a}'s "
+                       "(swap their addresses in the mission, or the drones on the floor)")
+                drones[i].checks["placement"] = Check(False, f"swapped with {b}", why)
+                drones[j].checks["placement"] = Check(False, f"swapped with {a}", f"swapped with {a} (see {a})")
+                done |= {i, j}
 
 
 def _supervisor(bits: int | None) -> Check:
