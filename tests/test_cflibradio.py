@@ -146,6 +146,40 @@ def test_crazyradio_serial_uris_are_accepted_and_explained(tmp_path):
     assert why.startswith("Crazyradio with serial E7E7E7E7E7 not found") and "enumeration order" in why
 
 
+def test_keepalives_between_setpoints_never_queue_a_stale_one():
+    """Issue 22, item 3: with keep-alives interleaved (the loop's 20 Hz set-points and 10 Hz keep-alives) a set-point
+    was coalesced only with one right before it, so a slow link sent every stale one. Now one slot per kind since
+    the last command: while a send stalls, the queue holds one set-point (the newest) and one keep-alive, and a
+    command stays a barrier (what came before it goes before it)."""
+    import threading
+
+    from cfflock.radio.sender import Job, Sender
+
+    done: list[str] = []
+    stall, stalled = threading.Event(), threading.Event()
+    sender = Sender("cf01", WallClock(), trace=None)
+
+    def blocked() -> None:
+        stalled.set()
+        stall.wait(5.0)
+        done.append("stall")
+
+    try:
+        sender.put(Job("cmd", blocked))
+        assert stalled.wait(5.0)
+        for k in range(6):
+            sender.put(Job("sp", lambda k=k: done.append(f"sp{k}")))
+            if k % 2:
+                sender.put(Job("ka", lambda: done.append("ka")))
+        assert sender.pending() == 2 and sender.coalesced == 7  # 5 set-points and 2 keep-alives superseded
+        sender.put(Job("cmd", lambda: done.append("land")))
+        sender.put(Job("sp", lambda: done.append("sp-after")))  # after a command: its own slot, behind it
+        stall.set()
+    finally:
+        assert sender.stop(5.0)
+    assert done == ["stall", "sp5", "ka", "land", "sp-after"]
+
+
 def test_sender_keeps_order_coalesces_setpoints_and_estop_jumps_the_queue():
     """The per-drone sender (no cflib): while a send stalls, newer set-points replace unsent ones, commands
     keep their order, and the emergency stop discards what is pending."""

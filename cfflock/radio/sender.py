@@ -1,9 +1,13 @@
 """One thread per drone that performs its (possibly stalling) cflib sends in order (cflib-notes §7, §10).
 
 Why: over radio a send can stall up to 2 s on the dongle's one-slot out-queue, and the flight loop must
-never wait. Order per drone is kept (notify-setpoint-stop then land stay back to back); an unsent position
-set-point or keep-alive is replaced by a newer one instead of queueing behind it; the emergency stop jumps
-the queue. The jobs are plain callables, so nothing here knows cflib.
+never wait. Order per drone is kept (notify-setpoint-stop then land stay back to back); since the last
+command, each of the kinds where only the newest matters (a position set-point, a go_to move, a keep-alive)
+has one slot: a newer set-point takes the pending one's place in the queue, a keep-alive with one pending is
+not queued again. Before, a set-point was coalesced only with a set-point right before it, so keep-alives in
+between queued every stale one on a slow link (1.0-1.4 s old when sent at 16.7 sends/s,
+benchmarks/sender.py). The emergency stop jumps the queue. The jobs are plain callables, so nothing here knows
+cflib.
 """
 
 from __future__ import annotations
@@ -56,11 +60,16 @@ class Sender:
             if self._stop:
                 return
             q = self._q
-            if job.kind in _NEWEST_WINS and q and q[-1].kind == job.kind:
-                old = q.pop()  # newer supersedes an unsent one; order vs. other commands is unchanged
+            pending = self._pending_of(job.kind) if job.kind in _NEWEST_WINS else None
+            if pending is not None:  # one slot per kind since the last command: the newest takes it, in place
+                old = q[pending]
                 self.coalesced += 1
                 if old.kind == "sp" and self.trace is not None:
                     self.trace.append((self.name, old.seq, old.t_enq, None))
+                if job.kind == "ka":
+                    return  # the pending keep-alive says the same, and goes out no later
+                q[pending] = job  # the newest set-point goes out where the oldest waited, not behind a keep-alive
+                return
             q.append(job)
             if len(q) > MAX_QUEUE:
                 for k, j in enumerate(q):
@@ -69,6 +78,17 @@ class Sender:
                         self.dropped += 1
                         break
             self._cv.notify()
+
+    def _pending_of(self, kind: str) -> int | None:
+        """Index of the unsent job of `kind` after the last command, if any (a command is a barrier: what was
+        queued before it goes before it, so a set-point never overtakes a notify-stop + land)."""
+        for k in range(len(self._q) - 1, -1, -1):
+            j = self._q[k]
+            if j.kind == "cmd":
+                return None
+            if j.kind == kind:
+                return k
+        return None
 
     def urgent(self, job: Job) -> None:
         """Jump the queue and discard what is pending (used for the emergency stop)."""
