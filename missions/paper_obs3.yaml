@@ -1,4 +1,6 @@
-# Paper scenario with 3 obstacles (spc-notes sections 2.7, 5): the triangle path
+# Paper scenario with 3 obstacles (Brandstaetter et al. 2022, "Multi-Agent Spatial Predictive Control with
+# Application to Drone Flocking", Sec. IV-A; the timeline, start grids and obstacle centres are those of the
+# authors' mission node and launch files, github.com/oddest-prime/CrazyS@33b8bb4): the triangle path
 # (0,0,2) -> (0,5,2) -> (5,0,2), metric window 19-85 s, flock size 4 | 9 | 15 | 30 (--drones N).
 mission:
   name: paper_obs3
@@ -24,7 +26,7 @@ controller:
   rate_hz: 50
 
 radio:
-  setpoints: stream            # the paper's LLC models follow position set-points (spc-notes)
+  setpoints: stream            # the paper's LLC models follow position set-points (docs/mock.md)
   log_rate_hz: 50
 
 timeline:
@@ -43,7 +45,7 @@ obstacles:
   - {x: 3.5, y: 3.5, radius: 0.15}
   - {x: 0.0, y: 3.0, radius: 0.15}
 
-geofence:                     # the arena of spc-notes 5.2, a fence for the mock only
+geofence:                     # starts, path, obstacles and a 2 m flock radius: a fence for the mock only
   min: [-3.5, -4.0, 0.0]
   max: [7.5, 7.5, 4.0]
   margin: 0.2

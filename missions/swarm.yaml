@@ -10,7 +10,7 @@
 mission:
   name: swarm
   description: "Simulation-only large flock: a route past three cylinders"
-  source: "cfflock issue 15"
+  source: "cfflock's scaling scenario (docs/performance.md, \"Scaling to 1000 drones\")"
 
 flock:
   size: 100
@@ -27,7 +27,7 @@ controller:
   rate_hz: 20
 
 radio:
-  setpoints: stream            # the paper's LLC models follow position set-points (spc-notes)
+  setpoints: stream            # the paper's LLC models follow position set-points (docs/mock.md)
   log_rate_hz: 20
 
 timeline:

@@ -68,8 +68,8 @@ def _controller_list(s: str) -> list[str]:
 
 def register(sub: Any) -> None:
     """Add the `bench` subcommand to the `cfflock` argparse subparsers."""
-    b = sub.add_parser("bench", help="run the paper's grid (spc-notes §6) for SPC, PFC or any controllers: table, "
-                       "figure, JSON lines")
+    b = sub.add_parser("bench", help="run the paper's grid (Brandstaetter et al. 2022, Sec. IV-A; docs/results.md) "
+                       "for SPC, PFC or any controllers: table, figure, JSON lines")
     b.add_argument("--obstacles", type=_int_list, help="obstacle scenarios, subset of 0,3,11 (default: all)")
     b.add_argument("--drones", type=_int_list, help="flock sizes, subset of 4,9,15,30 (default: all)")
     b.add_argument("--llc", type=_choice_list(LLCS, True), help="A,B (default: both)")
