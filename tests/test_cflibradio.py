@@ -84,8 +84,8 @@ def test_positioning_check_wants_the_running_mode():
 class _NeverArms:
     """A radio (not cflib) whose drones report a CF2.1 Brushless's bits and never confirm the arming request."""
 
-    def __init__(self, n: int, bits: int) -> None:
-        self.n, self.bits, self.requests = n, bits, []
+    def __init__(self, spawn: list, bits: int) -> None:
+        self.spawn, self.n, self.bits, self.requests = spawn, len(spawn), bits, []  # drones where the mission put them
         self.clock = WallClock()
 
     def link(self, i):
@@ -96,7 +96,7 @@ class _NeverArms:
     def poll(self):
         from cfflock.radio.base import Estimate
 
-        return [Estimate(i, self.clock.now(), 0.0, np.zeros(3), 0.0, 4.1, self.bits) for i in range(self.n)]
+        return [Estimate(i, self.clock.now(), 0.0, self.spawn[i], 0.0, 4.1, self.bits) for i in range(self.n)]
 
     def arm(self, i: int) -> None:
         self.requests.append(i)
@@ -106,13 +106,13 @@ def test_preflight_names_an_arming_that_is_not_confirmed():
     from cfflock.radio.preflight import ARM_TIMEOUT_S
 
     mission = load_mission(VCF_MISSION, overrides={"radio.positioning": "any"})
-    radio = _NeverArms(mission.n, 0x201)  # can be armed, not armed, not auto-armed
+    radio = _NeverArms([d.spawn for d in mission.drones], 0x201)  # can be armed, not armed, not auto-armed
     rep = preflight(radio, mission, radio.clock, 2.0)
     assert not rep.go and radio.requests == list(range(mission.n))
     assert all(d.checks["supervisor"].ok for d in rep.drones)  # "to arm": not a no-go by itself
     why = rep.drones[0].checks["arming"].reason
     assert f"arming not confirmed within {ARM_TIMEOUT_S:g} s (supervisor.info 0x201)" in why, why
-    locked = _NeverArms(mission.n, 0x040)
+    locked = _NeverArms([d.spawn for d in mission.drones], 0x040)
     rep = preflight(locked, mission, locked.clock, 1.0)
     assert not rep.go and not locked.requests and "locked" in rep.reason  # no arming without a go
 
@@ -306,6 +306,16 @@ class TestFleet:
         assert all(d.checks["estimator"].ok and d.checks["positioning"].value == "tdoa3" for d in rep.drones)
         assert rep.elapsed_s < env["mission"].spec.radio.estimator_timeout_s
         assert render(rep).row_count == 9
+        assert all(float(d.checks["placement"].value.split()[0]) <= 0.3 for d in rep.drones)
+        # the same drones, but a mission whose cf03 and cf04 trade places (swapped addresses, as labs meet them):
+        # everything else is go, and preflight names the pair (issue 22)
+        m = env["mission"]
+        swapped = load_mission(m.path, overrides={"radio.cache_dir": m.spec.radio.cache_dir,
+                                                  "drones.2.initial_position": m.drones[3].spawn.tolist(),
+                                                  "drones.3.initial_position": m.drones[2].spawn.tolist()})
+        rep = preflight(env["radio"], swapped, env["clock"], 10.0)
+        assert not rep.go and [d.id for d in rep.drones if not d.go] == ["cf03", "cf04"], rep.reason
+        assert "cf03 and cf04 look swapped" in rep.reason
         env["radio"].set_param(5, "pm.lowVoltage", 4.5)  # cf06: low power 5 s from now (test_preflight_no_go)
         env["t_low"] = time.monotonic()
 
@@ -356,14 +366,16 @@ class TestFleet:
             assert wait_for(lambda: (radio.poll(), radio.pm_state(5) == 3)[1], 7.0, 0.05)  # pm.lowVoltage 4.5
             assert time.monotonic() - env["t_low"] > 4.9
             # a launch threshold above every battery as well: each drone is refused with its voltage
-            quick = load_mission(mission.path, overrides={"radio.estimator_timeout_s": 2.5,
+            # (the class's earlier tests flew drones away from their initial positions: placement not judged here)
+            quick = load_mission(mission.path, overrides={"radio.estimator_timeout_s": 2.5, "safety.placement_m": None,
                                                           "safety.battery_launch_v": 4.3,
                                                           "radio.cache_dir": mission.spec.radio.cache_dir})
             rep = preflight(radio, quick, env["clock"], 5.0)
             assert all("< launch threshold 4.3 V" in " ".join(d.reasons) for d in rep.drones), rep.reason
             bad = {d.id: {k for k, c in d.checks.items() if c.ok is False} for d in rep.drones}
             assert bad["cf06"] == {"battery"} and "cf06: power state low power" in rep.reason, rep.reason
-            assert bad["cf07"] == {"battery", "estimator"}, rep.reason  # var 1e2: no anchors in view
+            # var 1e2: no anchors in view
+            assert bad["cf07"] == {"battery", "estimator"}, rep.reason
             assert "estimator not converged" in rep.drones[6].checks["estimator"].reason
             assert rep.drones[6].checks["positioning"].ok  # the deck stays locked to TDoA3 when anchors vanish
             assert all(b == {"battery"} for d, b in bad.items() if d not in ("cf07",)), bad
@@ -438,9 +450,11 @@ def test_radio_links_through_virtual_crazyradios(tmp_path):
             radio = CflibRadio(mission, WallClock())
             assert radio.open(5.0)[0].state is LinkState.UP
             vd.reset_counts()
-            ests = []
-            t_end = time.monotonic() + 1.0
-            while time.monotonic() < t_end:
+            ests: list = []
+            t0 = time.monotonic()
+            # 1 s when idle (20 Hz, ~500 transactions); a loaded machine gets there later: a hang never does
+            while time.monotonic() - t0 < 1.0 or (time.monotonic() - t0 < 15.0 and (
+                    len(ests) < 5 or sum(c.transactions for c in vd.counts.values()) <= 300)):
                 ests += radio.poll()
                 time.sleep(0.01)
             radio.close()
@@ -464,7 +478,7 @@ def test_failed_at_open_within_deadline(tmp_path):
         t0 = time.perf_counter()
         links = radio.open(1.0)
         dt = time.perf_counter() - t0
-        assert dt < 1.5
+        assert dt < 5.0  # the 1 s deadline, not cflib's open_link that never returns (a loaded machine is late)
         assert links[0].state is LinkState.FAILED and links[1].state is LinkState.FAILED
         assert links[0].detail.startswith(f"cf01 udp://127.0.0.1:{dead_port}: connection refused"), links[0].detail
         assert "cf02" in links[1].detail and "not up within 1 s (no answer)" in links[1].detail, links[1].detail

@@ -52,6 +52,7 @@ from cfflock.radio.base import (
     PositioningMode,
     PowerState,
 )
+from cfflock.radio.placement import median_estimate, placement, swaps
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -203,14 +204,19 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
                                          safety.battery_launch_v)
         rep.checks["estimator"] = _estimator(i, t_reset[i], conv[i], var_samples[i], last_var[i],
                                              safety.max_variance, rcfg.estimator_timeout_s)
-        rep.checks["placement"] = _placement(pos_samples[i], d.spawn, safety.placement_m)
+        rep.checks["placement"] = Check(*placement(median_estimate(pos_samples[i]), d.spawn, safety.placement_m))
         rep.checks["supervisor"] = _supervisor(sup[i])
         rep.checks["positioning"] = _positioning(params.param(i, "loco.mode") if params is not None else "n/a",
                                                  modes.loco_mode(i) if modes is not None else "n/a",
                                                  rcfg.positioning, was[i])
         rep.checks["arming"] = Check(None, "—")
         drones.append(rep)
-    _swaps(drones, pos_samples, mission)
+    if safety.placement_m is not None:  # two misplaced drones at each other's places: one line naming both
+        est = [median_estimate(p) for p in pos_samples]
+        bad = [i for i, r in enumerate(drones) if r.checks.get("placement", Check(None, "")).ok is False]
+        for i, v in swaps([d.id for d in drones], est, [d.spawn for d in mission.drones], bad,
+                          safety.placement_m).items():
+            drones[i].checks["placement"] = Check(*v)
     report = PreflightReport(drones, clock.now() - t0)
     if report.go:
         _arm(radio, report, sup, clock)
@@ -285,48 +291,6 @@ def _estimator(i: int, t_reset: float, converged: bool, samples: list, last_var:
         return Check(False, "no variance", f"estimator: no variance data within {timeout_s:g} s of the reset")
     worst = float(np.max(samples[-1][1]))
     return Check(False, f"var {worst:.1e}", f"estimator not converged within {timeout_s:g} s (var {worst:.1e})")
-
-
-def _xyz(p: np.ndarray) -> str:
-    return "(" + ", ".join(f"{v:.2f}" for v in p) + ")"
-
-
-def _placement(samples: list[np.ndarray], initial: np.ndarray, tol: float | None) -> Check:
-    """The median of the newest estimates against the mission's initial position, horizontally."""
-    good = [p for p in samples if np.all(np.isfinite(p))]
-    if not good:
-        return Check(False, "no estimate", "no finite position estimate during preflight")
-    est = np.median(np.array(good), axis=0)
-    off = float(np.linalg.norm(est[:2] - initial[:2]))
-    if tol is None:
-        return Check(None, f"{off:.2f} m")
-    if off > tol:
-        return Check(False, f"{off:.2f} m off", f"estimated at {_xyz(est[:2])}, {off:.2f} m from its initial position "
-                     f"{_xyz(initial[:2])} (more than {tol:g} m: a swapped address or placement, or a wrong anchor?)")
-    return Check(True, f"{off:.2f} m")
-
-
-def _swaps(drones: list[DroneReport], samples: list[list[np.ndarray]], mission: Mission) -> None:
-    """Two misplaced drones each estimated at the other's initial position: one line naming both."""
-    tol = mission.spec.safety.placement_m
-    bad = [i for i, r in enumerate(drones) if r.checks.get("placement", Check(None, "")).ok is False]
-    est = {}
-    for i in bad:
-        good = [p for p in samples[i] if np.all(np.isfinite(p))]
-        if good:
-            est[i] = np.median(np.array(good), axis=0)
-    spawn = [d.spawn for d in mission.drones]
-    done: set[int] = set()
-    for i in est:
-        for j in est:
-            if i < j and not {i, j} & done and tol is not None and np.linalg.norm(est[i][:2] - spawn[j][:2]) <= tol \
-                    and np.linalg.norm(est[j][:2] - spawn[i][:2]) <= tol:
-                a, b = drones[i].id, drones[j].id
-                why = (f"{a} and {b} look swapped: {a} is estimated at {b}'s initial position and {b} at {a}'s "
-                       "(swap their addresses in the mission, or the drones on the floor)")
-                drones[i].checks["placement"] = Check(False, f"swapped with {b}", why)
-                drones[j].checks["placement"] = Check(False, f"swapped with {a}", f"swapped with {a} (see {a})")
-                done |= {i, j}
 
 
 def _supervisor(bits: int | None) -> Check:
