@@ -1,8 +1,8 @@
 mission:
   name: paper_obs3
   description: SPC paper simulation scenario, 3 obstacles
-  source: Brandstaetter et al. 2022; oddest-prime/CrazyS@33b8bb4 (spc-notes section
-    5)
+  source: Brandstaetter et al. 2022, Sec. IV-A; oddest-prime/CrazyS@33b8bb4 (the authors'
+    mission node)
 flock:
   size: 9
   uri_template: sim://{i}
