@@ -202,7 +202,7 @@ def _run(args: argparse.Namespace, mode: str) -> int:
     live = None
     as_json = bool(getattr(args, "json", False))  # stdout carries the one JSON object; the rest goes to stderr
     opts = session.RunOptions(mode=mode, log_dir=None if args.no_log else args.log_dir, faults=faults,
-                      handle_sigint=mode != "sim", live=server)
+                      handle_sigint=mode != "sim" or server is not None, live=server)  # sim --live: real time
     if mode != "sim":
         from cfflock.radio.preflight import render
         from cfflock.terminal import console

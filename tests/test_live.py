@@ -152,3 +152,57 @@ def test_a_taken_port_is_one_line_exit_2_before_any_log(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and err[0].startswith(f"cfflock: error: --live 127.0.0.1:{port}: cannot serve")
     assert not list((tmp_path / "l").glob("*.mcap*"))  # refused before a log file was made
+
+
+def test_a_viewer_that_connects_mid_flight_still_gets_the_mission():
+    """Issue 26: /mission is logged once, at the start: a viewer connecting later never had it. The server keeps
+    the last message of each latched topic and sends it again to each viewer that subscribes."""
+    from cfflock.log.live import LATCHED, LiveServer
+
+    assert "/mission" in LATCHED and "/mission" in LIVE_TOPICS
+    live = LiveServer("127.0.0.1", 0, name="cfflock late")
+    try:
+        live.start()
+        live.log("/mission", 0.0, {"name": "late3", "drones": ["cf01", "cf02", "cf03"]})  # nobody connected yet
+        with _connect(live.url, time.monotonic() + 10, (PROTOCOL,)) as ws:
+            channels: dict[str, dict] = {}
+            while "/mission" not in channels:
+                msg = json.loads(ws.recv(timeout=10))
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId":
+                                                                       channels["/mission"]["id"]}]}))
+            while isinstance(raw := ws.recv(timeout=10), str):
+                pass
+            op, sid, _ = struct.unpack_from("<BIQ", raw)
+            assert op == 1 and sid == 7
+            assert json.loads(raw[13:])["name"] == "late3"
+    finally:
+        live.close()
+
+
+@pytest.mark.slow
+def test_sim_live_stopped_by_sigterm_lands_and_finishes_its_log(tmp_path):
+    """Issue 26: `sim --live` runs paced to real time, so a user stops it like a flight; SIGTERM left a .part log.
+    Now it is the first Ctrl-C's abort: the flock lands, the log is finished, exit 1."""
+    import signal
+
+    from cfflock.log.reader import summarize
+
+    logs = tmp_path / "logs"
+    proc = subprocess.Popen([sys.executable, "-m", "cfflock.cli", "sim", str(_mission(tmp_path)), "--live",
+                             "127.0.0.1:0", "--log-dir", str(logs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=ROOT, env=cli_env())
+    try:
+        assert proc.stderr.readline().startswith("live view: ws://")
+        time.sleep(1.5)  # mission time ~1 s: in flight
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, err
+    assert not list(logs.glob("*.part"))
+    (log,) = list(logs.glob("*.mcap"))
+    s = summarize(log)
+    assert s["log_complete"] and s["outcome"] == "aborted" and s["reason"] == "operator abort (SIGTERM)"

@@ -11,6 +11,8 @@ Why it looks like this:
 * The payloads, schemas and log times are the recorder's (``cfflock.log.schema``): a viewer sees what the log
   will hold. With the recorder on too, :class:`Tee` encodes a payload once for both.
 * Bound to 127.0.0.1 unless asked: a ground station's flight data is not for the whole network by default.
+* Some topics are said once (/mission at the start): the server keeps the last message of each (LATCHED) and
+  sends it again when a viewer subscribes, so a viewer that connects mid-flight sees the mission too.
 """
 
 from __future__ import annotations
@@ -29,6 +31,20 @@ DEFAULT_ADDRESS = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
 BACKLOG = 256  # messages queued per client before the oldest is dropped
 #: advertised from the start, so a viewer that connects before take-off can subscribe to everything
 LIVE_TOPICS = tuple(t for t in TOPIC_SCHEMAS if t not in V1_TOPIC_SCHEMAS and t != "/summary")
+#: logged once per flight: the last message is re-sent to each viewer that subscribes later
+LATCHED = ("/mission",)
+
+
+class _Resend:
+    """foxglove's ServerListener: a subscription to a latched topic gets its last message again."""
+
+    def __init__(self, live: LiveServer) -> None:
+        self.live = live
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        last = self.live._latched.get(channel.topic)
+        if last is not None:
+            self.live._channel(channel.topic).log(last[0], log_time=last[1])
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -80,9 +96,10 @@ class LiveServer:
         self._fg = foxglove
         _quiet_sdk_log()
         self.context = foxglove.Context()
+        self._latched: dict[str, tuple[bytes, int]] = {}  # topic -> (the last message, its log time)
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
-                                                message_backlog_size=backlog)
+                                                message_backlog_size=backlog, server_listener=_Resend(self))
         except Exception as exc:  # noqa: BLE001 - port taken, host unknown: the user's to fix
             raise UsageError(f"--live {host}:{port}: cannot serve there ({exc})") from None
         self.host, self.port = host, int(self.server.port)
@@ -115,16 +132,19 @@ class LiveServer:
         return time.time_ns() if self.start_unix_ns is None else log_time(self.start_unix_ns, t)
 
     def wants(self, topic: str) -> bool:
-        """Someone is subscribed to ``topic``."""
-        return self._channel(topic).has_sinks()
+        """Someone is subscribed to ``topic`` (or it is latched: kept for a viewer that subscribes later)."""
+        return topic in LATCHED or self._channel(topic).has_sinks()
 
     def log(self, topic: str, t: float, payload: dict | None, data: bytes | None = None) -> None:
         """Send one message to the clients subscribed to ``topic`` (nothing is encoded for no one)."""
         ch = self._channel(topic)
-        if not ch.has_sinks():
+        if not ch.has_sinks() and topic not in LATCHED:
             return
         lt = self.log_time(t)
-        ch.log(data if data is not None else encode_json(complete_payload(topic, lt, payload)), log_time=lt)
+        data = data if data is not None else encode_json(complete_payload(topic, lt, payload))
+        if topic in LATCHED:
+            self._latched[topic] = (data, lt)
+        ch.log(data, log_time=lt)
 
     def close(self, summary: dict | None = None) -> None:
         self.server.stop()
