@@ -496,3 +496,44 @@ def _data_end(data: bytes) -> int:
         if op == 0x0F:
             return pos
         pos += 9 + ln
+
+
+# ------------------------------------------------------------------------------------------ --watch follows (issue 26)
+@pytest.mark.slow
+def test_watch_follows_a_log_while_it_grows_and_ends_with_the_flight(tmp_path):
+    """`replay --watch` on a `.mcap.part` being written played what existed and exited 3. It follows the file
+    like `tail -f` and ends when the recorder renames it (the flight ended); the frames cover the whole flight."""
+    from test_flight import _short_mission
+
+    from cfflock.log.playback import follow
+
+    logs = tmp_path / "logs"
+    proc = subprocess.Popen([sys.executable, "-m", "cfflock.cli", "fly", str(_short_mission(tmp_path)), "--mock",
+                             "--no-dashboard", "--log-dir", str(logs)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT, env=cli_env())
+    try:
+        deadline = time.monotonic() + 60
+        while not list(logs.glob("*.mcap.part")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        (part,) = list(logs.glob("*.mcap.part"))
+        batches = list(follow(part, poll_s=0.2, idle_s=30.0))
+        assert proc.wait(timeout=60) == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not part.exists() and part.with_name(part.name.removesuffix(".part")).exists()
+    assert len(batches) >= 3  # it saw the file grow, not one read of what existed
+    t = [fr["t"] for b in batches for fr in b]
+    assert t == sorted(t) and len(set(t)) == len(t)  # each tick once, in order
+    assert t[-1] > 3.0 and batches[-1][-1]["phase"] in ("land", "landed")  # to the flight's end
+
+
+def test_watch_of_a_part_whose_recorder_stopped_ends_when_it_stops_growing(logs, tmp_path):
+    from cfflock.log.playback import follow
+
+    _, _, small = logs
+    part = tmp_path / "stopped.mcap.part"
+    part.write_bytes(small["path"].read_bytes()[:60_000])  # a recorder killed mid-flight: never grows again
+    t0 = time.monotonic()
+    batches = list(follow(part, poll_s=0.1, idle_s=0.5))
+    assert len(batches) == 1 and batches[0] and 0.5 <= time.monotonic() - t0 < 10.0

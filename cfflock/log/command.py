@@ -51,7 +51,11 @@ def replay_command(args) -> int:
             plot(target, args.plot)
             con.print(f"plot written to {args.plot}")
         if getattr(args, "watch", False):
-            _watch(target, float(getattr(args, "speed", 1.0) or 1.0), con)
+            growing = target.name.endswith(".part")
+            _watch(target, float(getattr(args, "speed", 1.0) or 1.0), con, follow_it=growing)
+            final = target.with_name(target.name.removesuffix(".part"))
+            if growing and not target.exists() and final.exists():  # followed to the end: judge what it became
+                s = summarize(final)
         return EXIT_LOG_INCOMPLETE if s.get("damage") or not s.get("log_complete") else EXIT_OK
     except KeyboardInterrupt:
         return 130
@@ -73,11 +77,24 @@ def _repair(target: Path, out: str, con) -> int:
     return EXIT_LOG_INCOMPLETE if res["damaged"] else EXIT_OK
 
 
-def _watch(path: Path, speed: float, con) -> None:
+def _watch(path: Path, speed: float, con, follow_it: bool = False) -> None:
+    """Play the frames back at `speed`; a log still being written (`.part`) is followed until the flight ends."""
     from rich.live import Live
 
     from cfflock.dashboard import render_frame
+    from cfflock.log.playback import follow
 
+    def draw(live, fr) -> None:
+        try:
+            live.update(render_frame(fr))
+        except Exception:  # a frame of an old or damaged log the dashboard cannot draw
+            live.update(simple_frame(fr))
+
+    if follow_it:  # live: each look at the growing file shows its newest tick
+        with Live(console=con, refresh_per_second=20, transient=False) as live:
+            for batch in follow(path):
+                draw(live, batch[-1])
+        return
     t0_wall = time.monotonic()
     t0 = None
     with Live(console=con, refresh_per_second=20, transient=False) as live:
@@ -89,10 +106,7 @@ def _watch(path: Path, speed: float, con) -> None:
                 time.sleep(delay)
             elif delay < -0.05:
                 continue  # behind: skip rendering this frame
-            try:
-                live.update(render_frame(fr))
-            except Exception:  # a frame of an old or damaged log the dashboard cannot draw
-                live.update(simple_frame(fr))
+            draw(live, fr)
 
 
 __all__ = ["replay_command"]

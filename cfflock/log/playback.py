@@ -8,9 +8,11 @@ crash.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from cfflock.errors import LogError
 from cfflock.log.fleet import drone_rows
 from cfflock.log.reader import LogData, guard, load, stream
 from cfflock.log.schema import REPORT_THRESHOLDS
@@ -70,4 +72,31 @@ def _frames(path: Path, head: LogData) -> Iterator[dict]:
         yield frame(cur)
 
 
-__all__ = ["FRAME_TOPICS", "frames"]
+def follow(path: str | Path, poll_s: float = 0.5, idle_s: float = 10.0) -> Iterator[list[dict]]:
+    """`frames` of a log still being written (a `.mcap.part`), like `tail -f`, in batches: what exists now,
+    then the ticks the recorder wrote since the last look. Ends when the flight does (the recorder renames the
+    file to `.mcap`: its last frames are read from there) or when the file has not grown for `idle_s` (the
+    recorder stopped)."""
+    path = Path(path)
+    final = path.with_name(path.name.removesuffix(".part")) if path.name.endswith(".part") else None
+    last_t, size, grown = float("-inf"), -1, time.monotonic()
+    while True:
+        now_path = path if path.exists() else final if final is not None and final.exists() else None
+        if now_path is None:
+            return
+        st = now_path.stat().st_size
+        if st != size or now_path != path:
+            size, grown = st, time.monotonic()
+            try:
+                batch = [fr for fr in frames(now_path) if fr["t"] > last_t]
+            except LogError:  # the header only, so far (the recorder writes once preflight is go)
+                batch = []
+            if batch:
+                last_t = batch[-1]["t"]
+                yield batch
+        if now_path != path or final is None or time.monotonic() - grown > idle_s:
+            return  # finished (renamed), a finished file from the start, or the recorder went quiet
+        time.sleep(poll_s)
+
+
+__all__ = ["FRAME_TOPICS", "follow", "frames"]
