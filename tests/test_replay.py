@@ -537,3 +537,33 @@ def test_watch_of_a_part_whose_recorder_stopped_ends_when_it_stops_growing(logs,
     t0 = time.monotonic()
     batches = list(follow(part, poll_s=0.1, idle_s=0.5))
     assert len(batches) == 1 and batches[0] and 0.5 <= time.monotonic() - t0 < 10.0
+
+
+def test_the_plot_marks_what_a_reader_needs(tmp_path):
+    """Issue 26: the metric window and the target moves marked, a height view, a legend for the phases, no
+    clearance strip without obstacles, and no compactness drawn as 0 where there is no flock."""
+    import json as _json
+
+    import numpy as np
+
+    from cfflock.cli import main
+    from cfflock.lab.phases import hover9_timeline
+    from cfflock.log.plots import figure
+
+    tl = hover9_timeline(14.0, 9.0)  # targets at 4 s and 9 s, metrics 6-14 s
+    assert main(["sim", str(ROOT / "missions" / "hover9.yaml"), "--log-dir", str(tmp_path), "--json",
+                 "--set", f"timeline={_json.dumps(tl)}"]) == 0
+    fig = figure(next(tmp_path.glob("*.mcap")))
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert labels == ["min distance [m]", "compactness [m]", "height [m]", "y [m]"]  # no obstacles: no clearance
+    legend = [tx.get_text() for tx in fig.axes[0].get_legend().get_texts()]
+    assert {"takeoff", "flock", "land", "metric window", "target move", "threshold"} <= set(legend)
+    vlines = sorted({round(float(ln.get_xdata()[0]), 2) for ln in fig.axes[1].get_lines()
+                     if len(ln.get_xdata()) == 2 and ln.get_xdata()[0] == ln.get_xdata()[1]})
+    assert [4.0, 9.0] == [v for v in vlines if v in (4.0, 9.0)]  # the two target moves
+    assert any(abs(v - 6.0) < 0.06 for v in vlines) and any(abs(v - 14.0) < 0.06 for v in vlines)  # the window
+    (series,) = [ln for ln in fig.axes[1].get_lines() if len(ln.get_xdata()) > 2]
+    t, comp = (np.asarray(a, float) for a in series.get_data())
+    assert np.isnan(comp[t < 3.9]).all() and np.isfinite(comp[(t > 5) & (t < 13)]).all()
+    heights = [ln for ln in fig.axes[2].get_lines() if len(ln.get_xdata()) > 2]
+    assert len(heights) == 9 and all(np.nanmax(ln.get_ydata()) > 0.9 for ln in heights)
