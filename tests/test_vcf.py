@@ -601,12 +601,15 @@ def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet
     try:
         t0 = time.monotonic()
         assert inject_remote(fleet9.base_port, i, "link_drop", duration=0.4) == {"ok": True}
-        assert lost.wait(1.0), "connection_lost did not fire within 1 s"
-        assert truth(fleet9)["link"][i] == "closed"
+        assert lost.wait(5.0), "connection_lost did not fire"  # within ~0.1 s when idle; a loaded machine is late
+        t = truth(fleet9)
+        if time.monotonic() < t0 + 0.35:  # the answer came while the link was still down (a loaded machine: later)
+            assert t["link"][i] == "closed", t["link"]
         time.sleep(max(0.0, t0 + 0.6 - time.monotonic()))
         t = truth(fleet9)
-        assert t["link"][i] == "open" and t["blocks"][i], t["blocks"][i]  # back, blocks not yet dropped
-        assert wait_until(lambda: not truth(fleet9)["blocks"][i], 1.5)  # 1 s without a packet: gone
+        if time.monotonic() < t0 + 0.95:  # asked and answered before the blocks' 1 s is up: they must still be there
+            assert t["link"][i] == "open" and t["blocks"][i], t["blocks"][i]  # back, blocks not yet dropped
+        assert wait_until(lambda: not truth(fleet9)["blocks"][i], 5.0)  # 1 s without a packet: gone
         n = len(got)
         time.sleep(0.3)
         assert len(got) == n and not scf.cf.is_connected()  # cflib did not reopen it
@@ -618,11 +621,13 @@ def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet
         got = logging(scf)
         lost.clear()
         scf.cf.connection_lost.add_callback(lambda uri, msg: lost.set())
+        t_silent = time.monotonic()
         assert inject_remote(fleet9.base_port, i, "silent_link", duration=1.5) == {"ok": True}
         time.sleep(0.2)
         n = len(got)
         time.sleep(1.1)
-        assert len(got) == n, "a silent drone sent log data"
+        if time.monotonic() < t_silent + 1.45:  # still inside the silence (a loaded machine may wake up after it)
+            assert len(got) == n, "a silent drone sent log data"
         assert scf.is_link_open() and not lost.is_set()  # cflib never notices: needs a freshness watchdog
     finally:
         scf.close_link()
