@@ -80,7 +80,10 @@ def connect(uri: str, cache: str, timeout: float = 5.0) -> SyncCrazyflie:
 
 
 def close_all(scfs: list[SyncCrazyflie]) -> None:
-    """close_link on every link at once: cflib's takes ~0.5 s each (it joins its packet thread)."""
+    """close_link on every link at once, each bounded: cflib's takes ~0.5 s each (it joins its packet thread),
+    and against a peer that is gone its zero set-point can meet the ICMP error under the send lock while the
+    link-statistics thread waits for that lock (cflib 0.1.34's UDP deadlock, docs/hardware.md): a test that
+    closes a link after a fault must not hang there (one did, 13 minutes, beside two busy processes)."""
     threads = [threading.Thread(target=scf.close_link, daemon=True) for scf in scfs]
     for t in threads:
         t.start()
@@ -399,7 +402,7 @@ def test_connect_tocs_log_rate_params_and_stop(fleet9, cache):
         assert wait_until(lambda: truth(fleet9)["locked"][0], 2.0)
         assert wait_until(lambda: got[-1][2]["supervisor.info"] & (1 << 6), 1.0)  # locked bit in the log
     finally:
-        scf.close_link()
+        close_all([scf])
 
 
 @pytest.mark.slow
@@ -431,7 +434,7 @@ def test_hl_then_stream_then_watchdog_level_out_and_lock(fleet9, cache):
         assert time.monotonic() - t_stop > 1.9
         assert wait_until(lambda: truth(fleet9)["locked"][i], 2.0)
     finally:
-        scf.close_link()
+        close_all([scf])
 
 
 @pytest.mark.slow
@@ -451,7 +454,7 @@ def test_notify_stop_then_land_is_soft(fleet9, cache):
         t = truth(fleet9)
         assert not t["locked"][i] and t["crashes"][i] == 0
     finally:
-        scf.close_link()
+        close_all([scf])
 
 
 @pytest.mark.slow
@@ -472,7 +475,7 @@ def test_supervisor_estop_latches(fleet9, cache):
         time.sleep(0.15)  # past the supervisor's 0.1 s property cache
         assert cf.supervisor.is_locked and not cf.supervisor.can_fly
     finally:
-        scf.close_link()
+        close_all([scf])
 
 
 @pytest.mark.slow
@@ -493,7 +496,7 @@ def test_estop_watchdog_trips_one_second_after_last_keepalive(fleet9, cache):
         assert 0.9 < time.monotonic() - t_last < 3.0  # not before its 1 s; a loaded machine is late, not early
         assert wait_until(lambda: truth(fleet9)["locked"][i], 2.0)
     finally:
-        scf.close_link()
+        close_all([scf])
 
 
 @pytest.mark.slow
@@ -515,7 +518,7 @@ def test_streaming_priority_lasts_after_close_link(fleet9, cache):
         assert wait_until(lambda: truth(fleet9)["pos"][i][2] > 0.4, 3.0)
         assert truth(fleet9)["mode"][i] == "HL"
     finally:
-        scf.close_link()
+        close_all([scf])
 
 
 @pytest.mark.slow
@@ -573,7 +576,7 @@ def test_firmware_replies_params_memory_supervisor_and_power_through_cflib(fleet
         assert wait_until(lambda: truth(fleet9)["link"][i] == "off", max(0.5, t_crit + 6.5 - time.monotonic()))
         assert time.monotonic() - t_crit > 4.9  # 5 s critically low, in low power
     finally:
-        scf.close_link()
+        close_all([scf])
         reboot_remote(fleet9.base_port, i)
 
 
@@ -614,7 +617,7 @@ def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet
         time.sleep(0.3)
         assert len(got) == n and not scf.cf.is_connected()  # cflib did not reopen it
     finally:
-        scf.close_link()
+        close_all([scf])
     scf = connect(fleet9.uris[i], cache)  # the ground station reopens it: blocks must be created again
     try:
         assert not truth(fleet9)["blocks"][i]
@@ -630,7 +633,7 @@ def test_link_loss_deletes_the_log_blocks_and_a_dropped_link_stays_dropped(fleet
             assert len(got) == n, "a silent drone sent log data"
         assert scf.is_link_open() and not lost.is_set()  # cflib never notices: needs a freshness watchdog
     finally:
-        scf.close_link()
+        close_all([scf])
 
 
 @pytest.mark.slow
