@@ -22,29 +22,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cfflock.clock import WallClock  # noqa: E402
-from cfflock.radio.sender import _NEWEST_WINS, MAX_QUEUE, Job, Sender  # noqa: E402
+from cfflock.radio.sender import _NEWEST_WINS, Job, Sender  # noqa: E402
 
 
 class OldSender(Sender):
     """The sender before issue 22: a newer job replaced only an unsent one of its kind right before it."""
 
-    def put(self, job: Job) -> None:
-        job.t_enq = self._clock.now()
-        with self._cv:
-            q = self._q
-            if job.kind in _NEWEST_WINS and q and q[-1].kind == job.kind:
-                old = q.pop()
-                self.coalesced += 1
-                if old.kind == "sp" and self.trace is not None:
-                    self.trace.append((self.name, old.seq, old.t_enq, None))
-            q.append(job)
-            if len(q) > MAX_QUEUE:
-                for k, j in enumerate(q):
-                    if j.kind != "cmd":
-                        del q[k]
-                        self.dropped += 1
-                        break
-            self._cv.notify()
+    def _coalesce(self, job: Job) -> bool:
+        if job.kind in _NEWEST_WINS and self._q and self._q[-1].kind == job.kind:
+            self._superseded(self._q.pop())
+        return False
 
 
 def run(cls: type[Sender], sends_per_s: float, seconds: float) -> np.ndarray:

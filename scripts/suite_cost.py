@@ -48,7 +48,7 @@ def one_run(warm: bool, top: int) -> tuple[float, float, int, str]:
                               capture_output=True, text=True)
         wall, cpu = time.monotonic() - t0, children_cpu() - c0
         lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]
-        last = lines[-1] if lines else proc.stderr.strip().splitlines()[-1:]
+        last = lines[-1] if lines else (proc.stderr.strip().splitlines() or [""])[-1]
         if proc.returncode:
             print("\n".join(ln for ln in lines if ln.startswith(("FAILED", "ERROR"))), file=sys.stderr)
         if top:

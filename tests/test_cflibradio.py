@@ -146,16 +146,12 @@ def test_crazyradio_serial_uris_are_accepted_and_explained(tmp_path):
     assert why.startswith("Crazyradio with serial E7E7E7E7E7 not found") and "enumeration order" in why
 
 
-def test_keepalives_between_setpoints_never_queue_a_stale_one():
-    """Issue 22, item 3: with keep-alives interleaved (the loop's 20 Hz set-points and 10 Hz keep-alives) a set-point
-    was coalesced only with one right before it, so a slow link sent every stale one. Now one slot per kind since
-    the last command: while a send stalls, the queue holds one set-point (the newest) and one keep-alive, and a
-    command stays a barrier (what came before it goes before it)."""
+def _stalled_sender(done: list[str]):
+    """A per-drone sender (no cflib) whose first send stalls until the returned event is set."""
     import threading
 
     from cfflock.radio.sender import Job, Sender
 
-    done: list[str] = []
     stall, stalled = threading.Event(), threading.Event()
     sender = Sender("cf01", WallClock(), trace=None)
 
@@ -164,9 +160,21 @@ def test_keepalives_between_setpoints_never_queue_a_stale_one():
         stall.wait(5.0)
         done.append("stall")
 
+    sender.put(Job("cmd", blocked))
+    assert stalled.wait(5.0)
+    return sender, stall
+
+
+def test_keepalives_between_setpoints_never_queue_a_stale_one():
+    """Issue 22, item 3: with keep-alives interleaved (the loop's 20 Hz set-points and 10 Hz keep-alives) a set-point
+    was coalesced only with one right before it, so a slow link sent every stale one. Now one slot per kind since
+    the last command: while a send stalls, the queue holds one set-point (the newest) and one keep-alive, and a
+    command stays a barrier (what came before it goes before it)."""
+    from cfflock.radio.sender import Job
+
+    done: list[str] = []
+    sender, stall = _stalled_sender(done)
     try:
-        sender.put(Job("cmd", blocked))
-        assert stalled.wait(5.0)
         for k in range(6):
             sender.put(Job("sp", lambda k=k: done.append(f"sp{k}")))
             if k % 2:
@@ -183,22 +191,11 @@ def test_keepalives_between_setpoints_never_queue_a_stale_one():
 def test_sender_keeps_order_coalesces_setpoints_and_estop_jumps_the_queue():
     """The per-drone sender (no cflib): while a send stalls, newer set-points replace unsent ones, commands
     keep their order, and the emergency stop discards what is pending."""
-    import threading
-
-    from cfflock.radio.sender import Job, Sender
+    from cfflock.radio.sender import Job
 
     done: list[str] = []
-    stall, stalled = threading.Event(), threading.Event()
-    sender = Sender("cf01", WallClock(), trace=None)
-
-    def blocked() -> None:
-        stalled.set()
-        stall.wait(5.0)
-        done.append("stall")
-
+    sender, stall = _stalled_sender(done)
     try:
-        sender.put(Job("cmd", blocked))
-        assert stalled.wait(5.0)
         for k in range(3):
             sender.put(Job("sp", lambda k=k: done.append(f"sp{k}")))
         sender.put(Job("cmd", lambda: done.append("stop")))
@@ -209,13 +206,9 @@ def test_sender_keeps_order_coalesces_setpoints_and_estop_jumps_the_queue():
         assert sender.stop(5.0)
     assert done == ["stall", "sp2", "stop", "land"]
 
-    stall.clear()
-    stalled.clear()
     done.clear()
-    sender = Sender("cf02", WallClock(), trace=None)
+    sender, stall = _stalled_sender(done)
     try:
-        sender.put(Job("cmd", blocked))
-        assert stalled.wait(5.0)
         sender.put(Job("sp", lambda: done.append("sp")))
         sender.put(Job("cmd", lambda: done.append("land")))
         sender.urgent(Job("cmd", lambda: done.append("estop")))

@@ -189,6 +189,7 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
             break
         clock.sleep_until(now + 0.01)
 
+    est = [median_estimate(p) for p in pos_samples]  # where each drone settled (placement)
     drones = []
     for i, d in enumerate(mission.drones):
         rep = DroneReport(d.id, d.uri)
@@ -204,7 +205,7 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
                                          safety.battery_launch_v)
         rep.checks["estimator"] = _estimator(i, t_reset[i], conv[i], var_samples[i], last_var[i],
                                              safety.max_variance, rcfg.estimator_timeout_s)
-        rep.checks["placement"] = Check(*placement(median_estimate(pos_samples[i]), d.spawn, safety.placement_m))
+        rep.checks["placement"] = Check(*placement(est[i], d.spawn, safety.placement_m))
         rep.checks["supervisor"] = _supervisor(sup[i])
         rep.checks["positioning"] = _positioning(params.param(i, "loco.mode") if params is not None else "n/a",
                                                  modes.loco_mode(i) if modes is not None else "n/a",
@@ -212,7 +213,6 @@ def preflight(radio: Radio, mission: Mission, clock: Clock, timeout: float) -> P
         rep.checks["arming"] = Check(None, "—")
         drones.append(rep)
     if safety.placement_m is not None:  # two misplaced drones at each other's places: one line naming both
-        est = [median_estimate(p) for p in pos_samples]
         bad = [i for i, r in enumerate(drones) if r.checks.get("placement", Check(None, "")).ok is False]
         for i, v in swaps([d.id for d in drones], est, [d.spawn for d in mission.drones], bad,
                           safety.placement_m).items():

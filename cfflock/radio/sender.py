@@ -59,17 +59,9 @@ class Sender:
         with self._cv:
             if self._stop:
                 return
-            q = self._q
-            pending = self._pending_of(job.kind) if job.kind in _NEWEST_WINS else None
-            if pending is not None:  # one slot per kind since the last command: the newest takes it, in place
-                old = q[pending]
-                self.coalesced += 1
-                if old.kind == "sp" and self.trace is not None:
-                    self.trace.append((self.name, old.seq, old.t_enq, None))
-                if job.kind == "ka":
-                    return  # the pending keep-alive says the same, and goes out no later
-                q[pending] = job  # the newest set-point goes out where the oldest waited, not behind a keep-alive
+            if self._coalesce(job):
                 return
+            q = self._q
             q.append(job)
             if len(q) > MAX_QUEUE:
                 for k, j in enumerate(q):
@@ -78,6 +70,21 @@ class Sender:
                         self.dropped += 1
                         break
             self._cv.notify()
+
+    def _superseded(self, old: Job) -> None:
+        self.coalesced += 1
+        if old.kind == "sp" and self.trace is not None:
+            self.trace.append((self.name, old.seq, old.t_enq, None))
+
+    def _coalesce(self, job: Job) -> bool:
+        """One slot per kind since the last command: the newest takes it, in place. True: `job` is queued."""
+        pending = self._pending_of(job.kind) if job.kind in _NEWEST_WINS else None
+        if pending is None:
+            return False
+        self._superseded(self._q[pending])
+        if job.kind != "ka":  # a pending keep-alive says the same, and goes out no later
+            self._q[pending] = job  # the newest set-point goes out where the oldest waited, not behind a keep-alive
+        return True
 
     def _pending_of(self, kind: str) -> int | None:
         """Index of the unsent job of `kind` after the last command, if any (a command is a barrier: what was
